@@ -1,0 +1,53 @@
+# curate — the two commands a fresh machine needs are `make demo` and `make test`.
+# Both install what they need: a local Python venv with the ONNX Runtime wheel (the
+# library `ort` loads at run time) and the test equipment's Python packages.
+
+SHELL := /bin/bash
+PY ?= python3
+VENV := .venv
+VPY := $(VENV)/bin/python
+ORT_LIB := $(CURDIR)/$(VENV)/lib/python3.11/site-packages/onnxruntime/capi/libonnxruntime.so.1.31.1
+export ORT_DYLIB_PATH ?= $(ORT_LIB)
+export CURATE_PYTHON ?= $(CURDIR)/$(VPY)
+CARGO ?= cargo
+DEMO_OUT ?= out/demo
+
+.PHONY: setup test demo lint fmt bench fixtures clean
+
+$(VENV)/.installed: tools/requirements.txt
+	$(PY) -m venv $(VENV)
+	$(VPY) -m pip install --quiet --disable-pip-version-check -r tools/requirements.txt
+	@test -f "$(ORT_LIB)" || { echo "onnxruntime wheel did not provide $(ORT_LIB)"; exit 1; }
+	touch $@
+
+setup: $(VENV)/.installed
+
+## Run every test (unit, end-to-end, golden against Python references).
+test: setup
+	$(CARGO) build --release -p curate
+	$(CARGO) nextest run --workspace --no-fail-fast
+	$(CARGO) bench --workspace --no-run
+
+## Run the whole pipeline end to end on the shipped fixtures.
+demo: setup
+	$(CARGO) build --release -p curate
+	./tools/demo.sh $(DEMO_OUT)
+
+lint:
+	$(CARGO) fmt --all -- --check
+	$(CARGO) clippy --workspace --all-targets -- -D warnings
+
+fmt:
+	$(CARGO) fmt --all
+
+bench: setup
+	./projection/benches/compare.sh
+
+## Regenerate the committed fixtures (synthetic scenes).
+fixtures: setup
+	$(CARGO) build --release -p curate
+	rm -rf fixtures/synth
+	./target/release/curate synth --out fixtures/synth --scenes 3 --panos 2 --seed 7
+
+clean:
+	rm -rf out target $(VENV)

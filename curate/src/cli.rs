@@ -1,0 +1,143 @@
+//! Command-line definitions (SPEC section 8).
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+
+/// Turns folders of indoor 360° panoramas into semantic pseudo-labels.
+#[derive(Debug, Parser)]
+#[command(name = "curate", version, about, long_about = None, propagate_version = true)]
+pub struct Cli {
+    /// The command.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Options shared by commands that read a configuration.
+#[derive(Debug, Clone, Args)]
+pub struct ConfigArgs {
+    /// TOML configuration file (defaults: the paper's settings).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Override any config key, e.g. `--set match.iou_threshold=0.6` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+}
+
+/// Options of `run` and `stage`.
+#[derive(Debug, Clone, Args)]
+pub struct RunArgs {
+    /// Input folder: a dataset root or a folder of equirectangular images.
+    #[arg(long, value_name = "DIR")]
+    pub input: PathBuf,
+    /// Work directory for artifacts, labels, audit and run records.
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Rerun even stages that are fresh.
+    #[arg(long)]
+    pub force: bool,
+    /// Process only shard I of N (stable hash of dataset/scene/image), e.g. `--shard 0/3`.
+    #[arg(long, value_name = "I/N")]
+    pub shard: Option<String>,
+    /// Process at most N items (after filter and shard).
+    #[arg(long, value_name = "N")]
+    pub limit: Option<usize>,
+    /// Only items whose `dataset/scene/image` matches this glob.
+    #[arg(long, value_name = "GLOB")]
+    pub filter: Option<String>,
+    /// Use this dataset adapter instead of detecting one.
+    #[arg(long, value_name = "NAME")]
+    pub dataset: Option<String>,
+    /// Skip SAM3 and export the raw splatted PanSt3R labels (the paper's "PanSt3R raw").
+    #[arg(long)]
+    pub no_sam3: bool,
+    /// Images processed in parallel (default: number of CPUs).
+    #[arg(long, value_name = "N")]
+    pub jobs: Option<usize>,
+    /// Log lines instead of progress bars.
+    #[arg(long, conflicts_with = "quiet")]
+    pub log: bool,
+    /// No progress output.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// The commands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run the pipeline: every built stage, skipping what is fresh.
+    Run {
+        #[command(flatten)]
+        args: RunArgs,
+        /// Rerun from this stage on (it and all later stages are forced).
+        #[arg(long, value_name = "STAGE", conflicts_with = "only")]
+        from: Option<String>,
+        /// Run only this stage (its upstream stages must be done).
+        #[arg(long, value_name = "STAGE")]
+        only: Option<String>,
+    },
+    /// Run one stage (same as `run --only STAGE`).
+    Stage {
+        /// The stage: project, sam3, panst3r, match, verify, export.
+        stage: String,
+        #[command(flatten)]
+        args: RunArgs,
+    },
+    /// Explain the projection geometry of a configuration (focal length, FOVs, coverage).
+    Project {
+        #[command(flatten)]
+        config: ConfigArgs,
+        /// Print the derived geometry.
+        #[arg(long, required = true)]
+        explain: bool,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Per-stage done / stale / failed counts of a work directory.
+    Status {
+        /// Work directory.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        #[command(flatten)]
+        config: ConfigArgs,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+    },
+    /// What an input folder contains, and why.
+    Datasets {
+        /// Input folder.
+        #[arg(long, value_name = "DIR")]
+        input: PathBuf,
+        /// Restrict to one adapter.
+        #[arg(long, value_name = "NAME")]
+        dataset: Option<String>,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write deterministic synthetic test scenes with exact ground truth.
+    Synth {
+        /// Output folder.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Number of scenes.
+        #[arg(long, default_value_t = 3)]
+        scenes: u32,
+        /// Panoramas per scene.
+        #[arg(long, default_value_t = 2)]
+        panos: u32,
+        /// ERP width (height = width / 2).
+        #[arg(long, default_value_t = 1024)]
+        width: u32,
+        /// Random seed.
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+        /// RGB encoding: jpg or png.
+        #[arg(long, default_value = "jpg")]
+        format: String,
+    },
+}

@@ -1,0 +1,704 @@
+//! Dataset adapters: detect a layout by its signature files and yield records in a
+//! deterministic order (SPEC section 9, `reference/datasets.md`).
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::store::sanitize_component;
+
+/// One panorama to process.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Record {
+    /// Dataset name (`synth`, `realsee3d`, `omniscenes`, `stanford2d3d`, `matterport3d`, `folder`).
+    pub dataset: String,
+    /// Scene identifier as the dataset names it.
+    pub scene_id: String,
+    /// Image identifier within the scene.
+    pub image_id: String,
+    /// The RGB panorama.
+    pub rgb: PathBuf,
+    /// Ground-truth label image, when the dataset has one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gt_label: Option<PathBuf>,
+    /// How `gt_label` is encoded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gt_codec: Option<String>,
+}
+
+impl Record {
+    /// Path-safe key `dataset/scene/image`.
+    pub fn key(&self) -> ItemKey {
+        ItemKey {
+            dataset: sanitize_component(&self.dataset),
+            scene: sanitize_component(&self.scene_id),
+            image: sanitize_component(&self.image_id),
+        }
+    }
+}
+
+/// The sanitised identity of an item: three safe path components.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub struct ItemKey {
+    /// Dataset component.
+    pub dataset: String,
+    /// Scene component.
+    pub scene: String,
+    /// Image component.
+    pub image: String,
+}
+
+impl ItemKey {
+    /// `dataset/scene/image`, the form used in messages, filters and manifests.
+    pub fn as_path(&self) -> String {
+        format!("{}/{}/{}", self.dataset, self.scene, self.image)
+    }
+
+    /// The relative directory of the item.
+    pub fn rel_dir(&self) -> PathBuf {
+        PathBuf::from(&self.dataset).join(&self.scene).join(&self.image)
+    }
+}
+
+impl std::fmt::Display for ItemKey {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.as_path())
+    }
+}
+
+/// A dataset layout that was recognised.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct Found {
+    /// Dataset name.
+    pub dataset: String,
+    /// The signature that matched, in words.
+    pub signature: String,
+    /// Number of scenes.
+    pub scenes: usize,
+    /// Number of panoramas.
+    pub images: usize,
+    /// Panoramas with ground truth.
+    pub with_gt: usize,
+}
+
+/// A file that looked relevant but was not used, and why.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct Skipped {
+    /// The file.
+    pub path: PathBuf,
+    /// Why.
+    pub reason: String,
+}
+
+/// The result of looking at an input folder.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Discovery {
+    /// Layouts found, in order.
+    pub found: Vec<Found>,
+    /// Files passed over.
+    pub skipped: Vec<Skipped>,
+    /// All records, in processing order.
+    pub records: Vec<Record>,
+}
+
+/// Why an input folder cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    /// The input does not exist or is not a directory.
+    #[error("input {path} is not a readable directory: {detail}")]
+    NotADirectory {
+        /// The input.
+        path: PathBuf,
+        /// Why.
+        detail: String,
+    },
+    /// Nothing recognisable under the input.
+    #[error(
+        "no panoramas found under {path}. Looked for: {looked_for}.{skipped} \
+         Point --input at a dataset root or a folder of 2:1 equirectangular images."
+    )]
+    NothingFound {
+        /// The input.
+        path: PathBuf,
+        /// The signatures tried.
+        looked_for: String,
+        /// Summary of skipped files.
+        skipped: String,
+    },
+    /// `--dataset` named an unknown adapter.
+    #[error("unknown dataset `{name}`; known: {known}")]
+    UnknownDataset {
+        /// The name given.
+        name: String,
+        /// Known adapters.
+        known: String,
+    },
+    /// Two inputs map to the same sanitised key.
+    #[error("{a} and {b} both map to item {key}; rename one of them")]
+    Collision {
+        /// First file.
+        a: PathBuf,
+        /// Second file.
+        b: PathBuf,
+        /// The key.
+        key: String,
+    },
+}
+
+/// Adapter names, in detection order.
+pub const ADAPTERS: &[&str] =
+    &["synth", "realsee3d", "omniscenes", "stanford2d3d", "matterport3d", "folder"];
+
+const SIGNATURES: &[&str] = &[
+    "synth: synth.json + <scene>/<image>/rgb.(png|jpg)",
+    "realsee3d: **/viewpoints/<vp>/panoImage_*.jpg",
+    "omniscenes: **/<split>_pano/<video>/seq_<n>.jpg",
+    "stanford2d3d: **/area_*/pano/rgb/*_rgb.png",
+    "matterport3d (360FV): <scan>/rgb/*.png with <scan>/semantic/*.png",
+    "folder: any 2:1 .jpg/.jpeg/.png",
+];
+
+/// Lists every file under `input`, relative, `/`-separated, sorted.
+fn walk(input: &Path) -> Result<Vec<String>, DatasetError> {
+    let meta = std::fs::metadata(input).map_err(|e| DatasetError::NotADirectory {
+        path: input.to_path_buf(),
+        detail: e.to_string(),
+    })?;
+    if !meta.is_dir() {
+        return Err(DatasetError::NotADirectory {
+            path: input.to_path_buf(),
+            detail: "not a directory".into(),
+        });
+    }
+    let mut out = Vec::new();
+    let mut stack = vec![PathBuf::new()];
+    while let Some(rel) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(input.join(&rel)) else { continue };
+        for entry in entries.flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if name.starts_with('.') {
+                continue;
+            }
+            let child = rel.join(&name);
+            match entry.file_type() {
+                Ok(t) if t.is_dir() => stack.push(child),
+                Ok(t) if t.is_file() || t.is_symlink() => {
+                    out.push(child.to_string_lossy().replace('\\', "/"));
+                }
+                _ => {}
+            }
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+fn is_image(name: &str) -> bool {
+    let l = name.to_ascii_lowercase();
+    l.ends_with(".jpg") || l.ends_with(".jpeg") || l.ends_with(".png")
+}
+
+fn parent(rel: &str) -> &str {
+    rel.rsplit_once('/').map(|(p, _)| p).unwrap_or("")
+}
+
+fn file_name(rel: &str) -> &str {
+    rel.rsplit_once('/').map(|(_, n)| n).unwrap_or(rel)
+}
+
+fn stem(name: &str) -> &str {
+    name.rsplit_once('.').map(|(s, _)| s).unwrap_or(name)
+}
+
+fn components(rel: &str) -> Vec<&str> {
+    rel.split('/').collect()
+}
+
+/// Discovers the panoramas under `input`; `only` restricts to one adapter.
+pub fn discover(input: &Path, only: Option<&str>) -> Result<Discovery, DatasetError> {
+    if let Some(name) = only
+        && !ADAPTERS.contains(&name)
+    {
+        return Err(DatasetError::UnknownDataset { name: name.into(), known: ADAPTERS.join(", ") });
+    }
+    let files = walk(input)?;
+    let set: BTreeSet<&str> = files.iter().map(String::as_str).collect();
+    let mut disc = Discovery::default();
+    let wants = |name: &str| only.is_none_or(|o| o == name);
+    let mut claimed: BTreeSet<String> = BTreeSet::new();
+
+    let add = |disc: &mut Discovery, dataset: &str, signature: &str, records: Vec<Record>| {
+        if records.is_empty() {
+            return;
+        }
+        let scenes: BTreeSet<&str> = records.iter().map(|r| r.scene_id.as_str()).collect();
+        disc.found.push(Found {
+            dataset: dataset.into(),
+            signature: signature.into(),
+            scenes: scenes.len(),
+            images: records.len(),
+            with_gt: records.iter().filter(|r| r.gt_label.is_some()).count(),
+        });
+        disc.records.extend(records);
+    };
+
+    if wants("synth") {
+        let records = synth_records(input, &files, &set, &mut claimed);
+        add(&mut disc, "synth", SIGNATURES[0], records);
+    }
+    if wants("realsee3d") {
+        let records = realsee_records(input, &files, &set, &mut claimed);
+        add(&mut disc, "realsee3d", SIGNATURES[1], records);
+    }
+    if wants("omniscenes") {
+        let records = omniscenes_records(input, &files, &mut claimed);
+        add(&mut disc, "omniscenes", SIGNATURES[2], records);
+    }
+    if wants("stanford2d3d") {
+        let records = stanford_records(input, &files, &set, &mut claimed);
+        add(&mut disc, "stanford2d3d", SIGNATURES[3], records);
+    }
+    if wants("matterport3d") {
+        let records = matterport_records(input, &files, &set, &mut claimed);
+        add(&mut disc, "matterport3d", SIGNATURES[4], records);
+    }
+    // A plain folder only when no dataset layout claimed anything: inside a dataset, other
+    // 2:1 images (depth, labels, masks) are not panoramas to label.
+    if (only == Some("folder") || (only.is_none() && disc.records.is_empty())) && wants("folder") {
+        let records = folder_records(input, &files, &set, &mut disc.skipped);
+        add(&mut disc, "folder", SIGNATURES[5], records);
+    }
+    check_collisions(&disc.records)?;
+    if disc.records.is_empty() {
+        let skipped = if disc.skipped.is_empty() {
+            String::new()
+        } else {
+            let first: Vec<String> = disc
+                .skipped
+                .iter()
+                .take(3)
+                .map(|s| format!("{} ({})", s.path.display(), s.reason))
+                .collect();
+            format!(" Skipped {} file(s), e.g. {}.", disc.skipped.len(), first.join("; "))
+        };
+        return Err(DatasetError::NothingFound {
+            path: input.to_path_buf(),
+            looked_for: SIGNATURES.join("; "),
+            skipped,
+        });
+    }
+    Ok(disc)
+}
+
+fn check_collisions(records: &[Record]) -> Result<(), DatasetError> {
+    let mut seen: BTreeMap<ItemKey, &Path> = BTreeMap::new();
+    for r in records {
+        if let Some(prev) = seen.insert(r.key(), &r.rgb) {
+            return Err(DatasetError::Collision {
+                a: prev.to_path_buf(),
+                b: r.rgb.clone(),
+                key: r.key().as_path(),
+            });
+        }
+    }
+    Ok(())
+}
+
+fn synth_records(
+    input: &Path,
+    files: &[String],
+    set: &BTreeSet<&str>,
+    claimed: &mut BTreeSet<String>,
+) -> Vec<Record> {
+    if !set.contains("synth.json") {
+        return Vec::new();
+    }
+    let mut out = Vec::new();
+    for f in files {
+        let c = components(f);
+        if c.len() == 3 && (c[2] == "rgb.png" || c[2] == "rgb.jpg") {
+            let dir = parent(f);
+            let sem = format!("{dir}/semantic.png");
+            out.push(Record {
+                dataset: "synth".into(),
+                scene_id: c[0].into(),
+                image_id: c[1].into(),
+                rgb: input.join(f),
+                gt_label: set.contains(sem.as_str()).then(|| input.join(&sem)),
+                gt_codec: set.contains(sem.as_str()).then(|| "synth".into()),
+            });
+            claimed.insert(f.clone());
+        }
+    }
+    out
+}
+
+fn realsee_records(
+    input: &Path,
+    files: &[String],
+    set: &BTreeSet<&str>,
+    claimed: &mut BTreeSet<String>,
+) -> Vec<Record> {
+    // scene dir -> viewpoint -> chosen panorama file
+    let mut scenes: BTreeMap<String, BTreeMap<String, String>> = BTreeMap::new();
+    for f in files {
+        let c = components(f);
+        let n = c.len();
+        if n >= 3 && c[n - 3] == "viewpoints" {
+            let name = c[n - 1];
+            if name.starts_with("panoImage_") && name.to_ascii_lowercase().ends_with(".jpg") {
+                let scene_dir = c[..n - 3].join("/");
+                let vp = c[n - 2].to_string();
+                let entry =
+                    scenes.entry(scene_dir).or_default().entry(vp).or_insert_with(|| f.clone());
+                // Prefer the documented 1600-wide file when several sizes are present.
+                if name == "panoImage_1600.jpg" {
+                    *entry = f.clone();
+                }
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for (scene_dir, vps) in scenes {
+        let scene_id = if scene_dir.is_empty() {
+            input
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "scene".into())
+        } else {
+            file_name(&scene_dir).to_string()
+        };
+        let subset = if scene_dir.contains("synthetic") || scene_id.starts_with("synthetic_") {
+            "realsee3d-synthetic"
+        } else {
+            "realsee3d-real"
+        };
+        // Native order from viewpoints.txt when present, then any others sorted.
+        let list_path = if scene_dir.is_empty() {
+            "viewpoints.txt".to_string()
+        } else {
+            format!("{scene_dir}/viewpoints.txt")
+        };
+        let mut order: Vec<String> = std::fs::read_to_string(input.join(&list_path))
+            .map(|t| {
+                t.lines().map(str::trim).filter(|l| !l.is_empty()).map(str::to_string).collect()
+            })
+            .unwrap_or_default();
+        order.retain(|v| vps.contains_key(v));
+        for v in vps.keys() {
+            if !order.contains(v) {
+                order.push(v.clone());
+            }
+        }
+        for vp in order {
+            let f = &vps[&vp];
+            let seg = format!("{}/segment.png", parent(f));
+            out.push(Record {
+                dataset: "realsee3d".into(),
+                scene_id: scene_id.clone(),
+                image_id: vp.clone(),
+                rgb: input.join(f),
+                gt_label: set.contains(seg.as_str()).then(|| input.join(&seg)),
+                gt_codec: set.contains(seg.as_str()).then(|| subset.into()),
+            });
+            claimed.insert(f.clone());
+        }
+    }
+    out
+}
+
+fn omniscenes_records(
+    input: &Path,
+    files: &[String],
+    claimed: &mut BTreeSet<String>,
+) -> Vec<Record> {
+    // (split, video) -> [(n, file)]
+    let mut videos: BTreeMap<(String, String), Vec<(u64, String)>> = BTreeMap::new();
+    for f in files {
+        let c = components(f);
+        let n = c.len();
+        if n >= 3 && c[n - 3].ends_with("_pano") {
+            let name = c[n - 1];
+            if let Some(num) = name
+                .strip_prefix("seq_")
+                .and_then(|s| s.strip_suffix(".jpg"))
+                .and_then(|s| s.parse().ok())
+            {
+                let split = c[n - 3].trim_end_matches("_pano").to_string();
+                videos.entry((split, c[n - 2].to_string())).or_default().push((num, f.clone()));
+            }
+        }
+    }
+    let mut name_count: BTreeMap<String, usize> = BTreeMap::new();
+    for (_, v) in videos.keys() {
+        *name_count.entry(v.clone()).or_default() += 1;
+    }
+    let mut out = Vec::new();
+    for ((split, video), mut frames) in videos {
+        frames.sort();
+        let scene_id =
+            if name_count[&video] > 1 { format!("{split}_{video}") } else { video.clone() };
+        for (num, f) in frames {
+            out.push(Record {
+                dataset: "omniscenes".into(),
+                scene_id: scene_id.clone(),
+                image_id: format!("seq_{num}"),
+                rgb: input.join(&f),
+                gt_label: None,
+                gt_codec: None,
+            });
+            claimed.insert(f);
+        }
+    }
+    out
+}
+
+fn stanford_records(
+    input: &Path,
+    files: &[String],
+    set: &BTreeSet<&str>,
+    claimed: &mut BTreeSet<String>,
+) -> Vec<Record> {
+    let mut out = Vec::new();
+    for f in files {
+        let c = components(f);
+        let n = c.len();
+        if n >= 4
+            && c[n - 4].starts_with("area_")
+            && c[n - 3] == "pano"
+            && c[n - 2] == "rgb"
+            && c[n - 1].ends_with("_rgb.png")
+        {
+            let area = c[n - 4];
+            let base = c[n - 1].trim_end_matches("rgb.png");
+            let root = c[..n - 3].join("/");
+            let sem = format!("{root}/pano/semantic/{base}semantic.png");
+            out.push(Record {
+                dataset: "stanford2d3d".into(),
+                scene_id: area.into(),
+                image_id: base.trim_end_matches('_').into(),
+                rgb: input.join(f),
+                gt_label: set.contains(sem.as_str()).then(|| input.join(&sem)),
+                gt_codec: set.contains(sem.as_str()).then(|| "stanford2d3d".into()),
+            });
+            claimed.insert(f.clone());
+        }
+    }
+    out
+}
+
+fn matterport_records(
+    input: &Path,
+    files: &[String],
+    set: &BTreeSet<&str>,
+    claimed: &mut BTreeSet<String>,
+) -> Vec<Record> {
+    let mut out = Vec::new();
+    for f in files {
+        let c = components(f);
+        let n = c.len();
+        if n >= 3 && c[n - 2] == "rgb" && c[n - 1].ends_with(".png") {
+            let scan = c[n - 3];
+            let is_scan_id = scan.len() == 11 && scan.chars().all(|ch| ch.is_ascii_alphanumeric());
+            let root = c[..n - 2].join("/");
+            let sem = format!("{root}/semantic/{}", c[n - 1]);
+            if is_scan_id && set.contains(sem.as_str()) {
+                out.push(Record {
+                    dataset: "matterport3d".into(),
+                    scene_id: scan.into(),
+                    image_id: stem(c[n - 1]).into(),
+                    rgb: input.join(f),
+                    gt_label: Some(input.join(&sem)),
+                    gt_codec: Some("mpcat40".into()),
+                });
+                claimed.insert(f.clone());
+            }
+        }
+    }
+    out
+}
+
+/// Directory names whose images are never panoramas to label.
+const EXCLUDED_DIRS: &[&str] = &[
+    "pretty",
+    "semantic",
+    "semantic_pretty",
+    "semantic_visualize",
+    "depth",
+    "normal",
+    "normals",
+    "hha",
+    "mask",
+    "masks",
+    "instance",
+    "labels",
+];
+
+fn excluded_reason(rel: &str) -> Option<String> {
+    let c = components(rel);
+    for d in &c[..c.len().saturating_sub(1)] {
+        let l = d.to_ascii_lowercase();
+        if EXCLUDED_DIRS.contains(&l.as_str()) || l.starts_with("depth") || l.contains("mask") {
+            return Some(format!("inside a `{d}` folder (not RGB panoramas)"));
+        }
+    }
+    let name = file_name(rel).to_ascii_lowercase();
+    let s = stem(&name);
+    if s.ends_with(".label")
+        || s.ends_with("_label")
+        || s.ends_with(".color")
+        || s.ends_with("_semantic")
+        || s.ends_with("_depth")
+        || s.ends_with("_mask")
+    {
+        return Some("named like a label, depth or mask image".into());
+    }
+    None
+}
+
+fn folder_records(
+    input: &Path,
+    files: &[String],
+    set: &BTreeSet<&str>,
+    skipped: &mut Vec<Skipped>,
+) -> Vec<Record> {
+    let mut out = Vec::new();
+    for f in files.iter().filter(|f| is_image(f)) {
+        if let Some(reason) = excluded_reason(f) {
+            skipped.push(Skipped { path: input.join(f), reason });
+            continue;
+        }
+        match image::image_dimensions(input.join(f)) {
+            Ok((w, h)) if w == 2 * h => {}
+            Ok((w, h)) => {
+                skipped.push(Skipped {
+                    path: input.join(f),
+                    reason: format!("{w}x{h} is not 2:1, so not a full equirectangular panorama"),
+                });
+                continue;
+            }
+            // Unreadable headers still become records: the item fails with a clear message
+            // (and can be fixed and rerun) instead of silently disappearing.
+            Err(_) => {}
+        }
+        let dir = parent(f);
+        let scene_id = if dir.is_empty() { "root".to_string() } else { dir.replace('/', "_") };
+        let name = file_name(f);
+        let label = format!(
+            "{}{}.label.png",
+            if dir.is_empty() { String::new() } else { format!("{dir}/") },
+            stem(name)
+        );
+        out.push(Record {
+            dataset: "folder".into(),
+            scene_id,
+            image_id: stem(name).into(),
+            rgb: input.join(f),
+            gt_label: set.contains(label.as_str()).then(|| input.join(&label)),
+            gt_codec: set.contains(label.as_str()).then(|| "folder".into()),
+        });
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn touch(root: &Path, rel: &str) {
+        let p = root.join(rel);
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+        std::fs::write(p, b"").unwrap();
+    }
+
+    fn png(root: &Path, rel: &str, w: u32, h: u32) {
+        let p = root.join(rel);
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+        image::RgbImage::new(w, h).save(p).unwrap();
+    }
+
+    #[test]
+    fn realsee3d_uses_viewpoints_txt_order_and_ignores_depth() {
+        let d = tempfile::tempdir().unwrap();
+        let r = d.path();
+        for vp in ["1757748477", "1757748400"] {
+            touch(r, &format!("real_world_data/scene_00008/viewpoints/{vp}/panoImage_1600.jpg"));
+            touch(r, &format!("real_world_data/scene_00008/viewpoints/{vp}/depth_image.png"));
+        }
+        std::fs::write(
+            r.join("real_world_data/scene_00008/viewpoints.txt"),
+            "1757748477\n1757748400\n",
+        )
+        .unwrap();
+        let disc = discover(r, None).unwrap();
+        assert_eq!(disc.found.len(), 1);
+        let ids: Vec<_> = disc.records.iter().map(|x| x.image_id.as_str()).collect();
+        assert_eq!(ids, ["1757748477", "1757748400"]);
+        assert_eq!(disc.records[0].scene_id, "scene_00008");
+    }
+
+    #[test]
+    fn omniscenes_sorts_frames_numerically() {
+        let d = tempfile::tempdir().unwrap();
+        for n in [10, 2, 1] {
+            touch(
+                d.path(),
+                &format!(
+                    "omniscenes/change_handheld_pano/handheld_pyebaekRoom_1_scene_2/seq_{n}.jpg"
+                ),
+            );
+        }
+        let disc = discover(d.path(), None).unwrap();
+        let ids: Vec<_> = disc.records.iter().map(|x| x.image_id.as_str()).collect();
+        assert_eq!(ids, ["seq_1", "seq_2", "seq_10"]);
+        assert_eq!(disc.records[0].scene_id, "handheld_pyebaekRoom_1_scene_2");
+    }
+
+    #[test]
+    fn stanford_pairs_rgb_with_semantic() {
+        let d = tempfile::tempdir().unwrap();
+        let base = "camera_0a70_office_12_frame_equirectangular_domain_";
+        touch(d.path(), &format!("area_1/pano/rgb/{base}rgb.png"));
+        touch(d.path(), &format!("area_1/pano/semantic/{base}semantic.png"));
+        touch(d.path(), &format!("area_1/pano/semantic_pretty/{base}semantic_pretty.png"));
+        let disc = discover(d.path(), None).unwrap();
+        assert_eq!(disc.records.len(), 1);
+        let rec = &disc.records[0];
+        assert_eq!(rec.scene_id, "area_1");
+        assert_eq!(rec.image_id, "camera_0a70_office_12_frame_equirectangular_domain");
+        assert!(rec.gt_label.as_ref().unwrap().ends_with(format!("{base}semantic.png")));
+    }
+
+    #[test]
+    fn a_plain_folder_keeps_2_to_1_images_and_says_why_others_are_skipped() {
+        let d = tempfile::tempdir().unwrap();
+        png(d.path(), "a/pano1.png", 64, 32);
+        png(d.path(), "a/photo.png", 64, 48);
+        png(d.path(), "depth/pano1.png", 64, 32);
+        let disc = discover(d.path(), None).unwrap();
+        assert_eq!(disc.records.len(), 1);
+        assert_eq!(disc.records[0].scene_id, "a");
+        assert_eq!(disc.skipped.len(), 2);
+        assert!(disc.skipped.iter().any(|s| s.reason.contains("not 2:1")));
+    }
+
+    #[test]
+    fn an_empty_folder_is_an_error_that_says_what_was_looked_for() {
+        let d = tempfile::tempdir().unwrap();
+        png(d.path(), "photo.png", 64, 48);
+        let err = discover(d.path(), None).unwrap_err().to_string();
+        assert!(
+            err.contains("no panoramas found")
+                && err.contains("realsee3d")
+                && err.contains("not 2:1"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn unknown_adapter_names_are_refused() {
+        let d = tempfile::tempdir().unwrap();
+        assert!(discover(d.path(), Some("scannet")).is_err());
+    }
+}

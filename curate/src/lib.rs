@@ -1,0 +1,17 @@
+//! `curate`: the PanoSeg3R data-curation pipeline as a resumable batch tool.
+//!
+//! The binary (`main.rs`) only parses arguments and maps the outcome to an exit code; the
+//! commands live in [`app`], the stage runner in [`runner`], the stages in [`stages`].
+
+pub mod app;
+pub mod cli;
+pub mod config;
+pub mod datasets;
+pub mod imageio;
+pub mod pipeline;
+pub mod progress;
+pub mod runner;
+pub mod stages;
+pub mod store;
+pub mod synth;
+pub mod timefmt;

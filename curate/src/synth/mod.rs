@@ -1,0 +1,151 @@
+//! `curate synth`: deterministic ray-traced indoor rooms rendered to ERP with exact
+//! per-pixel ground truth (SPEC section 11). Test equipment for the whole pipeline.
+
+mod render;
+mod scene;
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+pub use render::{Rendered, render};
+pub use scene::{CLASSES, Material, Object, Scene, Shape, SynthClass, class_id, generate_scene};
+
+use crate::imageio::{jpeg_rgb, png_gray, png_gray16, png_rgb};
+use crate::store::write_atomic;
+
+/// Options of `curate synth`.
+#[derive(Debug, Clone)]
+pub struct SynthOptions {
+    /// Scenes.
+    pub scenes: u32,
+    /// Panoramas per scene.
+    pub panos: u32,
+    /// ERP width.
+    pub width: u32,
+    /// Seed.
+    pub seed: u64,
+    /// "jpg" or "png".
+    pub format: String,
+}
+
+/// Why synthesis failed.
+#[derive(Debug, thiserror::Error)]
+pub enum SynthError {
+    /// Bad option.
+    #[error("{0}")]
+    Option(String),
+    /// Writing failed.
+    #[error(transparent)]
+    Store(#[from] crate::store::StoreError),
+    /// Encoding failed.
+    #[error(transparent)]
+    Image(#[from] crate::imageio::ImageError),
+}
+
+#[derive(Serialize)]
+struct Manifest<'a> {
+    generator: &'static str,
+    version: &'static str,
+    seed: u64,
+    width: u32,
+    height: u32,
+    classes: Vec<ManifestClass>,
+    scenes: Vec<ManifestScene<'a>>,
+    semantic: &'static str,
+    instance: &'static str,
+}
+
+#[derive(Serialize)]
+struct ManifestClass {
+    id: u8,
+    name: &'static str,
+}
+
+#[derive(Serialize)]
+struct ManifestScene<'a> {
+    id: String,
+    room: [f64; 3],
+    objects: Vec<ManifestObject<'a>>,
+    panoramas: Vec<ManifestPano>,
+}
+
+#[derive(Serialize)]
+struct ManifestObject<'a> {
+    instance: u16,
+    class: &'a str,
+}
+
+#[derive(Serialize)]
+struct ManifestPano {
+    id: String,
+    camera: [f64; 3],
+}
+
+/// Writes `opts.scenes` scenes of `opts.panos` panoramas each into `out`.
+pub fn write_dataset(out: &Path, opts: &SynthOptions) -> Result<usize, SynthError> {
+    if opts.width < 64 || !opts.width.is_multiple_of(2) {
+        return Err(SynthError::Option(format!(
+            "--width must be even and at least 64, got {}",
+            opts.width
+        )));
+    }
+    if opts.format != "jpg" && opts.format != "png" {
+        return Err(SynthError::Option(format!(
+            "--format must be jpg or png, got {}",
+            opts.format
+        )));
+    }
+    if opts.scenes == 0 || opts.panos == 0 {
+        return Err(SynthError::Option("--scenes and --panos must be at least 1".into()));
+    }
+    let mut manifest = Manifest {
+        generator: "curate synth",
+        version: crate::store::TOOL_VERSION,
+        seed: opts.seed,
+        width: opts.width,
+        height: opts.width / 2,
+        classes: CLASSES.iter().map(|c| ManifestClass { id: c.id, name: c.name }).collect(),
+        scenes: Vec::new(),
+        semantic: "semantic.png: uint8 ScanNet++ top-100 class id, 255 = void",
+        instance: "instance.png: uint16 instance id, 0 = none",
+    };
+    let mut count = 0;
+    let scenes: Vec<Scene> =
+        (0..opts.scenes).map(|s| generate_scene(opts.seed, s, opts.panos)).collect();
+    for scene in &scenes {
+        let mut ms = ManifestScene {
+            id: scene.id.clone(),
+            room: scene.room,
+            objects: scene
+                .objects
+                .iter()
+                .map(|o| ManifestObject { instance: o.instance, class: o.class.name })
+                .collect(),
+            panoramas: Vec::new(),
+        };
+        for (k, cam) in scene.cameras.iter().enumerate() {
+            let pano_id = format!("pano_{k:02}");
+            let dir: PathBuf = out.join(&scene.id).join(&pano_id);
+            let r = render(scene, *cam, opts.width);
+            let rgb_bytes = if opts.format == "jpg" {
+                jpeg_rgb("rgb", &r.rgb, 92)?
+            } else {
+                png_rgb("rgb", &r.rgb)?
+            };
+            write_atomic(&dir.join(format!("rgb.{}", opts.format)), &rgb_bytes)?;
+            write_atomic(&dir.join("semantic.png"), &png_gray("semantic", &r.semantic)?)?;
+            write_atomic(
+                &dir.join("instance.png"),
+                &png_gray16("instance", opts.width, opts.width / 2, &r.instance)?,
+            )?;
+            let cam_json = serde_json::json!({"position": cam, "room": scene.room, "frame": "x right, y up, z forward; room floor at y = 0"});
+            write_atomic(&dir.join("camera.json"), &crate::stages::to_json(&cam_json))?;
+            ms.panoramas.push(ManifestPano { id: pano_id, camera: *cam });
+            count += 1;
+        }
+        manifest.scenes.push(ms);
+    }
+    write_atomic(&out.join("synth.json"), &crate::stages::to_json(&manifest))?;
+    Ok(count)
+}

@@ -1,0 +1,11 @@
+//! End-to-end tests: the real `curate` binary on the committed fixtures, one temporary
+//! directory per test.
+
+// Test helpers panic on purpose: a failed setup step is a failed test.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod util;
+
+mod datasets;
+mod project;
+mod runner;

@@ -1,0 +1,268 @@
+//! The runner's promises: reruns rewrite nothing, config changes rerun what depends on
+//! them, a killed run resumes to identical artifacts, bad inputs fail alone.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use crate::util::*;
+
+/// A folder of `n` copies of the synthetic fixtures' first panorama, as a plain folder.
+fn copies(dir: &Path, n: usize) -> PathBuf {
+    let input = dir.join("in");
+    for i in 0..n {
+        let scene = input.join(format!("s{}", i % 3));
+        std::fs::create_dir_all(&scene).unwrap();
+        let src = fixture(&format!("synth/scene_000{}/pano_0{}/rgb.jpg", i % 3, (i / 3) % 2));
+        std::fs::copy(src, scene.join(format!("p{i:03}.jpg"))).unwrap();
+    }
+    input
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn a_second_run_rewrites_nothing() {
+    let t = tmp();
+    let w = t.path().join("W");
+    let input = fixture("synth");
+    assert_eq!(code(&curate_out(&["run", "--input", s(&input), "--out", s(&w)])), 0);
+    let before = mtimes(&w);
+    let bytes = tree(&w);
+    std::thread::sleep(Duration::from_millis(20));
+    let o = curate_out(&["run", "--input", s(&input), "--out", s(&w)]);
+    assert_eq!(code(&o), 0);
+    assert!(text(&o.stderr).contains("ran     0  fresh     6"), "{}", text(&o.stderr));
+    let after = mtimes(&w);
+    for (k, t0) in &before {
+        assert_eq!(after.get(k), Some(t0), "{k} was rewritten");
+    }
+    let new: Vec<_> = after.keys().filter(|k| !before.contains_key(*k)).collect();
+    assert_eq!(new.len(), 1, "only a new run record: {new:?}");
+    assert!(new[0].starts_with("runs/"));
+    let bytes_after = tree(&w);
+    for (k, v) in &bytes {
+        assert_eq!(bytes_after.get(k), Some(v), "{k} changed");
+    }
+}
+
+#[test]
+fn changing_the_overlap_reruns_project_and_reports_it() {
+    let t = tmp();
+    let w = t.path().join("W");
+    let input = fixture("synth");
+    assert_eq!(code(&curate_out(&["run", "--input", s(&input), "--out", s(&w)])), 0);
+    let cams = w.join("work/synth/scene_0000/pano_00/project/cameras.json");
+    let f0 = json(&cams)["crops"][0]["fx"].as_f64().unwrap();
+    let o = curate_out(&[
+        "run",
+        "--input",
+        s(&input),
+        "--out",
+        s(&w),
+        "--set",
+        "projection.overlap_h=82",
+    ]);
+    assert_eq!(code(&o), 0);
+    assert!(text(&o.stderr).contains("project  ran     6"), "{}", text(&o.stderr));
+    let f1 = json(&cams)["crops"][0]["fx"].as_f64().unwrap();
+    assert!(f1 > f0, "less overlap means a longer focal length: {f0} → {f1}");
+    // Status judged against the latest run's config: all fresh.
+    let o = curate_out(&["status", "--out", s(&w), "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["stages"]["project"]["done"], 6);
+    // Against the default config, everything is stale.
+    let o = curate_out(&["status", "--out", s(&w), "--json", "--set", "projection.overlap_h=85"]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["stages"]["project"]["stale"], 6);
+}
+
+#[test]
+fn kill_9_mid_run_then_rerun_gives_byte_identical_artifacts() {
+    let t = tmp();
+    let input = copies(t.path(), 30);
+    let clean = t.path().join("clean");
+    assert_eq!(
+        code(&curate_out(&["run", "--input", s(&input), "--out", s(&clean), "--jobs", "2"])),
+        0
+    );
+
+    let w = t.path().join("W");
+    let mut child = curate()
+        .args(["run", "--input", s(&input), "--out", s(&w), "--jobs", "1", "--quiet"])
+        .spawn()
+        .unwrap();
+    // Kill as soon as the first item is finished, while later ones are being written.
+    let started = std::time::Instant::now();
+    loop {
+        let done =
+            tree(&w.join("work")).keys().filter(|k| k.ends_with("project/stage.json")).count();
+        if done >= 1 || started.elapsed() > Duration::from_secs(60) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    child.kill().unwrap(); // SIGKILL
+    let status = child.wait().unwrap();
+    assert!(!status.success(), "the run was killed before finishing");
+    let partial =
+        tree(&w.join("work")).keys().filter(|k| k.ends_with("project/stage.json")).count();
+    assert!(partial < 30, "killed mid-run ({partial} items done)");
+
+    let o = curate_out(&["run", "--input", s(&input), "--out", s(&w), "--jobs", "2"]);
+    assert_eq!(code(&o), 0);
+    let a = artifacts(&clean);
+    let b = artifacts(&w);
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>(), "same files");
+    for (k, v) in &a {
+        assert!(b[k] == *v, "{k} differs after resume");
+    }
+    assert!(!b.keys().any(|k| k.ends_with(".tmp")), "no temporaries left");
+}
+
+#[test]
+fn one_corrupt_jpeg_fails_alone_and_a_fixed_file_finishes_on_rerun() {
+    let t = tmp();
+    let input = copies(t.path(), 4);
+    let bad = input.join("s1/p001.jpg");
+    let good = std::fs::read(&bad).unwrap();
+    std::fs::write(&bad, &good[..good.len() / 2]).unwrap();
+    let w = t.path().join("W");
+    let o = curate_out(&["run", "--input", s(&input), "--out", s(&w)]);
+    assert_eq!(code(&o), 3, "some items failed");
+    let err = text(&o.stderr);
+    assert!(err.contains("p001.jpg") && err.contains("1 item(s) failed"), "{err}");
+    for i in [0, 2, 3] {
+        let rec = json(&w.join(format!("work/folder/s{}/p{i:03}/project/stage.json", i % 3)));
+        assert_eq!(rec["status"], "done");
+    }
+    let o = curate_out(&["status", "--out", s(&w)]);
+    assert_eq!(code(&o), 3);
+    assert!(
+        text(&o.stdout).contains("folder/s1/p001 [project]")
+            && text(&o.stdout).contains("p001.jpg"),
+        "{}",
+        text(&o.stdout)
+    );
+
+    std::fs::write(&bad, &good).unwrap();
+    let o = curate_out(&["run", "--input", s(&input), "--out", s(&w)]);
+    assert_eq!(code(&o), 0);
+    assert!(text(&o.stderr).contains("project  ran     1  fresh     3"), "{}", text(&o.stderr));
+    assert_eq!(code(&curate_out(&["status", "--out", s(&w)])), 0);
+}
+
+#[test]
+fn filter_limit_and_shard_select_items_stably() {
+    let t = tmp();
+    let input = fixture("synth");
+    let w = t.path().join("W");
+    let o = curate_out(&[
+        "run",
+        "--input",
+        s(&input),
+        "--out",
+        s(&w),
+        "--filter",
+        "synth/scene_0001/*",
+    ]);
+    assert_eq!(code(&o), 0);
+    let items: Vec<_> = tree(&w.join("work"))
+        .keys()
+        .filter(|k| k.ends_with("project/stage.json"))
+        .cloned()
+        .collect();
+    assert_eq!(items.len(), 2);
+    assert!(items.iter().all(|k| k.contains("scene_0001")));
+
+    let w2 = t.path().join("W2");
+    assert_eq!(
+        code(&curate_out(&["run", "--input", s(&input), "--out", s(&w2), "--limit", "1"])),
+        0
+    );
+    assert_eq!(
+        tree(&w2.join("work")).keys().filter(|k| k.ends_with("project/stage.json")).count(),
+        1
+    );
+
+    // Shards partition the items, whatever the order they run in.
+    let mut seen = std::collections::BTreeSet::new();
+    for i in 0..3 {
+        let wi = t.path().join(format!("shard{i}"));
+        let shard = format!("{i}/3");
+        let o = curate_out(&["run", "--input", s(&input), "--out", s(&wi), "--shard", &shard]);
+        if code(&o) == 1 {
+            assert!(text(&o.stderr).contains("no items left"));
+            continue;
+        }
+        for k in tree(&wi.join("work")).keys().filter(|k| k.ends_with("project/stage.json")) {
+            assert!(seen.insert(k.clone()), "{k} in two shards");
+        }
+    }
+    assert_eq!(seen.len(), 6);
+}
+
+#[test]
+fn usage_and_config_errors_exit_1_and_name_the_problem() {
+    let t = tmp();
+    let w = t.path().join("W");
+    let input = fixture("synth");
+    let o =
+        curate_out(&["run", "--input", s(&input), "--out", s(&w), "--set", "projection.veiws=4"]);
+    assert_eq!(code(&o), 1);
+    assert!(text(&o.stderr).contains("projection.veiws"));
+    let o = curate_out(&[
+        "run",
+        "--input",
+        s(&input),
+        "--out",
+        s(&w),
+        "--set",
+        "match.iou_threshold=2",
+    ]);
+    assert_eq!(code(&o), 1);
+    assert!(text(&o.stderr).contains("match.iou_threshold"));
+    let o = curate_out(&["stage", "segment", "--input", s(&input), "--out", s(&w)]);
+    assert_eq!(code(&o), 1);
+    assert!(text(&o.stderr).contains("unknown stage `segment`"));
+    let empty = t.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let o = curate_out(&["run", "--input", s(&empty), "--out", s(&w)]);
+    assert_eq!(code(&o), 1);
+    assert!(text(&o.stderr).contains("no panoramas found"));
+    let o = curate_out(&["run", "--out", s(&w)]);
+    assert_eq!(code(&o), 1, "missing --input is a usage error");
+    assert!(!w.join("work").exists(), "nothing ran");
+    let o = curate_out(&["--version"]);
+    assert_eq!(code(&o), 0);
+}
+
+#[test]
+fn the_run_says_which_stages_it_ran_and_never_pretends_to_run_unbuilt_ones() {
+    let t = tmp();
+    let w = t.path().join("W");
+    let o = curate_out(&["run", "--input", s(&fixture("synth")), "--out", s(&w), "--limit", "1"]);
+    assert_eq!(code(&o), 0);
+    let record = tree(&w.join("runs")).into_iter().next().unwrap().1;
+    let v: serde_json::Value = serde_json::from_slice(&record).unwrap();
+    let ran: Vec<String> =
+        v["stages"].as_array().unwrap().iter().map(|s| s.as_str().unwrap().to_string()).collect();
+    for stage in &ran {
+        assert!(
+            w.join(format!("work/synth/scene_0000/pano_00/{stage}/stage.json")).exists(),
+            "{stage} ran"
+        );
+    }
+    for stage in v["not_built"].as_array().unwrap() {
+        let stage = stage.as_str().unwrap();
+        assert!(!ran.iter().any(|r| r == stage));
+        assert!(
+            !w.join(format!("work/synth/scene_0000/pano_00/{stage}")).exists(),
+            "{stage} left no trace"
+        );
+        assert!(text(&o.stderr).contains(stage));
+    }
+    assert!(v["config"].as_str().unwrap().contains("[projection]"), "effective config saved");
+    assert!(w.join("config.toml").exists());
+}

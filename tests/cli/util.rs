@@ -1,0 +1,133 @@
+//! Test harness: run the binary, find fixtures and the venv's Python, snapshot trees.
+
+#![allow(dead_code)]
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// The workspace root.
+pub fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+}
+
+/// A committed fixture.
+pub fn fixture(rel: &str) -> PathBuf {
+    root().join("fixtures").join(rel)
+}
+
+/// The `curate` binary under test.
+pub fn curate() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_curate"));
+    c.env_remove("CI");
+    c
+}
+
+/// Runs and returns the output; prints it when the test fails.
+pub fn run(cmd: &mut Command) -> Output {
+    let out = cmd.output().expect("spawn curate");
+    eprintln!(
+        "--- {:?}\nexit {:?}\nstdout:\n{}\nstderr:\n{}",
+        cmd,
+        out.status.code(),
+        text(&out.stdout),
+        text(&out.stderr)
+    );
+    out
+}
+
+/// Runs `curate args…` and returns the output.
+pub fn curate_out(args: &[&str]) -> Output {
+    run(curate().args(args))
+}
+
+/// Lossy UTF-8.
+pub fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+/// The exit code.
+pub fn code(o: &Output) -> i32 {
+    o.status.code().unwrap_or(-1)
+}
+
+/// The venv's Python (created by `make test`).
+pub fn python() -> Command {
+    let py = std::env::var_os("CURATE_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join(".venv/bin/python"));
+    assert!(
+        py.exists(),
+        "{} not found: run `make test` (it creates the .venv with the reference tools)",
+        py.display()
+    );
+    Command::new(py)
+}
+
+/// A fresh temporary directory.
+pub fn tmp() -> tempfile::TempDir {
+    tempfile::tempdir().unwrap()
+}
+
+/// Every file under `dir` with its bytes, keyed by relative path.
+pub fn tree(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&d) else { continue };
+        for e in entries.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(dir).unwrap().to_string_lossy().into_owned();
+                // A file can vanish between listing and reading while a run renames it.
+                if let Ok(bytes) = std::fs::read(&p) {
+                    out.insert(rel, bytes);
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Files with their modification times.
+pub fn mtimes(dir: &Path) -> BTreeMap<String, std::time::SystemTime> {
+    tree(dir)
+        .keys()
+        .filter_map(|k| Some((k.clone(), std::fs::metadata(dir.join(k)).ok()?.modified().ok()?)))
+        .collect()
+}
+
+/// Artifacts only: everything except stage records (they hold timings), run records and the
+/// effective-config copy.
+pub fn artifacts(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    tree(dir)
+        .into_iter()
+        .filter(|(k, _)| {
+            !k.ends_with("stage.json") && !k.starts_with("runs/") && !k.starts_with("cache/")
+        })
+        .collect()
+}
+
+/// Reads a JSON file.
+pub fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_slice(
+        &std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())),
+    )
+    .unwrap()
+}
+
+/// Copies a directory tree.
+pub fn copy_dir(from: &Path, to: &Path) {
+    for (rel, bytes) in tree(from) {
+        let p = to.join(rel);
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+        std::fs::write(p, bytes).unwrap();
+    }
+}
+
+/// Decodes an image as RGB8.
+pub fn rgb(path: &Path) -> image::RgbImage {
+    image::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())).to_rgb8()
+}

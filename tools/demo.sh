@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# End-to-end demo on the shipped fixtures: every stage this build has, then status.
+set -euo pipefail
+out=${1:-out/demo}
+bin=./target/release/curate
+rm -rf "$out"
+"$bin" datasets --input fixtures/synth
+"$bin" project --explain
+"$bin" run --input fixtures/synth --out "$out"
+"$bin" status --out "$out"
+echo "demo artifacts in $out"
