@@ -43,11 +43,12 @@ fmt:
 bench: setup
 	./projection/benches/compare.sh
 
-## Regenerate the committed fixtures (synthetic scenes).
+## Regenerate the committed fixtures (synthetic scenes, then the fixture ONNX models).
 fixtures: setup
 	$(CARGO) build --release -p curate
 	rm -rf fixtures/synth
 	./target/release/curate synth --out fixtures/synth --scenes 3 --panos 2 --seed 7
+	$(VPY) tools/fixtures/make_models.py --synth fixtures/synth/synth.json --out fixtures/models
 
 clean:
 	rm -rf out target $(VENV)

@@ -7,7 +7,7 @@ use std::path::Path;
 use crate::cli::{Cli, Command, ConfigArgs, RunArgs};
 use crate::config::Config;
 use crate::datasets::{Record, discover};
-use crate::pipeline::{PlanError, plan};
+use crate::pipeline::{Mode, PlanError, plan};
 use crate::progress::ProgressMode;
 use crate::runner::{
     AbortFlag, Freshness, RunCtx, RunSummary, Selection, WorkDir, evaluate, known_items,
@@ -137,7 +137,9 @@ fn run(args: &RunArgs, selection: Selection) -> Result<u8, AppError> {
             args.input.display()
         )));
     }
-    let (stages, not_built) = plan(&config)?;
+    let work = WorkDir::new(&args.out);
+    let mode = selection.only.map_or(Mode::Run, Mode::Only);
+    let (stages, not_built) = plan(&config, mode, &work)?;
     if let Some(only) = selection.only
         && !stages.iter().any(|s| s.stage.id() == only)
     {
@@ -336,7 +338,7 @@ fn status(out: &Path, args: &ConfigArgs, json: bool) -> Result<u8, AppError> {
     } else {
         Config::default()
     };
-    let (stages, _) = plan(&config)?;
+    let (stages, _) = plan(&config, Mode::Evaluate, &work)?;
     let items = known_items(&work);
     let ctx = RunCtx {
         config: &config,

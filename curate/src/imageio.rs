@@ -167,14 +167,14 @@ pub fn png_gray(what: &str, img: &Gray8) -> Result<Vec<u8>, ImageError> {
     encode_png_raw(what, img.width(), img.height(), img.as_raw(), image::ExtendedColorType::L8)
 }
 
-/// Encodes 16-bit grey (big-endian samples) as PNG.
+/// Encodes 16-bit grey as PNG (the encoder takes native-endian samples).
 pub fn png_gray16(
     what: &str,
     width: u32,
     height: u32,
     values: &[u16],
 ) -> Result<Vec<u8>, ImageError> {
-    let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_be_bytes()).collect();
+    let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_ne_bytes()).collect();
     encode_png_raw(what, width, height, &bytes, image::ExtendedColorType::L16)
 }
 
@@ -205,6 +205,15 @@ pub fn decode_rgb_sized(path: &Path, width: u32, height: u32) -> Result<Rgb8, Im
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sixteen_bit_pngs_round_trip_their_values() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("ids.png");
+        std::fs::write(&p, png_gray16("t", 3, 1, &[1, 256, 65535]).unwrap()).unwrap();
+        let img = image::open(&p).unwrap().into_luma16();
+        assert_eq!(img.as_raw(), &vec![1u16, 256, 65535]);
+    }
 
     #[test]
     fn sixteen_bit_grey_panoramas_load_as_rgb() {

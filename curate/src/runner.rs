@@ -340,6 +340,7 @@ fn process_item(
         source: record.rgb.clone(),
         error,
     };
+    crate::store::remove_leftover_tmp(&dir);
     if let Err(e) = write_atomic(&dir.join(ITEM_RECORD), &crate::stages::to_json(record)) {
         let err = StageError::from(e);
         if let StageError::Fatal(msg) = &err {

@@ -297,6 +297,17 @@ fn checked_rel(rel: &str, dir: &Path) -> Result<PathBuf, StoreError> {
     }
 }
 
+/// Removes temporaries a killed process left directly in `dir` (not below it).
+pub fn remove_leftover_tmp(dir: &Path) {
+    let Ok(entries) = fs::read_dir(dir) else { return };
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if is_tmp_name(&name) && entry.path().is_file() {
+            let _ = fs::remove_file(entry.path());
+        }
+    }
+}
+
 fn remove_tmp_files(dir: &Path) -> Result<(), StoreError> {
     let Ok(entries) = fs::read_dir(dir) else { return Ok(()) };
     for entry in entries.flatten() {

@@ -30,7 +30,15 @@ fn other_2_to_1_sizes_bit_depths_and_grey_images_are_accepted_and_others_refused
     let o = curate_out(&["datasets", "--input", input.to_str().unwrap()]);
     assert!(text(&o.stdout).contains("400x300 is not 2:1"), "{}", text(&o.stdout));
     let w = t.path().join("W");
-    let o = curate_out(&["run", "--input", input.to_str().unwrap(), "--out", w.to_str().unwrap()]);
+    let o = curate_out(&[
+        "run",
+        "--only",
+        "project",
+        "--input",
+        input.to_str().unwrap(),
+        "--out",
+        w.to_str().unwrap(),
+    ]);
     assert_eq!(code(&o), 0);
     for name in ["grey16", "small"] {
         let rec = json(&w.join(format!("work/folder/root/{name}/project/stage.json")));
@@ -51,6 +59,8 @@ fn names_from_the_input_never_escape_the_work_directory() {
     assert_eq!(
         code(&curate_out(&[
             "run",
+            "--only",
+            "project",
             "--input",
             input.to_str().unwrap(),
             "--out",
@@ -68,4 +78,49 @@ fn names_from_the_input_never_escape_the_work_directory() {
     let outside: Vec<_> =
         std::fs::read_dir(t.path()).unwrap().flatten().map(|e| e.file_name()).collect();
     assert_eq!(outside.len(), 2, "{outside:?}");
+}
+
+#[test]
+fn the_committed_synthetic_fixtures_are_what_curate_synth_writes() {
+    let t = tmp();
+    let out = t.path().join("S");
+    let o = curate_out(&[
+        "synth",
+        "--out",
+        out.to_str().unwrap(),
+        "--scenes",
+        "3",
+        "--panos",
+        "2",
+        "--seed",
+        "7",
+    ]);
+    assert_eq!(code(&o), 0);
+    let (a, b) = (tree(&fixture("synth")), tree(&out));
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (k, v) in &a {
+        assert!(
+            b[k] == *v,
+            "fixtures/synth/{k} differs from a fresh `curate synth` (run `make fixtures`)"
+        );
+    }
+}
+
+#[test]
+fn the_committed_fixture_models_are_what_the_generator_script_writes() {
+    let t = tmp();
+    let o = run(python()
+        .current_dir(root())
+        .arg("tools/fixtures/make_models.py")
+        .arg("--out")
+        .arg(t.path()));
+    assert!(o.status.success());
+    let (a, b) = (tree(&fixture("models")), tree(t.path()));
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (k, v) in &a {
+        assert!(
+            b[k] == *v,
+            "fixtures/models/{k} differs from tools/fixtures/make_models.py output (run `make fixtures`)"
+        );
+    }
 }

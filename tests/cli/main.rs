@@ -7,5 +7,6 @@
 mod util;
 
 mod datasets;
+mod models;
 mod project;
 mod runner;

@@ -27,11 +27,14 @@ fn a_second_run_rewrites_nothing() {
     let t = tmp();
     let w = t.path().join("W");
     let input = fixture("synth");
-    assert_eq!(code(&curate_out(&["run", "--input", s(&input), "--out", s(&w)])), 0);
+    assert_eq!(
+        code(&curate_out(&["run", "--only", "project", "--input", s(&input), "--out", s(&w)])),
+        0
+    );
     let before = mtimes(&w);
     let bytes = tree(&w);
     std::thread::sleep(Duration::from_millis(20));
-    let o = curate_out(&["run", "--input", s(&input), "--out", s(&w)]);
+    let o = curate_out(&["run", "--only", "project", "--input", s(&input), "--out", s(&w)]);
     assert_eq!(code(&o), 0);
     assert!(text(&o.stderr).contains("ran     0  fresh     6"), "{}", text(&o.stderr));
     let after = mtimes(&w);
@@ -52,11 +55,16 @@ fn changing_the_overlap_reruns_project_and_reports_it() {
     let t = tmp();
     let w = t.path().join("W");
     let input = fixture("synth");
-    assert_eq!(code(&curate_out(&["run", "--input", s(&input), "--out", s(&w)])), 0);
+    assert_eq!(
+        code(&curate_out(&["run", "--only", "project", "--input", s(&input), "--out", s(&w)])),
+        0
+    );
     let cams = w.join("work/synth/scene_0000/pano_00/project/cameras.json");
     let f0 = json(&cams)["crops"][0]["fx"].as_f64().unwrap();
     let o = curate_out(&[
         "run",
+        "--only",
+        "project",
         "--input",
         s(&input),
         "--out",
@@ -84,13 +92,34 @@ fn kill_9_mid_run_then_rerun_gives_byte_identical_artifacts() {
     let input = copies(t.path(), 30);
     let clean = t.path().join("clean");
     assert_eq!(
-        code(&curate_out(&["run", "--input", s(&input), "--out", s(&clean), "--jobs", "2"])),
+        code(&curate_out(&[
+            "run",
+            "--only",
+            "project",
+            "--input",
+            s(&input),
+            "--out",
+            s(&clean),
+            "--jobs",
+            "2"
+        ])),
         0
     );
 
     let w = t.path().join("W");
     let mut child = curate()
-        .args(["run", "--input", s(&input), "--out", s(&w), "--jobs", "1", "--quiet"])
+        .args([
+            "run",
+            "--only",
+            "project",
+            "--input",
+            s(&input),
+            "--out",
+            s(&w),
+            "--jobs",
+            "1",
+            "--quiet",
+        ])
         .spawn()
         .unwrap();
     // Kill as soon as the first item is finished, while later ones are being written.
@@ -110,11 +139,26 @@ fn kill_9_mid_run_then_rerun_gives_byte_identical_artifacts() {
         tree(&w.join("work")).keys().filter(|k| k.ends_with("project/stage.json")).count();
     assert!(partial < 30, "killed mid-run ({partial} items done)");
 
-    let o = curate_out(&["run", "--input", s(&input), "--out", s(&w), "--jobs", "2"]);
+    let o = curate_out(&[
+        "run",
+        "--only",
+        "project",
+        "--input",
+        s(&input),
+        "--out",
+        s(&w),
+        "--jobs",
+        "2",
+    ]);
     assert_eq!(code(&o), 0);
     let a = artifacts(&clean);
     let b = artifacts(&w);
-    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>(), "same files");
+    let only_a: Vec<_> = a.keys().filter(|k| !b.contains_key(*k)).collect();
+    let only_b: Vec<_> = b.keys().filter(|k| !a.contains_key(*k)).collect();
+    assert!(
+        only_a.is_empty() && only_b.is_empty(),
+        "only in the clean run: {only_a:?}; only after resume: {only_b:?}"
+    );
     for (k, v) in &a {
         assert!(b[k] == *v, "{k} differs after resume");
     }
@@ -129,7 +173,7 @@ fn one_corrupt_jpeg_fails_alone_and_a_fixed_file_finishes_on_rerun() {
     let good = std::fs::read(&bad).unwrap();
     std::fs::write(&bad, &good[..good.len() / 2]).unwrap();
     let w = t.path().join("W");
-    let o = curate_out(&["run", "--input", s(&input), "--out", s(&w)]);
+    let o = curate_out(&["run", "--only", "project", "--input", s(&input), "--out", s(&w)]);
     assert_eq!(code(&o), 3, "some items failed");
     let err = text(&o.stderr);
     assert!(err.contains("p001.jpg") && err.contains("1 item(s) failed"), "{err}");
@@ -147,7 +191,7 @@ fn one_corrupt_jpeg_fails_alone_and_a_fixed_file_finishes_on_rerun() {
     );
 
     std::fs::write(&bad, &good).unwrap();
-    let o = curate_out(&["run", "--input", s(&input), "--out", s(&w)]);
+    let o = curate_out(&["run", "--only", "project", "--input", s(&input), "--out", s(&w)]);
     assert_eq!(code(&o), 0);
     assert!(text(&o.stderr).contains("project  ran     1  fresh     3"), "{}", text(&o.stderr));
     assert_eq!(code(&curate_out(&["status", "--out", s(&w)])), 0);
@@ -160,6 +204,8 @@ fn filter_limit_and_shard_select_items_stably() {
     let w = t.path().join("W");
     let o = curate_out(&[
         "run",
+        "--only",
+        "project",
         "--input",
         s(&input),
         "--out",
@@ -178,7 +224,17 @@ fn filter_limit_and_shard_select_items_stably() {
 
     let w2 = t.path().join("W2");
     assert_eq!(
-        code(&curate_out(&["run", "--input", s(&input), "--out", s(&w2), "--limit", "1"])),
+        code(&curate_out(&[
+            "run",
+            "--only",
+            "project",
+            "--input",
+            s(&input),
+            "--out",
+            s(&w2),
+            "--limit",
+            "1"
+        ])),
         0
     );
     assert_eq!(
@@ -191,7 +247,17 @@ fn filter_limit_and_shard_select_items_stably() {
     for i in 0..3 {
         let wi = t.path().join(format!("shard{i}"));
         let shard = format!("{i}/3");
-        let o = curate_out(&["run", "--input", s(&input), "--out", s(&wi), "--shard", &shard]);
+        let o = curate_out(&[
+            "run",
+            "--only",
+            "project",
+            "--input",
+            s(&input),
+            "--out",
+            s(&wi),
+            "--shard",
+            &shard,
+        ]);
         if code(&o) == 1 {
             assert!(text(&o.stderr).contains("no items left"));
             continue;
@@ -214,6 +280,8 @@ fn usage_and_config_errors_exit_1_and_name_the_problem() {
     assert!(text(&o.stderr).contains("projection.veiws"));
     let o = curate_out(&[
         "run",
+        "--only",
+        "project",
         "--input",
         s(&input),
         "--out",
@@ -242,7 +310,18 @@ fn usage_and_config_errors_exit_1_and_name_the_problem() {
 fn the_run_says_which_stages_it_ran_and_never_pretends_to_run_unbuilt_ones() {
     let t = tmp();
     let w = t.path().join("W");
-    let o = curate_out(&["run", "--input", s(&fixture("synth")), "--out", s(&w), "--limit", "1"]);
+    let cfg = root().join("configs/fixtures.toml");
+    let o = curate_out(&[
+        "run",
+        "--input",
+        s(&fixture("synth")),
+        "--out",
+        s(&w),
+        "--limit",
+        "1",
+        "--config",
+        s(&cfg),
+    ]);
     assert_eq!(code(&o), 0);
     let record = tree(&w.join("runs")).into_iter().next().unwrap().1;
     let v: serde_json::Value = serde_json::from_slice(&record).unwrap();

@@ -11,7 +11,9 @@ use crate::datasets::{ItemKey, Record};
 use crate::imageio::{ImageError, LoadedErp, load_erp};
 use crate::store::{StageWriter, StoreError};
 
+pub mod panst3r;
 pub mod project;
+pub mod sam3;
 
 /// The stages, in pipeline order.
 #[derive(

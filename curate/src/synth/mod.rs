@@ -60,6 +60,7 @@ struct Manifest<'a> {
 struct ManifestClass {
     id: u8,
     name: &'static str,
+    albedo: [f64; 3],
 }
 
 #[derive(Serialize)]
@@ -105,7 +106,10 @@ pub fn write_dataset(out: &Path, opts: &SynthOptions) -> Result<usize, SynthErro
         seed: opts.seed,
         width: opts.width,
         height: opts.width / 2,
-        classes: CLASSES.iter().map(|c| ManifestClass { id: c.id, name: c.name }).collect(),
+        classes: CLASSES
+            .iter()
+            .map(|c| ManifestClass { id: c.id, name: c.name, albedo: c.albedo })
+            .collect(),
         scenes: Vec::new(),
         semantic: "semantic.png: uint8 ScanNet++ top-100 class id, 255 = void",
         instance: "instance.png: uint16 instance id, 0 = none",

@@ -1,0 +1,376 @@
+//! Binary masks on the ERP: bitsets with bounding-box-limited set operations, and COCO RLE.
+
+pub mod rle;
+
+/// A binary mask, row-major bits (`ceil(w/64)` words per row).
+#[derive(Clone, PartialEq, Eq)]
+pub struct BitMask {
+    width: u32,
+    height: u32,
+    stride: usize,
+    words: Vec<u64>,
+}
+
+impl std::fmt::Debug for BitMask {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "BitMask({}x{}, area {})", self.width, self.height, self.area())
+    }
+}
+
+/// Inclusive pixel box `[x0, y0, x1, y1]`.
+pub type PixelBox = [u32; 4];
+
+impl BitMask {
+    /// An empty mask.
+    pub fn new(width: u32, height: u32) -> Self {
+        let stride = (width as usize).div_ceil(64);
+        Self { width, height, stride, words: vec![0; stride * height as usize] }
+    }
+
+    /// Width.
+    pub fn width(&self) -> u32 {
+        self.width
+    }
+
+    /// Height.
+    pub fn height(&self) -> u32 {
+        self.height
+    }
+
+    /// Sets pixel `(x, y)`.
+    #[inline]
+    pub fn set(&mut self, x: u32, y: u32) {
+        let i = y as usize * self.stride + (x as usize >> 6);
+        self.words[i] |= 1u64 << (x & 63);
+    }
+
+    /// Clears pixel `(x, y)`.
+    #[inline]
+    pub fn clear(&mut self, x: u32, y: u32) {
+        let i = y as usize * self.stride + (x as usize >> 6);
+        self.words[i] &= !(1u64 << (x & 63));
+    }
+
+    /// Whether pixel `(x, y)` is set.
+    #[inline]
+    pub fn get(&self, x: u32, y: u32) -> bool {
+        let i = y as usize * self.stride + (x as usize >> 6);
+        (self.words[i] >> (x & 63)) & 1 == 1
+    }
+
+    /// Sets pixels `x0..x1` of row `y`.
+    pub fn set_run(&mut self, y: u32, x0: u32, x1: u32) {
+        for x in x0..x1.min(self.width) {
+            self.set(x, y);
+        }
+    }
+
+    /// The mask of pixels of `labels` equal to `value`.
+    pub fn from_labels(labels: &[u8], width: u32, height: u32, value: u8) -> Self {
+        let mut m = Self::new(width, height);
+        for (i, &l) in labels.iter().enumerate() {
+            if l == value {
+                m.set(i as u32 % width, i as u32 / width);
+            }
+        }
+        m
+    }
+
+    /// Number of set pixels.
+    pub fn area(&self) -> u64 {
+        self.words.iter().map(|w| w.count_ones() as u64).sum()
+    }
+
+    /// Whether nothing is set.
+    pub fn is_empty(&self) -> bool {
+        self.words.iter().all(|&w| w == 0)
+    }
+
+    fn row(&self, y: u32) -> &[u64] {
+        &self.words[y as usize * self.stride..(y as usize + 1) * self.stride]
+    }
+
+    /// Rows that hold at least one pixel, `[first, last]`.
+    pub fn row_range(&self) -> Option<(u32, u32)> {
+        let first = (0..self.height).find(|&y| self.row(y).iter().any(|&w| w != 0))?;
+        let last = (0..self.height).rev().find(|&y| self.row(y).iter().any(|&w| w != 0))?;
+        Some((first, last))
+    }
+
+    /// Bounding box (inclusive), `None` when empty. Columns are not seam-aware: a mask that
+    /// wraps around the seam spans the full width.
+    pub fn bbox(&self) -> Option<PixelBox> {
+        let (y0, y1) = self.row_range()?;
+        let mut x0 = u32::MAX;
+        let mut x1 = 0;
+        for y in y0..=y1 {
+            for (wi, &w) in self.row(y).iter().enumerate() {
+                if w != 0 {
+                    x0 = x0.min(wi as u32 * 64 + w.trailing_zeros());
+                    x1 = x1.max(wi as u32 * 64 + 63 - w.leading_zeros());
+                }
+            }
+        }
+        Some([x0, y0, x1, y1])
+    }
+
+    /// Pixels set in both, restricted to the rows both occupy.
+    pub fn intersection(&self, other: &BitMask) -> u64 {
+        let (Some((a0, a1)), Some((b0, b1))) = (self.row_range(), other.row_range()) else {
+            return 0;
+        };
+        let (y0, y1) = (a0.max(b0), a1.min(b1));
+        if y0 > y1 {
+            return 0;
+        }
+        let mut n = 0u64;
+        for y in y0..=y1 {
+            for (a, b) in self.row(y).iter().zip(other.row(y)) {
+                n += (a & b).count_ones() as u64;
+            }
+        }
+        n
+    }
+
+    /// Intersection over union (0 when both are empty).
+    pub fn iou(&self, other: &BitMask) -> f64 {
+        let inter = self.intersection(other) as f64;
+        let union = self.area() as f64 + other.area() as f64 - inter;
+        if union <= 0.0 { 0.0 } else { inter / union }
+    }
+
+    /// Sets every pixel of `other` too.
+    pub fn union_with(&mut self, other: &BitMask) {
+        for (a, b) in self.words.iter_mut().zip(&other.words) {
+            *a |= b;
+        }
+    }
+
+    /// Clears every pixel of `other`.
+    pub fn subtract(&mut self, other: &BitMask) {
+        for (a, b) in self.words.iter_mut().zip(&other.words) {
+            *a &= !b;
+        }
+    }
+
+    /// Whether any pixel of column `x` is set.
+    pub fn column_any(&self, x: u32) -> bool {
+        (0..self.height).any(|y| self.get(x, y))
+    }
+
+    /// Rolls the mask horizontally by `shift` columns (pixel `x` moves to `(x + shift) mod w`).
+    pub fn rolled(&self, shift: u32) -> BitMask {
+        let mut out = BitMask::new(self.width, self.height);
+        let Some((y0, y1)) = self.row_range() else { return out };
+        for y in y0..=y1 {
+            for x in 0..self.width {
+                if self.get(x, y) {
+                    out.set((x + shift) % self.width, y);
+                }
+            }
+        }
+        out
+    }
+
+    /// Row-major `u8` image: 1 where set.
+    pub fn to_u8(&self) -> Vec<u8> {
+        let mut out = vec![0u8; self.width as usize * self.height as usize];
+        for y in 0..self.height {
+            for x in 0..self.width {
+                if self.get(x, y) {
+                    out[(y * self.width + x) as usize] = 1;
+                }
+            }
+        }
+        out
+    }
+
+    /// Iterates set pixels as `(x, y)`, row by row.
+    pub fn pixels(&self) -> impl Iterator<Item = (u32, u32)> + '_ {
+        let (y0, y1) = self.row_range().unwrap_or((1, 0));
+        (y0..=y1).flat_map(move |y| {
+            self.row(y).iter().enumerate().flat_map(move |(wi, &w)| {
+                let mut bits = w;
+                std::iter::from_fn(move || {
+                    if bits == 0 {
+                        return None;
+                    }
+                    let b = bits.trailing_zeros();
+                    bits &= bits - 1;
+                    Some((wi as u32 * 64 + b, y))
+                })
+            })
+        })
+    }
+}
+
+/// Connected components of the set pixels (8-connected, no wrap at the seam): a label per
+/// pixel (0 = unset, 1.. = component) and each component's size.
+pub fn components(mask: &BitMask) -> (Vec<u32>, Vec<u64>) {
+    let (w, h) = (mask.width() as usize, mask.height() as usize);
+    let mut parent: Vec<u32> = vec![0];
+    let mut labels = vec![0u32; w * h];
+    fn find(parent: &mut [u32], mut x: u32) -> u32 {
+        while parent[x as usize] != x {
+            parent[x as usize] = parent[parent[x as usize] as usize];
+            x = parent[x as usize];
+        }
+        x
+    }
+    for y in 0..h {
+        for x in 0..w {
+            if !mask.get(x as u32, y as u32) {
+                continue;
+            }
+            let mut neighbours = [0u32; 4];
+            let mut n = 0;
+            if x > 0 && labels[y * w + x - 1] != 0 {
+                neighbours[n] = labels[y * w + x - 1];
+                n += 1;
+            }
+            if y > 0 {
+                for dx in [-1i64, 0, 1] {
+                    let nx = x as i64 + dx;
+                    if nx >= 0 && (nx as usize) < w && labels[(y - 1) * w + nx as usize] != 0 {
+                        neighbours[n] = labels[(y - 1) * w + nx as usize];
+                        n += 1;
+                    }
+                }
+            }
+            let label = if n == 0 {
+                let l = parent.len() as u32;
+                parent.push(l);
+                l
+            } else {
+                let mut root = find(&mut parent, neighbours[0]);
+                for &nb in &neighbours[1..n] {
+                    let r = find(&mut parent, nb);
+                    if r != root {
+                        let (lo, hi) = (root.min(r), root.max(r));
+                        parent[hi as usize] = lo;
+                        root = lo;
+                    }
+                }
+                root
+            };
+            labels[y * w + x] = label;
+        }
+    }
+    // Compact labels in raster order of first appearance.
+    let mut remap = vec![0u32; parent.len()];
+    let mut sizes: Vec<u64> = Vec::new();
+    for l in labels.iter_mut() {
+        if *l == 0 {
+            continue;
+        }
+        let root = find(&mut parent, *l) as usize;
+        if remap[root] == 0 {
+            sizes.push(0);
+            remap[root] = sizes.len() as u32;
+        }
+        *l = remap[root];
+        sizes[*l as usize - 1] += 1;
+    }
+    (labels, sizes)
+}
+
+/// SAM's `remove_small_regions`: with `holes`, fills regions of unset pixels smaller than
+/// `min_area`; without, removes components smaller than `min_area` (keeping the largest if
+/// all are small). Returns the new mask and whether it changed.
+pub fn fill_small(mask: &BitMask, min_area: u64, holes: bool) -> (BitMask, bool) {
+    let (w, h) = (mask.width(), mask.height());
+    let mut working = mask.clone();
+    if holes {
+        working = BitMask::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                if !mask.get(x, y) {
+                    working.set(x, y);
+                }
+            }
+        }
+    }
+    let (labels, sizes) = components(&working);
+    let small: Vec<bool> = sizes.iter().map(|&s| s < min_area).collect();
+    if !small.iter().any(|&s| s) {
+        return (mask.clone(), false);
+    }
+    let mut out = BitMask::new(w, h);
+    let keep_label = |l: u32| -> bool {
+        if holes { l == 0 || small[l as usize - 1] } else { l != 0 && !small[l as usize - 1] }
+    };
+    let all_small = !holes && small.iter().all(|&s| s);
+    let largest = sizes
+        .iter()
+        .enumerate()
+        .max_by_key(|(i, s)| (**s, std::cmp::Reverse(*i)))
+        .map(|(i, _)| i as u32 + 1);
+    for (i, &l) in labels.iter().enumerate() {
+        let keep = if all_small { Some(l) == largest } else { keep_label(l) };
+        if keep {
+            out.set(i as u32 % w, i as u32 / w);
+        }
+    }
+    (out, true)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn area_bbox_iou_and_roll() {
+        let mut a = BitMask::new(100, 10);
+        for x in 10..20 {
+            for y in 2..4 {
+                a.set(x, y);
+            }
+        }
+        assert_eq!(a.area(), 20);
+        assert_eq!(a.bbox(), Some([10, 2, 19, 3]));
+        let mut b = BitMask::new(100, 10);
+        for x in 15..25 {
+            for y in 2..4 {
+                b.set(x, y);
+            }
+        }
+        assert!((a.iou(&b) - 10.0 / 30.0).abs() < 1e-12);
+        let r = a.rolled(95);
+        assert!(r.get(5, 2) && r.get(14, 3) && !r.get(15, 3));
+        assert!(!r.get(99, 2) && !r.get(4, 2));
+        assert_eq!(r.area(), 20);
+        assert_eq!(a.pixels().count(), 20);
+        assert_eq!(BitMask::new(3, 3).bbox(), None);
+    }
+
+    fn from_rows(rows: &[&str]) -> BitMask {
+        let mut m = BitMask::new(rows[0].len() as u32, rows.len() as u32);
+        for (y, r) in rows.iter().enumerate() {
+            for (x, c) in r.chars().enumerate() {
+                if c == '#' {
+                    m.set(x as u32, y as u32);
+                }
+            }
+        }
+        m
+    }
+
+    #[test]
+    fn components_are_8_connected() {
+        let m = from_rows(&["#..#", ".#..", "....", "##.#"]);
+        let (labels, sizes) = components(&m);
+        assert_eq!(sizes, vec![2, 1, 2, 1]);
+        assert_eq!(labels[0], labels[5], "diagonal neighbours join");
+    }
+
+    #[test]
+    fn small_holes_fill_and_small_islands_go() {
+        let ring = from_rows(&["#####", "#...#", "#.#.#", "#...#", "#####", ".....", "....#"]);
+        let (no_islands, changed) = fill_small(&ring, 3, false);
+        assert!(changed && !no_islands.get(4, 6) && !no_islands.get(2, 2));
+        let (filled, changed) = fill_small(&ring, 9, true);
+        assert!(changed && filled.get(1, 1) && filled.get(3, 3));
+        let (same, changed) = fill_small(&ring, 1, true);
+        assert!(!changed && same == ring);
+    }
+}

@@ -1,0 +1,382 @@
+//! Stage `panst3r`: coarse semantic labels on the crops. All crops of a panorama go through
+//! the graph in one multi-view call (SPEC section 4); the panoptic result is reduced to one
+//! label map per crop and its regions.
+
+pub mod postprocess;
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use self::postprocess::{PanopticParams, panoptic_v2};
+use super::project::{Cameras, crop_name};
+use super::{ItemCtx, Stage, StageError, StageId, Stats, read_json, to_json};
+use crate::config::Config;
+use crate::imageio::{decode_rgb_sized, png_gray, png_gray16};
+use crate::masks::{BitMask, components};
+use crate::models::{Expect, Input, Model, ModelError};
+use crate::store::StageWriter;
+use crate::vocab::Vocabulary;
+use projection::Gray8;
+
+/// Where to get the real graph, shown when it is missing.
+pub const PANST3R_HINT: &str = "No public ONNX export of PanSt3R exists: export one with tools/export/panst3r_to_onnx.py \
+     (needs the PanSt3R code and checkpoint; see docs/models.md) and set panst3r.model. For tests, \
+     configs/fixtures.toml points at the fixture stand-in";
+
+/// The PanSt3R graph and, when it takes them as input, the class embeddings.
+pub struct Panst3rModel {
+    model: Model,
+    class_emb: Option<(usize, usize, Vec<f32>)>,
+}
+
+impl Panst3rModel {
+    /// Loads and checks the graph against the contract and the vocabulary.
+    pub fn load(config: &Config, vocab: &Vocabulary) -> Result<Self, ModelError> {
+        let path = &config.panst3r.model;
+        let model = crate::models::load(&config.runtime, "PanSt3R", path, PANST3R_HINT)?;
+        let f = |name, dims: Vec<Option<i64>>| Expect { name, dtype: "f32", dims };
+        model.check(
+            &[f("images", vec![Some(1), None, Some(3), None, None])],
+            &[
+                f("pred_logits", vec![Some(1), None, None]),
+                f("pred_masks", vec![Some(1), None, None, None, None]),
+            ],
+            &["class_emb"],
+        )?;
+        let contract = |detail: String| ModelError::Contract {
+            what: "PanSt3R".into(),
+            path: path.clone(),
+            detail,
+        };
+        let wants_emb = model.input("class_emb");
+        let emb_path = &config.panst3r.class_embeddings;
+        let class_emb = match (wants_emb, emb_path.as_os_str().is_empty()) {
+            (Some(spec), false) => {
+                let npy = crate::models::npy::read_f32_2d(emb_path)
+                    .map_err(|e| contract(format!("panst3r.class_embeddings: {e}")))?;
+                if npy.rows != vocab.len() {
+                    return Err(contract(format!(
+                        "panst3r.class_embeddings {} has {} rows but the vocabulary has {} classes",
+                        emb_path.display(),
+                        npy.rows,
+                        vocab.len()
+                    )));
+                }
+                if spec.shape.len() != 2
+                    || (spec.shape[1] > 0 && spec.shape[1] as usize != npy.cols)
+                {
+                    return Err(contract(format!(
+                        "input `{spec}` does not take [{}, {}] embeddings",
+                        npy.rows, npy.cols
+                    )));
+                }
+                Some((npy.rows, npy.cols, npy.data))
+            }
+            (Some(spec), true) => {
+                return Err(contract(format!(
+                    "the graph has input `{spec}`: set panst3r.class_embeddings to a .npy of SigLIP text embeddings \
+                     [{} classes, 768] (see docs/models.md)",
+                    vocab.len()
+                )));
+            }
+            (None, false) => {
+                return Err(contract(format!(
+                    "the graph has no class_emb input (its class embeddings are baked in), but panst3r.class_embeddings \
+                     is set to {}; remove it",
+                    emb_path.display()
+                )));
+            }
+            (None, true) => None,
+        };
+        if let Some(t) = model.outputs.iter().find(|t| t.name == "pred_logits")
+            && t.shape.len() == 3
+            && t.shape[2] > 0
+            && t.shape[2] as usize != vocab.len()
+        {
+            return Err(contract(format!(
+                "output `{t}` has {} classes but the vocabulary has {}",
+                t.shape[2],
+                vocab.len()
+            )));
+        }
+        Ok(Self { model, class_emb })
+    }
+}
+
+/// `regions.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Regions {
+    /// "class" or "components".
+    pub mode: String,
+    /// Per crop, in crop order.
+    pub crops: Vec<CropRegions>,
+    /// Per query.
+    pub queries: Vec<QueryRecord>,
+}
+
+/// Regions of one crop.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CropRegions {
+    /// Crop index.
+    pub index: u32,
+    /// Pixels with no label.
+    pub void_pixels: u64,
+    /// One region per class present (mode "class") or per 8-connected component.
+    pub regions: Vec<RegionRecord>,
+}
+
+/// One region `(r_i, c_i)`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RegionRecord {
+    /// Region id within the crop (1-based; the component-id map value in "components" mode).
+    pub region: u32,
+    /// Class id.
+    pub class_id: u32,
+    /// Class name.
+    pub class: String,
+    /// Pixels.
+    pub pixels: u64,
+    /// Best score of the queries that labelled it.
+    pub score: f64,
+}
+
+/// One query of the model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct QueryRecord {
+    /// Query index.
+    pub query: u32,
+    /// Best class id.
+    pub class_id: u32,
+    /// Its name.
+    pub class: String,
+    /// Best class probability.
+    pub score: f64,
+    /// Above the score threshold.
+    pub kept: bool,
+    /// Survived the panoptic rounds.
+    pub selected: bool,
+    /// Pixels assigned over all crops.
+    pub area: u64,
+}
+
+/// File names of crop `i`'s label map and (components mode) component-id map.
+pub fn region_names(i: usize) -> (String, String) {
+    (format!("regions/{i:02}.png"), format!("regions/{i:02}.ids.png"))
+}
+
+/// The `panst3r` stage.
+pub struct Panst3rStage {
+    params: PanopticParams,
+    components: bool,
+    vocab: Vocabulary,
+    params_json: serde_json::Value,
+    model: Option<Panst3rModel>,
+    hashes: BTreeMap<String, String>,
+}
+
+impl Panst3rStage {
+    /// Builds the stage; `model` is `None` when only fingerprints are needed.
+    pub fn new(
+        config: &Config,
+        vocab: Vocabulary,
+        model: Option<Panst3rModel>,
+        hashes: BTreeMap<String, String>,
+    ) -> Self {
+        let q = &config.panst3r;
+        let params = PanopticParams {
+            score_thresh: q.score_thresh as f32,
+            mask_threshold: q.mask_threshold as f32,
+            overlap_threshold: q.overlap_threshold as f32,
+            iterations: q.iterations,
+        };
+        let params_json = serde_json::json!({
+            "score_thresh": q.score_thresh, "mask_threshold": q.mask_threshold,
+            "overlap_threshold": q.overlap_threshold, "iterations": q.iterations, "regions": q.regions,
+            "vocabulary": vocab.names(),
+        });
+        Self { params, components: q.regions == "components", vocab, params_json, model, hashes }
+    }
+}
+
+fn round6(v: f64) -> f64 {
+    (v * 1e6).round() / 1e6
+}
+
+impl Stage for Panst3rStage {
+    fn id(&self) -> StageId {
+        StageId::Panst3r
+    }
+
+    fn params(&self) -> serde_json::Value {
+        self.params_json.clone()
+    }
+
+    fn upstream(&self) -> Vec<StageId> {
+        vec![StageId::Project]
+    }
+
+    fn external_inputs(&self) -> BTreeMap<String, String> {
+        self.hashes.clone()
+    }
+
+    fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Stats, StageError> {
+        let m = self
+            .model
+            .as_ref()
+            .ok_or_else(|| StageError::Fatal("panst3r model not loaded".into()))?;
+        let cams: Cameras = read_json(&item.artifact(StageId::Project, "cameras.json"))?;
+        let views = cams.crops.len();
+        let (cw, ch) = cams
+            .crops
+            .first()
+            .map(|c| (c.width, c.height))
+            .ok_or_else(|| StageError::Item("cameras.json lists no crops".into()))?;
+        if cams.crops.iter().any(|c| (c.width, c.height) != (cw, ch)) {
+            return Err(StageError::Item(
+                "crops of different sizes cannot go through PanSt3R in one call".into(),
+            ));
+        }
+        let plane = (cw * ch) as usize;
+        let mut images = vec![0f32; views * 3 * plane];
+        for (v, cam) in cams.crops.iter().enumerate() {
+            let crop = decode_rgb_sized(
+                &item.artifact(StageId::Project, &crop_name(cam.index as usize)),
+                cw,
+                ch,
+            )?;
+            for (i, px) in crop.as_raw().chunks_exact(3).enumerate() {
+                for c in 0..3 {
+                    images[(v * 3 + c) * plane + i] = (px[c] as f32 / 255.0 - 0.5) / 0.5;
+                }
+            }
+        }
+        let t = std::time::Instant::now();
+        let mut inputs =
+            vec![("images", Input::F32(vec![1, views as i64, 3, ch as i64, cw as i64], images))];
+        if let Some((rows, cols, data)) = &m.class_emb {
+            inputs.push(("class_emb", Input::F32(vec![*rows as i64, *cols as i64], data.clone())));
+        }
+        let outputs = m.model.run(inputs).map_err(|e| StageError::Fatal(e.to_string()))?;
+        let model_ms = t.elapsed().as_secs_f64() * 1e3;
+        let pick = |name: &str| {
+            m.model
+                .outputs
+                .iter()
+                .position(|t| t.name == name)
+                .map(|i| &outputs[i])
+                .ok_or_else(|| StageError::Fatal(format!("PanSt3R output {name} missing")))
+        };
+        let (ls, logits) = pick("pred_logits")?;
+        let (ms, masks) = pick("pred_masks")?;
+        let bad = |what: String| {
+            StageError::Fatal(format!(
+                "PanSt3R returned {what}; the graph does not fit the contract"
+            ))
+        };
+        if ls.len() != 3 || ms.len() != 5 || ms[1] as usize != views || ms[2] != ls[1] {
+            return Err(bad(format!("pred_logits {ls:?} and pred_masks {ms:?} for {views} views")));
+        }
+        let (q, c) = (ls[1] as usize, ls[2] as usize);
+        if c != self.vocab.len() {
+            return Err(bad(format!("{c} classes for a vocabulary of {}", self.vocab.len())));
+        }
+        let (mh, mw) = (ms[3] as usize, ms[4] as usize);
+        let t = std::time::Instant::now();
+        let pan = panoptic_v2(
+            logits,
+            masks,
+            (views, q, c),
+            (mh, mw),
+            (ch as usize, cw as usize),
+            &self.params,
+        );
+        let post_ms = t.elapsed().as_secs_f64() * 1e3;
+        let mut crops = Vec::with_capacity(views);
+        let mut labelled = 0u64;
+        for (v, labels) in pan.labels.iter().enumerate() {
+            let (name, ids_name) = region_names(cams.crops[v].index as usize);
+            let img = Gray8::from_raw(cw, ch, labels.clone())
+                .map_err(|e| StageError::Item(e.to_string()))?;
+            out.write(&name, &png_gray(&name, &img)?)?;
+            let mut per_class: BTreeMap<u8, u64> = BTreeMap::new();
+            for &l in labels {
+                *per_class.entry(l).or_default() += 1;
+            }
+            let void = per_class.remove(&255).unwrap_or(0);
+            labelled += labels.len() as u64 - void;
+            let class_score = |cls: u8| {
+                pan.queries
+                    .iter()
+                    .filter(|qi| qi.selected && qi.label == cls as usize)
+                    .map(|qi| qi.score as f64)
+                    .fold(0.0, f64::max)
+            };
+            let mut regions = Vec::new();
+            if self.components {
+                let mut ids = vec![0u16; labels.len()];
+                let mut next = 1u32;
+                for &cls in per_class.keys() {
+                    let (lab, sizes) = components(&BitMask::from_labels(labels, cw, ch, cls));
+                    for (i, &l) in lab.iter().enumerate() {
+                        if l != 0 {
+                            ids[i] = (next + l - 1) as u16;
+                        }
+                    }
+                    for (k, &size) in sizes.iter().enumerate() {
+                        regions.push(RegionRecord {
+                            region: next + k as u32,
+                            class_id: cls as u32,
+                            class: self.vocab.name(cls as usize).into(),
+                            pixels: size,
+                            score: round6(class_score(cls)),
+                        });
+                    }
+                    next += sizes.len() as u32;
+                }
+                out.write(&ids_name, &png_gray16(&ids_name, cw, ch, &ids)?)?;
+            } else {
+                for (k, (&cls, &n)) in per_class.iter().enumerate() {
+                    regions.push(RegionRecord {
+                        region: k as u32 + 1,
+                        class_id: cls as u32,
+                        class: self.vocab.name(cls as usize).into(),
+                        pixels: n,
+                        score: round6(class_score(cls)),
+                    });
+                }
+            }
+            crops.push(CropRegions { index: cams.crops[v].index, void_pixels: void, regions });
+        }
+        let queries = pan
+            .queries
+            .iter()
+            .enumerate()
+            .map(|(i, qi)| QueryRecord {
+                query: i as u32,
+                class_id: qi.label as u32,
+                class: self.vocab.name(qi.label).into(),
+                score: round6(qi.score as f64),
+                kept: qi.kept,
+                selected: qi.selected,
+                area: qi.area,
+            })
+            .collect();
+        let n_regions: usize = crops.iter().map(|c| c.regions.len()).sum();
+        let record = Regions {
+            mode: if self.components { "components".into() } else { "class".into() },
+            crops,
+            queries,
+        };
+        out.write("regions.json", &to_json(&record))?;
+        let mut stats = Stats::new();
+        stats.insert("regions".into(), n_regions.into());
+        stats.insert(
+            "labelled_fraction".into(),
+            serde_json::json!(round6(labelled as f64 / (views * plane) as f64)),
+        );
+        stats.insert("model_ms".into(), (model_ms.round() as u64).into());
+        stats.insert("postprocess_ms".into(), (post_ms.round() as u64).into());
+        Ok(stats)
+    }
+}

@@ -1,0 +1,570 @@
+//! SAM's automatic mask generator on a point-prompt model: point grid → batched prompts →
+//! predicted-IoU and stability filters → boxes → box NMS → upsampling of survivors → crop
+//! layers with their own NMS → optional small-region cleanup. Ported from the SAM/SAM2
+//! `automatic_mask_generator.py` algorithm (`reference/sam3-onnx.md` §3.2); filters run on
+//! the model's low-resolution logits and only NMS survivors are upsampled, the usual speed
+//! trade-off (boxes are therefore known to within one low-resolution cell).
+
+use crate::masks::{BitMask, PixelBox};
+use projection::Rgb8;
+
+/// Generator parameters (the `[sam3]` config table).
+#[derive(Debug, Clone, PartialEq)]
+pub struct AmgParams {
+    /// Grid points along x.
+    pub points_x: u32,
+    /// Grid points along y.
+    pub points_y: u32,
+    /// Prompts per model call.
+    pub batch: usize,
+    /// Keep when predicted IoU > this.
+    pub pred_iou_thresh: f32,
+    /// Keep when stability ≥ this.
+    pub stability_thresh: f32,
+    /// Stability offset on the logits.
+    pub stability_offset: f32,
+    /// Logit threshold of a mask.
+    pub mask_threshold: f32,
+    /// Box NMS threshold.
+    pub box_nms_thresh: f64,
+    /// Extra crop layers.
+    pub crop_layers: u32,
+    /// NMS threshold across crops.
+    pub crop_nms_thresh: f64,
+    /// Overlap ratio of crop windows.
+    pub crop_overlap_ratio: f64,
+    /// Point downscale per layer.
+    pub crop_points_downscale: u32,
+    /// Small-region cleanup area (0 = off).
+    pub min_region_area: u32,
+    /// Keep when the object-score logit > this.
+    pub object_score_thresh: f32,
+}
+
+/// Low-resolution output of one batch of prompts, borrowed from the model.
+#[derive(Debug, Clone, Copy)]
+pub struct Prediction<'a> {
+    /// Predicted IoU, `P · 3`.
+    pub iou: &'a [f32],
+    /// Object-score logit per prompt.
+    pub object: &'a [f32],
+    /// Side of the square low-resolution logits.
+    pub side: usize,
+    /// `P · 3 · side²` logits, prompt-major.
+    pub logits: &'a [f32],
+}
+
+/// A point-prompt segmentation model.
+pub trait Predictor {
+    /// Encodes a window of the image (stretched to the model's input size).
+    fn set_image(&mut self, window: &Rgb8) -> Result<(), String>;
+    /// Predicts three masks per point (points in window pixel coordinates) and hands the
+    /// result to `sink` without copying it.
+    fn predict(
+        &mut self,
+        points: &[[f64; 2]],
+        window_w: u32,
+        window_h: u32,
+        sink: &mut dyn FnMut(Prediction<'_>),
+    ) -> Result<(), String>;
+}
+
+/// One mask of the generator's output.
+#[derive(Debug, Clone)]
+pub struct GeneratedMask {
+    /// The mask at the image size.
+    pub mask: BitMask,
+    /// Predicted IoU.
+    pub predicted_iou: f32,
+    /// Stability score.
+    pub stability_score: f32,
+    /// The prompt point, image pixels.
+    pub point: [f64; 2],
+    /// The crop window `[x0, y0, x1, y1)` the mask came from.
+    pub crop_box: [u32; 4],
+}
+
+/// Stability score: `#(logit > t + offset) / #(logit > t − offset)`.
+pub fn stability_score(logits: &[f32], threshold: f32, offset: f32) -> f32 {
+    let hi = logits.iter().filter(|&&l| l > threshold + offset).count();
+    let lo = logits.iter().filter(|&&l| l > threshold - offset).count();
+    if lo == 0 { 0.0 } else { hi as f32 / lo as f32 }
+}
+
+/// IoU of two inclusive boxes, with areas as torchvision computes them for SAM's inclusive
+/// boxes: `(x1 − x0) · (y1 − y0)`.
+pub fn box_iou(a: &[f64; 4], b: &[f64; 4]) -> f64 {
+    let area = |r: &[f64; 4]| (r[2] - r[0]).max(0.0) * (r[3] - r[1]).max(0.0);
+    let iw = (a[2].min(b[2]) - a[0].max(b[0])).max(0.0);
+    let ih = (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
+    let inter = iw * ih;
+    let union = area(a) + area(b) - inter;
+    if union <= 0.0 { 0.0 } else { inter / union }
+}
+
+/// Greedy NMS: indices kept, highest score first (ties: lower index first), suppressing
+/// every later box whose IoU with a kept one is above `thresh` (torchvision semantics).
+pub fn nms(boxes: &[[f64; 4]], scores: &[f64], thresh: f64) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..boxes.len()).collect();
+    order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]).then(a.cmp(&b)));
+    let mut keep: Vec<usize> = Vec::new();
+    let mut removed = vec![false; boxes.len()];
+    for (pos, &i) in order.iter().enumerate() {
+        if removed[i] {
+            continue;
+        }
+        keep.push(i);
+        for &j in &order[pos + 1..] {
+            if !removed[j] && box_iou(&boxes[i], &boxes[j]) > thresh {
+                removed[j] = true;
+            }
+        }
+    }
+    keep
+}
+
+/// Crop windows `[x0, y0, x1, y1)` with their layer, as SAM's `generate_crop_boxes`.
+pub fn crop_boxes(
+    width: u32,
+    height: u32,
+    layers: u32,
+    overlap_ratio: f64,
+) -> Vec<([u32; 4], u32)> {
+    let mut out = vec![([0, 0, width, height], 0)];
+    let short = width.min(height) as f64;
+    for layer in 0..layers {
+        let n = 1u32 << (layer + 1);
+        let overlap = (overlap_ratio * short * (2.0 / n as f64)) as u32;
+        let cw = ((overlap * (n - 1)) as f64 + width as f64) / n as f64;
+        let ch = ((overlap * (n - 1)) as f64 + height as f64) / n as f64;
+        let (cw, ch) = (cw.ceil() as u32, ch.ceil() as u32);
+        for iy in 0..n {
+            for ix in 0..n {
+                let x0 = (cw - overlap) * ix;
+                let y0 = (ch - overlap) * iy;
+                out.push(([x0, y0, (x0 + cw).min(width), (y0 + ch).min(height)], layer + 1));
+            }
+        }
+    }
+    out
+}
+
+/// A candidate before upsampling: low-resolution logits kept around its positive cells.
+struct Candidate {
+    iou: f32,
+    stability: f32,
+    point: [f64; 2],
+    /// Box in window pixels (inclusive), from the low-resolution mask.
+    bbox: [f64; 4],
+    /// Region of stored cells `[c0, r0, c1, r1]` inclusive.
+    region: [usize; 4],
+    /// Logits of the region, quantised to 1/256.
+    logits: Vec<i16>,
+}
+
+fn quantise(l: f32) -> i16 {
+    (l * 256.0).round().clamp(i16::MIN as f32, i16::MAX as f32) as i16
+}
+
+/// Extracts one window of the image.
+fn window_of(image: &Rgb8, b: [u32; 4]) -> Rgb8 {
+    let (w, h) = (b[2] - b[0], b[3] - b[1]);
+    if (b[0], b[1], w, h) == (0, 0, image.width(), image.height()) {
+        return image.clone();
+    }
+    let mut out = Rgb8::filled(w, h, [0; 3]);
+    for y in 0..h {
+        for x in 0..w {
+            out.set_pixel(x, y, image.pixel(b[0] + x, b[1] + y));
+        }
+    }
+    out
+}
+
+/// Upsamples a candidate's logits (bilinear, half-pixel centres as `F.interpolate` with
+/// `align_corners=False`) to the window and thresholds them into an image-sized mask.
+fn upsample(
+    c: &Candidate,
+    side: usize,
+    window: [u32; 4],
+    image_w: u32,
+    image_h: u32,
+    threshold: f32,
+) -> BitMask {
+    let (ww, wh) = ((window[2] - window[0]) as f64, (window[3] - window[1]) as f64);
+    let (sx, sy) = (side as f64 / ww, side as f64 / wh);
+    let [c0, r0, c1, r1] = c.region;
+    let rw = c1 - c0 + 1;
+    let at = |col: usize, row: usize| -> f32 {
+        if col < c0 || col > c1 || row < r0 || row > r1 {
+            return f32::NEG_INFINITY;
+        }
+        c.logits[(row - r0) * rw + (col - c0)] as f32 / 256.0
+    };
+    let mut mask = BitMask::new(image_w, image_h);
+    // Window pixels whose taps can reach a stored cell.
+    let px0 = (((c0 as f64) / sx).floor() as i64 - 1).max(0) as u32;
+    let px1 = ((((c1 + 1) as f64) / sx).ceil() as u32 + 1).min(ww as u32);
+    let py0 = (((r0 as f64) / sy).floor() as i64 - 1).max(0) as u32;
+    let py1 = ((((r1 + 1) as f64) / sy).ceil() as u32 + 1).min(wh as u32);
+    let tap = |dst: u32, scale: f64| {
+        let src = ((dst as f64 + 0.5) * scale - 0.5).max(0.0);
+        let i0 = (src.floor() as usize).min(side - 1);
+        let i1 = (i0 + 1).min(side - 1);
+        (i0, i1, (src - i0 as f64) as f32)
+    };
+    let cols: Vec<(usize, usize, f32)> = (px0..px1).map(|x| tap(x, sx)).collect();
+    for y in py0..py1 {
+        let (y0, y1, fy) = tap(y, sy);
+        for (k, &(x0, x1, fx)) in cols.iter().enumerate() {
+            let (a, b, cc, d) = (at(x0, y0), at(x1, y0), at(x0, y1), at(x1, y1));
+            if a == f32::NEG_INFINITY
+                && b == f32::NEG_INFINITY
+                && cc == f32::NEG_INFINITY
+                && d == f32::NEG_INFINITY
+            {
+                continue;
+            }
+            let lift = |v: f32| if v == f32::NEG_INFINITY { -1e4 } else { v };
+            let top = lift(a) * (1.0 - fx) + lift(b) * fx;
+            let bottom = lift(cc) * (1.0 - fx) + lift(d) * fx;
+            if top * (1.0 - fy) + bottom * fy > threshold {
+                mask.set(window[0] + px0 + k as u32, window[1] + y);
+            }
+        }
+    }
+    mask
+}
+
+fn inclusive_box_f64(b: PixelBox) -> [f64; 4] {
+    [b[0] as f64, b[1] as f64, b[2] as f64, b[3] as f64]
+}
+
+/// SAM's `is_box_near_crop_edge`: near a crop edge (within `atol`) that is not an image edge.
+fn near_crop_edge(b: &[f64; 4], crop: [u32; 4], image: [u32; 2], atol: f64) -> bool {
+    let crop_f = [crop[0] as f64, crop[1] as f64, crop[2] as f64, crop[3] as f64];
+    let img = [0.0, 0.0, image[0] as f64, image[1] as f64];
+    (0..4).any(|i| (b[i] - crop_f[i]).abs() <= atol && (b[i] - img[i]).abs() > atol)
+}
+
+/// Filters one low-resolution mask by stability and keeps its logits around its positive
+/// cells.
+fn candidate(
+    lg: &[f32],
+    side: usize,
+    iou: f32,
+    point: [f64; 2],
+    ww: u32,
+    wh: u32,
+    p: &AmgParams,
+) -> Option<Candidate> {
+    let stability = stability_score(lg, p.mask_threshold, p.stability_offset);
+    if stability < p.stability_thresh {
+        return None;
+    }
+    let (mut c0, mut r0, mut c1, mut r1) = (usize::MAX, usize::MAX, 0, 0);
+    for (i, &l) in lg.iter().enumerate() {
+        if l > p.mask_threshold {
+            let (r, c) = (i / side, i % side);
+            c0 = c0.min(c);
+            c1 = c1.max(c);
+            r0 = r0.min(r);
+            r1 = r1.max(r);
+        }
+    }
+    if c0 == usize::MAX {
+        return None;
+    }
+    let (sx, sy) = (ww as f64 / side as f64, wh as f64 / side as f64);
+    let bbox = [
+        (c0 as f64 * sx).floor(),
+        (r0 as f64 * sy).floor(),
+        ((c1 + 1) as f64 * sx).ceil() - 1.0,
+        ((r1 + 1) as f64 * sy).ceil() - 1.0,
+    ];
+    let region = [
+        c0.saturating_sub(1),
+        r0.saturating_sub(1),
+        (c1 + 1).min(side - 1),
+        (r1 + 1).min(side - 1),
+    ];
+    let rw = region[2] - region[0] + 1;
+    let mut logits = Vec::with_capacity(rw * (region[3] - region[1] + 1));
+    for r in region[1]..=region[3] {
+        logits.extend(
+            lg[r * side + region[0]..r * side + region[0] + rw].iter().map(|&l| quantise(l)),
+        );
+    }
+    Some(Candidate { iou, stability, point, bbox, region, logits })
+}
+
+/// Runs the generator on `image`.
+pub fn generate(
+    predictor: &mut dyn Predictor,
+    image: &Rgb8,
+    p: &AmgParams,
+) -> Result<Vec<GeneratedMask>, String> {
+    let (iw, ih) = (image.width(), image.height());
+    let windows = crop_boxes(iw, ih, p.crop_layers, p.crop_overlap_ratio);
+    let mut all: Vec<(GeneratedMask, usize)> = Vec::new();
+    for (wi, &(window, layer)) in windows.iter().enumerate() {
+        let (ww, wh) = (window[2] - window[0], window[3] - window[1]);
+        predictor.set_image(&window_of(image, window))?;
+        let ds = p.crop_points_downscale.max(1).pow(layer);
+        let (nx, ny) = ((p.points_x / ds).max(1), (p.points_y / ds).max(1));
+        let points: Vec<[f64; 2]> = (0..ny)
+            .flat_map(|j| {
+                (0..nx).map(move |i| {
+                    [
+                        (i as f64 + 0.5) / nx as f64 * ww as f64,
+                        (j as f64 + 0.5) / ny as f64 * wh as f64,
+                    ]
+                })
+            })
+            .collect();
+        let mut cands: Vec<Candidate> = Vec::new();
+        let mut side = 0;
+        for chunk in points.chunks(p.batch.max(1)) {
+            let mut problem = None;
+            predictor.predict(chunk, ww, wh, &mut |pred| {
+                side = pred.side;
+                let cells = side * side;
+                if pred.logits.len() < chunk.len() * 3 * cells || pred.iou.len() < chunk.len() * 3 {
+                    problem = Some(format!(
+                        "model returned {} logits and {} IoU values for {} prompts",
+                        pred.logits.len(),
+                        pred.iou.len(),
+                        chunk.len()
+                    ));
+                    return;
+                }
+                for (pi, point) in chunk.iter().enumerate() {
+                    if pred.object.get(pi).is_some_and(|&o| o <= p.object_score_thresh) {
+                        continue;
+                    }
+                    for k in 0..3 {
+                        let iou = pred.iou[pi * 3 + k];
+                        if iou <= p.pred_iou_thresh {
+                            continue;
+                        }
+                        let lg = &pred.logits[(pi * 3 + k) * cells..(pi * 3 + k + 1) * cells];
+                        if let Some(c) = candidate(lg, side, iou, *point, ww, wh, p) {
+                            cands.push(c);
+                        }
+                    }
+                }
+            })?;
+            if let Some(e) = problem {
+                return Err(e);
+            }
+        }
+        let boxes: Vec<[f64; 4]> = cands.iter().map(|c| c.bbox).collect();
+        let scores: Vec<f64> = cands.iter().map(|c| c.iou as f64).collect();
+        for i in nms(&boxes, &scores, p.box_nms_thresh) {
+            let c = &cands[i];
+            let mask = upsample(c, side, window, iw, ih, p.mask_threshold);
+            let Some(b) = mask.bbox() else { continue };
+            if layer > 0 && near_crop_edge(&inclusive_box_f64(b), window, [iw, ih], 20.0) {
+                continue;
+            }
+            let point = [c.point[0] + window[0] as f64, c.point[1] + window[1] as f64];
+            all.push((
+                GeneratedMask {
+                    mask,
+                    predicted_iou: c.iou,
+                    stability_score: c.stability,
+                    point,
+                    crop_box: window,
+                },
+                wi,
+            ));
+        }
+    }
+    if windows.len() > 1 {
+        // Across crops prefer masks from smaller crops (SAM: score = 1 / crop area).
+        let boxes: Vec<[f64; 4]> =
+            all.iter().map(|(m, _)| inclusive_box_f64(m.mask.bbox().unwrap_or([0; 4]))).collect();
+        let scores: Vec<f64> = all
+            .iter()
+            .map(|(_, wi)| {
+                let b = windows[*wi].0;
+                1.0 / ((b[2] - b[0]) as f64 * (b[3] - b[1]) as f64)
+            })
+            .collect();
+        let keep = nms(&boxes, &scores, p.crop_nms_thresh);
+        let mut keep_sorted = keep;
+        keep_sorted.sort_unstable();
+        all = keep_sorted.into_iter().map(|i| all[i].clone()).collect();
+    }
+    let mut out: Vec<GeneratedMask> = all.into_iter().map(|(m, _)| m).collect();
+    if p.min_region_area > 0 {
+        out = remove_small_regions(
+            out,
+            p.min_region_area as u64,
+            p.box_nms_thresh.max(p.crop_nms_thresh),
+        );
+    }
+    Ok(out)
+}
+
+/// SAM's `postprocess_small_regions`: fill holes, then remove islands, smaller than
+/// `min_area` (8-connected); masks that changed rank below unchanged ones in the NMS that
+/// follows.
+pub fn remove_small_regions(
+    masks: Vec<GeneratedMask>,
+    min_area: u64,
+    nms_thresh: f64,
+) -> Vec<GeneratedMask> {
+    let mut changed = Vec::with_capacity(masks.len());
+    let mut cleaned = Vec::with_capacity(masks.len());
+    for m in masks {
+        let (mask, c1) = crate::masks::fill_small(&m.mask, min_area, true);
+        let (mask, c2) = crate::masks::fill_small(&mask, min_area, false);
+        if mask.is_empty() {
+            continue;
+        }
+        changed.push(c1 || c2);
+        cleaned.push(GeneratedMask { mask, ..m });
+    }
+    let boxes: Vec<[f64; 4]> =
+        cleaned.iter().map(|m| inclusive_box_f64(m.mask.bbox().unwrap_or([0; 4]))).collect();
+    let scores: Vec<f64> = changed.iter().map(|&c| if c { 0.0 } else { 1.0 }).collect();
+    let mut keep = nms(&boxes, &scores, nms_thresh);
+    keep.sort_unstable();
+    keep.into_iter().map(|i| cleaned[i].clone()).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stability_is_the_ratio_of_high_to_low_threshold_areas() {
+        let logits = [-3.0, -0.5, 0.5, 1.5, 2.5, 0.9];
+        // > 1.0: 1.5, 2.5 → 2; > −1.0: −0.5, 0.5, 1.5, 2.5, 0.9 → 5.
+        assert!((stability_score(&logits, 0.0, 1.0) - 0.4).abs() < 1e-6);
+        assert_eq!(stability_score(&[-5.0; 4], 0.0, 1.0), 0.0);
+    }
+
+    #[test]
+    fn nms_keeps_the_best_box_and_suppresses_strict_overlaps() {
+        let boxes = [
+            [0.0, 0.0, 10.0, 10.0],
+            [1.0, 0.0, 11.0, 10.0],
+            [20.0, 20.0, 30.0, 30.0],
+            [0.0, 0.0, 10.0, 10.0],
+        ];
+        // IoU(0,1) = 90/110 = 0.818 > 0.7; box 3 equals box 0 (IoU 1).
+        let keep = nms(&boxes, &[0.9, 0.95, 0.5, 0.9], 0.7);
+        assert_eq!(keep, vec![1, 2]);
+        // Ties go to the lower index; at exactly the threshold nothing is suppressed.
+        let keep = nms(&[[0.0, 0.0, 10.0, 10.0], [0.0, 0.0, 10.0, 10.0]], &[0.5, 0.5], 0.99);
+        assert_eq!(keep, vec![0]);
+        let keep = nms(&[[0.0, 0.0, 10.0, 10.0], [5.0, 0.0, 15.0, 10.0]], &[0.5, 0.4], 1.0 / 3.0);
+        assert_eq!(keep, vec![0, 1], "IoU exactly 1/3 is not > 1/3");
+    }
+
+    #[test]
+    fn crop_boxes_match_sams_layout() {
+        let b = crop_boxes(1024, 512, 1, 512.0 / 1500.0);
+        assert_eq!(b[0], ([0, 0, 1024, 512], 0));
+        assert_eq!(b.len(), 5);
+        // overlap = int(0.3413 · 512 · 1) = 174; crop w = ceil((174 + 1024)/2) = 599, h = 343.
+        assert_eq!(b[1].0, [0, 0, 599, 343]);
+        assert_eq!(b[2].0, [425, 0, 1024, 343]);
+        assert_eq!(b[4].0, [425, 169, 1024, 512]);
+    }
+
+    /// A predictor that answers every point with the disc of radius `r` cells around it.
+    struct Disc {
+        side: usize,
+        r: f64,
+    }
+
+    impl Predictor for Disc {
+        fn set_image(&mut self, _: &Rgb8) -> Result<(), String> {
+            Ok(())
+        }
+        fn predict(
+            &mut self,
+            points: &[[f64; 2]],
+            w: u32,
+            h: u32,
+            sink: &mut dyn FnMut(Prediction<'_>),
+        ) -> Result<(), String> {
+            let s = self.side;
+            let mut logits = Vec::new();
+            for p in points {
+                let (cx, cy) = (p[0] / w as f64 * s as f64, p[1] / h as f64 * s as f64);
+                for k in 0..3 {
+                    // Outputs 0 and 1 are the same disc (a duplicate for NMS); 2 is larger.
+                    let r = self.r * if k == 2 { 1.5 } else { 1.0 };
+                    for i in 0..s * s {
+                        let (x, y) = ((i % s) as f64 + 0.5, (i / s) as f64 + 0.5);
+                        logits.push((8.0 * (r - (x - cx).hypot(y - cy))) as f32);
+                    }
+                }
+            }
+            let iou: Vec<f32> = points.iter().flat_map(|_| [0.9, 0.95, 0.85]).collect();
+            let object = vec![5.0; points.len()];
+            sink(Prediction { iou: &iou, object: &object, side: s, logits: &logits });
+            Ok(())
+        }
+    }
+
+    fn params() -> AmgParams {
+        AmgParams {
+            points_x: 4,
+            points_y: 2,
+            batch: 3,
+            pred_iou_thresh: 0.8,
+            stability_thresh: 0.5,
+            stability_offset: 1.0,
+            mask_threshold: 0.0,
+            box_nms_thresh: 0.7,
+            crop_layers: 0,
+            crop_nms_thresh: 0.7,
+            crop_overlap_ratio: 512.0 / 1500.0,
+            crop_points_downscale: 1,
+            min_region_area: 0,
+            object_score_thresh: 0.0,
+        }
+    }
+
+    #[test]
+    fn generator_filters_by_iou_and_dedupes_nested_outputs() {
+        let img = Rgb8::filled(64, 32, [0; 3]);
+        let out = generate(&mut Disc { side: 32, r: 2.0 }, &img, &params()).unwrap();
+        // 8 points × 3 outputs pass IoU > 0.8; the identical outputs 0 and 1 collapse in NMS
+        // (IoU 1 > 0.7), the larger disc stays (box IoU 16/36 < 0.7): two masks per point.
+        assert_eq!(out.len(), 16);
+        for m in &out {
+            assert!(m.predicted_iou > 0.8);
+            let b = m.mask.bbox().unwrap();
+            let cx = (b[0] + b[2]) as f64 / 2.0;
+            assert!((cx - m.point[0]).abs() < 3.0, "{b:?} vs {:?}", m.point);
+        }
+        let mut pts: Vec<_> = out.iter().map(|m| (m.point[0] as i64, m.point[1] as i64)).collect();
+        pts.sort();
+        pts.dedup();
+        assert_eq!(pts.len(), 8, "every grid point yields masks");
+        // Raising the IoU threshold above output 2's 0.85 leaves one mask per point.
+        let p = AmgParams { pred_iou_thresh: 0.86, ..params() };
+        assert_eq!(generate(&mut Disc { side: 32, r: 2.0 }, &img, &p).unwrap().len(), 8);
+    }
+
+    #[test]
+    fn upsampled_masks_follow_the_low_resolution_shape() {
+        let img = Rgb8::filled(128, 64, [0; 3]);
+        let mut p = params();
+        p.points_x = 1;
+        p.points_y = 1;
+        let out = generate(&mut Disc { side: 32, r: 6.0 }, &img, &p).unwrap();
+        let best = out.iter().max_by(|a, b| a.predicted_iou.total_cmp(&b.predicted_iou)).unwrap();
+        // Output 1 (IoU 0.95): radius 6 cells of 4 px (x) and 2 px (y), an ellipse with
+        // semi-axes 24 and 12 px.
+        let area = best.mask.area() as f64;
+        let want = std::f64::consts::PI * 24.0 * 12.0;
+        assert!((area - want).abs() / want < 0.08, "{area} vs {want}");
+    }
+}

@@ -1,0 +1,538 @@
+//! Stage `sam3`: class-agnostic masks on the whole ERP with SAM's automatic mask generator
+//! on the SAM3 tracker graphs (SPEC section 3), seam-aware, written as COCO RLE.
+
+pub mod amg;
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use self::amg::{AmgParams, GeneratedMask, Prediction, Predictor, generate};
+use super::{ItemCtx, Stage, StageError, StageId, Stats, to_json};
+use crate::config::Config;
+use crate::masks::{BitMask, rle};
+use crate::models::preprocess::resize_normalize_chw;
+use crate::models::{Expect, Input, Model, ModelError};
+use crate::store::StageWriter;
+use projection::Rgb8;
+
+/// Where to get the real graphs, shown when they are missing.
+pub const SAM3_HINT: &str = "Download the SAM3 tracker ONNX export (onnx-community/sam3-tracker-ONNX: \
+     onnx/vision_encoder.onnx and onnx/prompt_encoder_mask_decoder.onnx with their .onnx_data files) and set \
+     sam3.encoder / sam3.decoder; see docs/models.md. For tests, configs/fixtures.toml points at the fixture stand-ins";
+
+/// The two SAM3 tracker graphs, checked against the contract.
+pub struct Sam3Models {
+    encoder: Model,
+    decoder: Model,
+    input_side: usize,
+    fixed_prompts: Option<usize>,
+}
+
+impl Sam3Models {
+    /// Loads and checks both graphs.
+    pub fn load(config: &Config) -> Result<Self, ModelError> {
+        let rt = &config.runtime;
+        let encoder =
+            crate::models::load(rt, "SAM3 vision encoder", &config.sam3.encoder, SAM3_HINT)?;
+        let decoder = crate::models::load(
+            rt,
+            "SAM3 prompt encoder/mask decoder",
+            &config.sam3.decoder,
+            SAM3_HINT,
+        )?;
+        let f = |name, dims: Vec<Option<i64>>| Expect { name, dtype: "f32", dims };
+        encoder.check(
+            &[f("pixel_values", vec![None, Some(3), None, None])],
+            &[
+                f("image_embeddings.0", vec![None, None, None, None]),
+                f("image_embeddings.1", vec![None, None, None, None]),
+                f("image_embeddings.2", vec![None, None, None, None]),
+            ],
+            &[],
+        )?;
+        decoder.check(
+            &[
+                f("input_points", vec![None, None, None, Some(2)]),
+                Expect { name: "input_labels", dtype: "i64", dims: vec![None, None, None] },
+                f("input_boxes", vec![None, None, Some(4)]),
+                f("image_embeddings.0", vec![None, None, None, None]),
+                f("image_embeddings.1", vec![None, None, None, None]),
+                f("image_embeddings.2", vec![None, None, None, None]),
+            ],
+            &[
+                f("iou_scores", vec![None, None, Some(3)]),
+                f("pred_masks", vec![None, None, Some(3), None, None]),
+                f("object_score_logits", vec![None, None, Some(1)]),
+            ],
+            &[],
+        )?;
+        // The embeddings the encoder produces must be the ones the decoder takes.
+        for name in ["image_embeddings.0", "image_embeddings.1", "image_embeddings.2"] {
+            let (Some(a), Some(b)) =
+                (encoder.outputs.iter().find(|t| t.name == name), decoder.input(name))
+            else {
+                continue;
+            };
+            let clash = a.shape.len() != b.shape.len()
+                || a.shape.iter().zip(&b.shape).any(|(x, y)| *x >= 0 && *y >= 0 && x != y);
+            if clash {
+                return Err(ModelError::Contract {
+                    what: "SAM3 encoder/decoder pair".into(),
+                    path: config.sam3.decoder.clone(),
+                    detail: format!(
+                        "encoder output `{a}` does not fit decoder input `{b}`: the two graphs are not from the same export"
+                    ),
+                });
+            }
+        }
+        let side =
+            encoder.input("pixel_values").map(|t| t.shape[2]).filter(|&s| s > 0).unwrap_or(1008)
+                as usize;
+        let fixed_prompts = decoder
+            .input("input_points")
+            .map(|t| t.shape[1])
+            .filter(|&p| p > 0)
+            .map(|p| p as usize);
+        Ok(Self { encoder, decoder, input_side: side, fixed_prompts })
+    }
+
+    /// The execution provider in use.
+    pub fn provider(&self) -> &str {
+        &self.encoder.provider
+    }
+}
+
+struct OrtPredictor<'a> {
+    models: &'a Sam3Models,
+    embeddings: Vec<(Vec<i64>, Vec<f32>)>,
+    encoder_ms: f64,
+    decoder_ms: f64,
+}
+
+impl Predictor for OrtPredictor<'_> {
+    fn set_image(&mut self, window: &Rgb8) -> Result<(), String> {
+        let t = std::time::Instant::now();
+        let s = self.models.input_side;
+        let pixels = resize_normalize_chw(window, s, s, 0.5, 0.5);
+        let out = self
+            .models
+            .encoder
+            .run(vec![("pixel_values", Input::F32(vec![1, 3, s as i64, s as i64], pixels))])
+            .map_err(|e| e.to_string())?;
+        self.embeddings = out;
+        self.encoder_ms += t.elapsed().as_secs_f64() * 1e3;
+        Ok(())
+    }
+
+    fn predict(
+        &mut self,
+        points: &[[f64; 2]],
+        w: u32,
+        h: u32,
+        sink: &mut dyn FnMut(Prediction<'_>),
+    ) -> Result<(), String> {
+        let t = std::time::Instant::now();
+        let s = self.models.input_side as f64;
+        let n = self.models.fixed_prompts.unwrap_or(points.len()).max(points.len());
+        let mut coords = Vec::with_capacity(n * 4);
+        let mut labels = Vec::with_capacity(n * 2);
+        for i in 0..n {
+            // A graph with a fixed prompt count gets the last point repeated as padding.
+            let p = points[i.min(points.len() - 1)];
+            coords.extend([(p[0] * s / w as f64) as f32, (p[1] * s / h as f64) as f32, 0.0, 0.0]);
+            labels.extend([1i64, -1]);
+        }
+        let names = ["image_embeddings.0", "image_embeddings.1", "image_embeddings.2"];
+        let mut inputs = vec![
+            ("input_points", Input::F32(vec![1, n as i64, 2, 2], coords)),
+            ("input_labels", Input::I64(vec![1, n as i64, 2], labels)),
+            ("input_boxes", Input::F32(vec![1, 0, 4], Vec::new())),
+        ];
+        for (name, (shape, data)) in names.iter().zip(&self.embeddings) {
+            inputs.push((name, Input::F32Ref(shape.clone(), data)));
+        }
+        let decoder = &self.models.decoder;
+        let index = |name: &str| {
+            decoder.outputs.iter().position(|t| t.name == name).ok_or(format!("no output {name}"))
+        };
+        let (i_iou, i_masks, i_obj) =
+            (index("iou_scores")?, index("pred_masks")?, index("object_score_logits")?);
+        let k = points.len();
+        decoder
+            .run_with(inputs, |out| -> Result<(), String> {
+                let (mshape, logits) = out[i_masks];
+                let side = *mshape.last().ok_or("pred_masks has no dimensions")? as usize;
+                if mshape.len() != 5
+                    || mshape[3] as usize != side
+                    || logits.len() < k * 3 * side * side
+                {
+                    return Err(format!(
+                        "pred_masks has shape {mshape:?}, expected [1, {k}, 3, S, S]"
+                    ));
+                }
+                if out[i_iou].1.len() < k * 3 || out[i_obj].1.len() < k {
+                    return Err(format!(
+                        "iou_scores {:?} / object_score_logits {:?} for {k} prompts",
+                        out[i_iou].0, out[i_obj].0
+                    ));
+                }
+                sink(Prediction {
+                    iou: &out[i_iou].1[..k * 3],
+                    object: &out[i_obj].1[..k],
+                    side,
+                    logits: &logits[..k * 3 * side * side],
+                });
+                Ok(())
+            })
+            .map_err(|e| e.to_string())??;
+        self.decoder_ms += t.elapsed().as_secs_f64() * 1e3;
+        Ok(())
+    }
+}
+
+/// One entry of `masks.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MaskRecord {
+    /// Index in the file.
+    pub id: u32,
+    /// COCO RLE.
+    pub segmentation: Segmentation,
+    /// Pixels.
+    pub area: u64,
+    /// `[x, y, w, h]` of the decoded mask (a mask that wraps the seam spans the full width).
+    pub bbox: [u32; 4],
+    /// Predicted IoU.
+    pub predicted_iou: f64,
+    /// Stability score.
+    pub stability_score: f64,
+    /// The prompt point, ERP pixels.
+    pub point: [f64; 2],
+    /// Crop window `[x, y, w, h]`.
+    pub crop_box: [u32; 4],
+    /// Whether the mask crosses the ERP seam (came whole from the rolled pass).
+    pub seam: bool,
+}
+
+/// `{"size": [h, w], "counts": "..."}`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Segmentation {
+    /// `[height, width]`.
+    pub size: [u32; 2],
+    /// COCO compressed RLE.
+    pub counts: String,
+}
+
+impl MaskRecord {
+    /// Decodes the mask.
+    pub fn decode(&self) -> Result<BitMask, String> {
+        rle::decode(&self.segmentation.counts, self.segmentation.size[0], self.segmentation.size[1])
+    }
+}
+
+/// Reads `masks.json` of an item.
+pub fn read_masks(item: &ItemCtx<'_>) -> Result<Vec<MaskRecord>, StageError> {
+    super::read_json(&item.artifact(StageId::Sam3, "masks.json"))
+}
+
+fn round6(v: f64) -> f64 {
+    (v * 1e6).round() / 1e6
+}
+
+/// A generated mask with its origin.
+#[derive(Debug, Clone)]
+pub struct Merged {
+    /// The mask.
+    pub mask: GeneratedMask,
+    /// From the rolled pass, crossing the seam.
+    pub seam: bool,
+}
+
+/// Merges the direct pass with the pass on the panorama rolled by half its width (masks
+/// already rolled back), so that an object cut by the seam is one mask: direct masks that
+/// touch exactly one border are pieces of such objects when a rolled-pass mask that crosses
+/// the seam covers them; those pieces go and the whole object comes from the rolled pass.
+pub fn merge_seam(
+    direct: Vec<GeneratedMask>,
+    rolled: Vec<GeneratedMask>,
+    width: u32,
+    nms_thresh: f64,
+) -> Vec<Merged> {
+    let half = width / 2;
+    let mut keep: Vec<Merged> = Vec::new();
+    let mut pieces = Vec::new();
+    for m in direct {
+        let (l, r) = (m.mask.column_any(0), m.mask.column_any(width - 1));
+        if l ^ r {
+            pieces.push(m);
+        } else {
+            keep.push(Merged { mask: m, seam: false });
+        }
+    }
+    let mut seam_objects = Vec::new();
+    for m in rolled {
+        // Interior in the rolled frame: it does not touch the rolled image's borders, which
+        // are the original columns half − 1 and half.
+        let interior = !m.mask.column_any(half - 1) && !m.mask.column_any(half);
+        let crosses = m.mask.column_any(0) && m.mask.column_any(width - 1);
+        if interior && crosses {
+            seam_objects.push(m);
+        }
+    }
+    for p in pieces {
+        let area = p.mask.area();
+        let covered = seam_objects.iter().any(|s| 2 * s.mask.intersection(&p.mask) >= area);
+        if !covered {
+            keep.push(Merged { mask: p, seam: false });
+        }
+    }
+    keep.extend(seam_objects.into_iter().map(|m| Merged { mask: m, seam: true }));
+    // Duplicates across the passes: mask-IoU NMS (boxes are meaningless across the seam).
+    let mut order: Vec<usize> = (0..keep.len()).collect();
+    order.sort_by(|&a, &b| {
+        keep[b].mask.predicted_iou.total_cmp(&keep[a].mask.predicted_iou).then(a.cmp(&b))
+    });
+    let mut removed = vec![false; keep.len()];
+    let mut out = Vec::new();
+    for (pos, &i) in order.iter().enumerate() {
+        if removed[i] {
+            continue;
+        }
+        for &j in &order[pos + 1..] {
+            if !removed[j] && keep[i].mask.mask.iou(&keep[j].mask.mask) > nms_thresh {
+                removed[j] = true;
+            }
+        }
+        out.push(keep[i].clone());
+    }
+    out
+}
+
+/// Rolls an RGB image left by `shift` columns: `out[x] = img[(x + shift) mod w]`.
+pub fn roll_left(img: &Rgb8, shift: u32) -> Rgb8 {
+    let (w, h) = (img.width(), img.height());
+    let mut out = Rgb8::filled(w, h, [0; 3]);
+    for y in 0..h {
+        for x in 0..w {
+            out.set_pixel(x, y, img.pixel((x + shift) % w, y));
+        }
+    }
+    out
+}
+
+/// The `sam3` stage.
+pub struct Sam3Stage {
+    params: AmgParams,
+    seam: bool,
+    params_json: serde_json::Value,
+    models: Option<Sam3Models>,
+    hashes: BTreeMap<String, String>,
+}
+
+impl Sam3Stage {
+    /// Builds the stage; `models` is `None` when only fingerprints are needed (`status`).
+    pub fn new(
+        config: &Config,
+        models: Option<Sam3Models>,
+        hashes: BTreeMap<String, String>,
+    ) -> Self {
+        let s = &config.sam3;
+        let params = AmgParams {
+            points_x: s.points_per_side,
+            points_y: if s.points_per_side_y == 0 {
+                s.points_per_side
+            } else {
+                s.points_per_side_y
+            },
+            batch: s.points_per_batch as usize,
+            pred_iou_thresh: s.pred_iou_thresh as f32,
+            stability_thresh: s.stability_score_thresh as f32,
+            stability_offset: s.stability_score_offset as f32,
+            mask_threshold: s.mask_threshold as f32,
+            box_nms_thresh: s.box_nms_thresh,
+            crop_layers: s.crop_n_layers,
+            crop_nms_thresh: s.crop_nms_thresh,
+            crop_overlap_ratio: s.crop_overlap_ratio,
+            crop_points_downscale: s.crop_n_points_downscale_factor,
+            min_region_area: s.min_mask_region_area,
+            object_score_thresh: s.object_score_thresh as f32,
+        };
+        let mut sam = serde_json::to_value(s).unwrap_or_default();
+        if let Some(o) = sam.as_object_mut() {
+            // Model paths are not parameters: their content hashes are inputs.
+            o.remove("encoder");
+            o.remove("decoder");
+        }
+        let params_json = serde_json::json!({ "erp_width": config.erp.width, "sam3": sam });
+        Self { params, seam: s.seam == "roll", params_json, models, hashes }
+    }
+}
+
+impl Stage for Sam3Stage {
+    fn id(&self) -> StageId {
+        StageId::Sam3
+    }
+
+    fn params(&self) -> serde_json::Value {
+        self.params_json.clone()
+    }
+
+    fn upstream(&self) -> Vec<StageId> {
+        Vec::new()
+    }
+
+    fn uses_source(&self) -> bool {
+        true
+    }
+
+    fn external_inputs(&self) -> BTreeMap<String, String> {
+        self.hashes.clone()
+    }
+
+    fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Stats, StageError> {
+        let models = self
+            .models
+            .as_ref()
+            .ok_or_else(|| StageError::Fatal("sam3 models not loaded".into()))?;
+        let erp = &item.erp()?.rgb;
+        let (w, h) = (erp.width(), erp.height());
+        let mut predictor =
+            OrtPredictor { models, embeddings: Vec::new(), encoder_ms: 0.0, decoder_ms: 0.0 };
+        let t = std::time::Instant::now();
+        let fatal = |e: String| StageError::Fatal(format!("SAM3 inference failed: {e}"));
+        let direct = generate(&mut predictor, erp, &self.params).map_err(fatal)?;
+        let n_direct = direct.len();
+        let merged = if self.seam {
+            let rolled_img = roll_left(erp, w / 2);
+            let rolled = generate(&mut predictor, &rolled_img, &self.params)
+                .map_err(fatal)?
+                .into_iter()
+                .map(|mut m| {
+                    m.mask = m.mask.rolled(w / 2);
+                    m.point[0] = (m.point[0] + (w / 2) as f64) % w as f64;
+                    m
+                })
+                .collect();
+            merge_seam(direct, rolled, w, self.params.box_nms_thresh)
+        } else {
+            direct.into_iter().map(|m| Merged { mask: m, seam: false }).collect()
+        };
+        let total_ms = t.elapsed().as_secs_f64() * 1e3;
+        let mut records: Vec<(MaskRecord, u64)> = merged
+            .into_iter()
+            .filter_map(|m| {
+                let b = m.mask.mask.bbox()?;
+                let area = m.mask.mask.area();
+                let c = m.mask.crop_box;
+                Some((
+                    MaskRecord {
+                        id: 0,
+                        segmentation: Segmentation {
+                            size: [h, w],
+                            counts: rle::encode(&m.mask.mask),
+                        },
+                        area,
+                        bbox: [b[0], b[1], b[2] - b[0] + 1, b[3] - b[1] + 1],
+                        predicted_iou: round6(m.mask.predicted_iou as f64),
+                        stability_score: round6(m.mask.stability_score as f64),
+                        point: [round6(m.mask.point[0]), round6(m.mask.point[1])],
+                        crop_box: [c[0], c[1], c[2] - c[0], c[3] - c[1]],
+                        seam: m.seam,
+                    },
+                    area,
+                ))
+            })
+            .collect();
+        // Largest first; ties broken by position so the order never depends on timing.
+        records.sort_by(|a, b| {
+            b.1.cmp(&a.1)
+                .then(a.0.bbox.cmp(&b.0.bbox))
+                .then(a.0.segmentation.counts.cmp(&b.0.segmentation.counts))
+        });
+        let records: Vec<MaskRecord> = records
+            .into_iter()
+            .enumerate()
+            .map(|(i, (mut r, _))| {
+                r.id = i as u32;
+                r
+            })
+            .collect();
+        out.write("masks.json", &to_json(&records))?;
+        let mut stats = Stats::new();
+        stats.insert("masks".into(), records.len().into());
+        stats.insert("seam_masks".into(), records.iter().filter(|r| r.seam).count().into());
+        stats.insert("direct_pass_masks".into(), n_direct.into());
+        stats.insert("encoder_ms".into(), (predictor.encoder_ms.round() as u64).into());
+        stats.insert("decoder_ms".into(), (predictor.decoder_ms.round() as u64).into());
+        stats.insert(
+            "postprocess_ms".into(),
+            ((total_ms - predictor.encoder_ms - predictor.decoder_ms).max(0.0).round() as u64)
+                .into(),
+        );
+        Ok(stats)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn mask(w: u32, h: u32, cols: std::ops::Range<u32>, rows: std::ops::Range<u32>) -> BitMask {
+        let mut m = BitMask::new(w, h);
+        for y in rows {
+            for x in cols.clone() {
+                m.set(x % w, y);
+            }
+        }
+        m
+    }
+
+    fn gm(m: BitMask, iou: f32) -> GeneratedMask {
+        GeneratedMask {
+            mask: m,
+            predicted_iou: iou,
+            stability_score: 0.99,
+            point: [0.0, 0.0],
+            crop_box: [0, 0, 64, 32],
+        }
+    }
+
+    #[test]
+    fn an_object_across_the_seam_becomes_one_mask() {
+        let (w, h) = (64, 32);
+        // A sofa spanning columns 58..70 (wrapping to 6): two pieces in the direct pass.
+        let direct = vec![
+            gm(mask(w, h, 58..64, 10..20), 0.9),
+            gm(mask(w, h, 0..6, 10..20), 0.92),
+            gm(mask(w, h, 20..30, 5..9), 0.95),
+        ];
+        // The rolled pass sees it whole (and the other object too, a duplicate).
+        let rolled = vec![gm(mask(w, h, 58..70, 10..20), 0.93), gm(mask(w, h, 20..30, 5..9), 0.94)];
+        let merged = merge_seam(direct, rolled, w, 0.7);
+        assert_eq!(merged.len(), 2, "{merged:?}");
+        let seam: Vec<_> = merged.iter().filter(|m| m.seam).collect();
+        assert_eq!(seam.len(), 1);
+        assert_eq!(seam[0].mask.mask.area(), 12 * 10);
+        assert!(merged.iter().any(|m| !m.seam && m.mask.mask.area() == 40));
+    }
+
+    #[test]
+    fn a_mask_touching_one_border_without_a_seam_twin_is_kept() {
+        let (w, h) = (64, 32);
+        let direct = vec![gm(mask(w, h, 0..8, 0..5), 0.9)];
+        let merged = merge_seam(direct, vec![gm(mask(w, h, 0..8, 0..5), 0.9)], w, 0.7);
+        assert_eq!(merged.len(), 1);
+        assert!(!merged[0].seam);
+    }
+
+    #[test]
+    fn rolling_left_then_masks_back_round_trips() {
+        let mut img = Rgb8::filled(8, 2, [0; 3]);
+        img.set_pixel(1, 0, [9, 9, 9]);
+        let r = roll_left(&img, 4);
+        assert_eq!(r.pixel(5, 0), [9, 9, 9]);
+        let mut m = BitMask::new(8, 2);
+        m.set(5, 0);
+        assert!(m.rolled(4).get(1, 0));
+    }
+}
