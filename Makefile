@@ -42,6 +42,8 @@ fmt:
 
 bench: setup
 	./projection/benches/compare.sh
+	$(CARGO) bench -p curate --bench amg
+	./curate/benches/compare_ort.sh
 
 ## Regenerate the committed fixtures (synthetic scenes, then the fixture ONNX models).
 fixtures: setup

@@ -6,6 +6,6 @@ bin=./target/release/curate
 rm -rf "$out"
 "$bin" datasets --input fixtures/synth
 "$bin" project --explain
-"$bin" run --input fixtures/synth --out "$out"
+"$bin" run --input fixtures/synth --out "$out" --config configs/fixtures.toml
 "$bin" status --out "$out"
 echo "demo artifacts in $out"

@@ -191,14 +191,20 @@ fn pad_rgb_into(rgb: &[u8], width: usize, out: &mut Vec<u64>) {
     let rows = rgb.len() / (3 * width);
     // Every element is overwritten below; resizing an already large buffer costs nothing.
     out.resize(rows * (width + 1), 0);
-    out.par_chunks_mut(width + 1).zip(rgb.par_chunks_exact(width * 3)).with_min_len(32).for_each(
-        |(dst, src)| {
-            for (d, p) in dst.iter_mut().zip(src.chunks_exact(3)) {
-                *d = p[0] as u64 | (p[1] as u64) << 21 | (p[2] as u64) << 42;
-            }
-            dst[width] = dst[0];
-        },
-    );
+    let fill = |(dst, src): (&mut [u64], &[u8])| {
+        for (d, p) in dst.iter_mut().zip(src.chunks_exact(3)) {
+            *d = p[0] as u64 | (p[1] as u64) << 21 | (p[2] as u64) << 42;
+        }
+        dst[width] = dst[0];
+    };
+    if rayon::current_num_threads() > 1 {
+        out.par_chunks_mut(width + 1)
+            .zip(rgb.par_chunks_exact(width * 3))
+            .with_min_len(32)
+            .for_each(fill);
+    } else {
+        out.chunks_mut(width + 1).zip(rgb.chunks_exact(width * 3)).for_each(fill);
+    }
 }
 
 thread_local! {

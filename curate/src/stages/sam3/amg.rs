@@ -258,21 +258,33 @@ fn candidate(
     wh: u32,
     p: &AmgParams,
 ) -> Option<Candidate> {
-    let stability = stability_score(lg, p.mask_threshold, p.stability_offset);
-    if stability < p.stability_thresh {
-        return None;
-    }
+    // One pass for the stability counts and the box: this runs for every output of every
+    // prompt, so it is the generator's hot loop.
+    let t = p.mask_threshold;
+    let (hi_t, lo_t) = (t + p.stability_offset, t - p.stability_offset);
+    let (mut hi, mut lo) = (0usize, 0usize);
     let (mut c0, mut r0, mut c1, mut r1) = (usize::MAX, usize::MAX, 0, 0);
-    for (i, &l) in lg.iter().enumerate() {
-        if l > p.mask_threshold {
-            let (r, c) = (i / side, i % side);
-            c0 = c0.min(c);
-            c1 = c1.max(c);
+    for (r, row) in lg.chunks_exact(side).enumerate() {
+        // Plain counts vectorise; the box is found only in rows that have positives.
+        let (mut h, mut l, mut n) = (0u32, 0u32, 0u32);
+        for &v in row {
+            h += u32::from(v > hi_t);
+            l += u32::from(v > lo_t);
+            n += u32::from(v > t);
+        }
+        hi += h as usize;
+        lo += l as usize;
+        if n > 0 {
+            let first = row.iter().position(|&v| v > t).unwrap_or(0);
+            let last = row.iter().rposition(|&v| v > t).unwrap_or(0);
+            c0 = c0.min(first);
+            c1 = c1.max(last);
             r0 = r0.min(r);
-            r1 = r1.max(r);
+            r1 = r;
         }
     }
-    if c0 == usize::MAX {
+    let stability = if lo == 0 { 0.0 } else { hi as f32 / lo as f32 };
+    if stability < p.stability_thresh || c0 == usize::MAX {
         return None;
     }
     let (sx, sy) = (ww as f64 / side as f64, wh as f64 / side as f64);
