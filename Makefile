@@ -44,6 +44,7 @@ bench: setup
 	./projection/benches/compare.sh
 	$(CARGO) bench -p curate --bench amg
 	./curate/benches/compare_ort.sh
+	./curate/benches/compare_match.sh
 
 ## Regenerate the committed fixtures (synthetic scenes, then the fixture ONNX models).
 fixtures: setup
@@ -51,6 +52,7 @@ fixtures: setup
 	rm -rf fixtures/synth
 	./target/release/curate synth --out fixtures/synth --scenes 3 --panos 2 --seed 7
 	$(VPY) tools/fixtures/make_models.py --synth fixtures/synth/synth.json --out fixtures/models
+	$(VPY) tools/fixtures/make_gt_samples.py
 
 clean:
 	rm -rf out target $(VENV)

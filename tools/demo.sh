@@ -8,4 +8,8 @@ rm -rf "$out"
 "$bin" project --explain
 "$bin" run --input fixtures/synth --out "$out" --config configs/fixtures.toml
 "$bin" status --out "$out"
+"$bin" eval --out "$out" --gt fixtures/synth --dataset synth --stage raw
+"$bin" eval --out "$out" --gt fixtures/synth --dataset synth --stage matched
+python_bin=${CURATE_PYTHON:-.venv/bin/python}
+"$python_bin" examples/load_labels.py "$out/labels"
 echo "demo artifacts in $out"

@@ -60,6 +60,21 @@ pub fn main(cli: Cli) -> Result<u8, AppError> {
         Command::Project { config, json, .. } => explain(&config, json),
         Command::Status { out, config, json } => status(&out, &config, json),
         Command::Datasets { input, dataset, json } => datasets(&input, dataset.as_deref(), json),
+        Command::Eval { out, gt, dataset, classes, stage, gt_classes, config, json } => {
+            let cfg = load_config(&config, &[])?;
+            let vocab =
+                crate::vocab::Vocabulary::load(&cfg.vocabulary.classes).map_err(AppError::Usage)?;
+            let opts =
+                crate::eval::EvalOptions { out, gt, dataset, classes, stage, gt_classes, vocab };
+            let report =
+                crate::eval::evaluate(&opts).map_err(|e| AppError::Usage(e.to_string()))?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report).unwrap_or_default());
+            } else {
+                print!("{}", crate::eval::table(&report));
+            }
+            Ok(0)
+        }
         Command::Synth { out, scenes, panos, width, seed, format } => {
             let opts = crate::synth::SynthOptions { scenes, panos, width, seed, format };
             let n = crate::synth::write_dataset(&out, &opts)
@@ -198,12 +213,56 @@ fn run(args: &RunArgs, selection: Selection) -> Result<u8, AppError> {
     }
     let abort = AbortFlag::default();
     crate::runner::run(&ctx, &records, &mut summary, &abort);
+    if ctx.stages.iter().any(|s| s.stage.id() == StageId::Export) {
+        finalize_labels(&ctx, &config, &mut summary)?;
+    }
     let record = write_run_record(&ctx.work, &summary, started_ms)
         .map_err(|e| AppError::Fatal(e.to_string()))?;
     if !args.quiet {
         print_summary(&summary, &record);
     }
     Ok(summary.exit_code())
+}
+
+/// Rewrites `labels/classes.json` and `labels/manifest.jsonl` over every item of the work
+/// directory whose export is fresh under this configuration (not only this run's items, so
+/// filtered and sharded runs add up).
+fn finalize_labels(
+    ctx: &RunCtx<'_>,
+    config: &Config,
+    summary: &mut RunSummary,
+) -> Result<(), AppError> {
+    let vocab =
+        crate::vocab::Vocabulary::load(&config.vocabulary.classes).map_err(AppError::Usage)?;
+    let mut items = Vec::new();
+    for record in known_items(&ctx.work) {
+        let states = evaluate(ctx, &record);
+        if !states.iter().any(|(id, f)| *id == StageId::Export && matches!(f, Freshness::Fresh(_)))
+        {
+            continue;
+        }
+        let fps = states
+            .into_iter()
+            .filter_map(|(id, f)| match f {
+                Freshness::Fresh(fp) => Some((id.name().to_string(), fp)),
+                _ => None,
+            })
+            .collect();
+        items.push((record, fps));
+    }
+    let n =
+        crate::stages::export::write_manifest(ctx.work.root(), &vocab, &items).map_err(|e| {
+            let fatal = AppError::Fatal(format!("writing labels/manifest.jsonl: {e}"));
+            summary.fatal.get_or_insert_with(|| fatal.to_string());
+            fatal
+        })?;
+    summary
+        .totals
+        .entry(StageId::Export)
+        .or_default()
+        .stats
+        .insert("manifest_lines".into(), n as f64);
+    Ok(())
 }
 
 fn print_summary(summary: &RunSummary, record: &Path) {

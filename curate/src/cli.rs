@@ -107,6 +107,32 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Score label maps against ground truth: mIoU, mAcc, per class, verifier statistics.
+    Eval {
+        /// Work directory.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Ground-truth root (a dataset folder with labels).
+        #[arg(long, value_name = "DIR")]
+        gt: PathBuf,
+        /// Class space: synth, stanford2d3d, matterport3d, tof360, or a mapping TOML file.
+        #[arg(long, value_name = "NAME")]
+        dataset: String,
+        /// All classes, or a named subset of the mapping (shared7, shared9).
+        #[arg(long, default_value = "all")]
+        classes: String,
+        /// Which map to score: raw, matched or verified (default: the last present).
+        #[arg(long)]
+        stage: Option<String>,
+        /// Class table of a plain-folder ground truth: one name per label value, `<void>` = ignore.
+        #[arg(long, value_name = "FILE")]
+        gt_classes: Option<PathBuf>,
+        #[command(flatten)]
+        config: ConfigArgs,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+    },
     /// What an input folder contains, and why.
     Datasets {
         /// Input folder.

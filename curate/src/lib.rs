@@ -7,6 +7,7 @@ pub mod app;
 pub mod cli;
 pub mod config;
 pub mod datasets;
+pub mod eval;
 pub mod imageio;
 pub mod masks;
 pub mod models;

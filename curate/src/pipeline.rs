@@ -6,6 +6,8 @@ use crate::config::Config;
 use crate::models::ModelError;
 use crate::runner::{PlannedStage, WorkDir};
 use crate::stages::StageId;
+use crate::stages::export::ExportStage;
+use crate::stages::matching::MatchStage;
 use crate::stages::panst3r::{Panst3rModel, Panst3rStage};
 use crate::stages::project::ProjectStage;
 use crate::stages::sam3::{Sam3Models, Sam3Stage};
@@ -33,7 +35,8 @@ impl From<ModelError> for PlanError {
 }
 
 /// Stages this build implements.
-pub const BUILT: &[StageId] = &[StageId::Project, StageId::Sam3, StageId::Panst3r];
+pub const BUILT: &[StageId] =
+    &[StageId::Project, StageId::Sam3, StageId::Panst3r, StageId::Match, StageId::Export];
 
 /// Whether stages get their models (a run) or only their fingerprints (`status`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -121,6 +124,13 @@ pub fn plan(
                     (None, hashes_if_present(work, &files))
                 };
                 Box::new(Panst3rStage::new(config, vocab.clone(), model, h))
+            }
+            StageId::Match => {
+                Box::new(MatchStage::new(config, vocab.clone()).map_err(PlanError::Config)?)
+            }
+            StageId::Export => {
+                let verify_runs = BUILT.contains(&StageId::Verify) && config.verify.enabled;
+                Box::new(ExportStage::new(config, verify_runs))
             }
             _ => {
                 missing.push(id);

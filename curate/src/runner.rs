@@ -357,7 +357,13 @@ fn process_item(
             .clone()
             .map_err(StageError::Item)
     };
-    let item = ItemCtx::new(record, &key, dir.clone(), ctx.config.erp.width);
+    let item = ItemCtx::new(
+        record,
+        &key,
+        dir.clone(),
+        ctx.work.root().to_path_buf(),
+        ctx.config.erp.width,
+    );
     let mut done: BTreeMap<StageId, String> = BTreeMap::new();
     for (i, ps) in ctx.stages.iter().enumerate() {
         let id = ps.stage.id();
@@ -428,12 +434,14 @@ fn process_item(
                         fingerprint: fp.clone(),
                         artifacts: BTreeMap::new(),
                         stats: stats.clone(),
+                        outputs: BTreeMap::new(),
                         error: None,
                         timings: Timings {
                             started_unix_ms: started_ms,
                             elapsed_ms: started.elapsed().as_millis() as u64,
                         },
                     };
+                    writer.sweep_outputs(ctx.work.root());
                     writer.commit(record)?;
                     Ok(stats)
                 }
@@ -450,6 +458,7 @@ fn process_item(
                             fingerprint: fp.clone(),
                             artifacts: BTreeMap::new(),
                             stats: Default::default(),
+                            outputs: BTreeMap::new(),
                             error: Some(msg.clone()),
                             timings: Timings {
                                 started_unix_ms: started_ms,

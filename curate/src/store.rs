@@ -185,6 +185,9 @@ pub struct StageRecord {
     /// Stage-specific counts.
     #[serde(default)]
     pub stats: BTreeMap<String, serde_json::Value>,
+    /// Files written outside the stage directory (relative to `--out`), with content hashes.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub outputs: BTreeMap<String, String>,
     /// Why it failed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
@@ -230,12 +233,21 @@ pub fn stage_fingerprint(stage: &str, params: &str, inputs: &BTreeMap<String, St
 pub struct StageWriter {
     dir: PathBuf,
     artifacts: BTreeMap<String, String>,
+    outputs: BTreeMap<String, String>,
+    old_outputs: Vec<PathBuf>,
 }
 
 impl StageWriter {
     /// Prepares `dir` for a new run of its stage.
     pub fn begin(dir: &Path) -> Result<Self, StoreError> {
         fs::create_dir_all(dir).map_err(store_err("creating directory", dir))?;
+        // Outputs of the previous run outside the stage directory, swept on commit if this
+        // run does not write them again.
+        let old_outputs = StageRecord::read(dir)
+            .ok()
+            .flatten()
+            .map(|r| r.outputs.keys().map(PathBuf::from).collect())
+            .unwrap_or_default();
         let record = dir.join(STAGE_RECORD);
         match fs::remove_file(&record) {
             Ok(()) => {}
@@ -243,7 +255,31 @@ impl StageWriter {
             Err(e) => return Err(StoreError { action: "removing", path: record, source: e }),
         }
         remove_tmp_files(dir)?;
-        Ok(Self { dir: dir.to_path_buf(), artifacts: BTreeMap::new() })
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            artifacts: BTreeMap::new(),
+            outputs: BTreeMap::new(),
+            old_outputs,
+        })
+    }
+
+    /// Writes a file outside the stage directory: `root.join(rel)` (for `export`, whose
+    /// labels live in `labels/`). `rel` must be relative and stay inside `root`.
+    pub fn write_output(&mut self, root: &Path, rel: &str, bytes: &[u8]) -> Result<(), StoreError> {
+        let path = root.join(checked_rel(rel, root)?);
+        write_atomic(&path, bytes)?;
+        self.outputs.insert(rel.to_string(), hash_bytes(bytes));
+        Ok(())
+    }
+
+    /// Removes outputs of the previous run that this run did not write again.
+    pub fn sweep_outputs(&self, root: &Path) {
+        for old in &self.old_outputs {
+            let rel = old.to_string_lossy();
+            if !self.outputs.contains_key(rel.as_ref()) {
+                let _ = fs::remove_file(root.join(old));
+            }
+        }
     }
 
     /// The stage directory.
@@ -268,6 +304,7 @@ impl StageWriter {
     pub fn commit(self, mut record: StageRecord) -> Result<(), StoreError> {
         sweep(&self.dir, &self.dir, &self.artifacts)?;
         record.artifacts = self.artifacts;
+        record.outputs = self.outputs;
         let bytes = serde_json::to_vec_pretty(&record).unwrap_or_default();
         write_atomic(&self.dir.join(STAGE_RECORD), &bytes)?;
         Ok(())
@@ -372,6 +409,7 @@ mod tests {
             fingerprint: "f".into(),
             artifacts: BTreeMap::new(),
             stats: BTreeMap::new(),
+            outputs: BTreeMap::new(),
             error: None,
             timings: Timings::default(),
         }

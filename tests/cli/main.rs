@@ -7,6 +7,7 @@
 mod util;
 
 mod datasets;
+mod matching;
 mod models;
 mod project;
 mod runner;

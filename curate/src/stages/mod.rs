@@ -11,6 +11,8 @@ use crate::datasets::{ItemKey, Record};
 use crate::imageio::{ImageError, LoadedErp, load_erp};
 use crate::store::{StageWriter, StoreError};
 
+pub mod export;
+pub mod matching;
 pub mod panst3r;
 pub mod project;
 pub mod sam3;
@@ -109,14 +111,22 @@ pub struct ItemCtx<'a> {
     pub key: &'a ItemKey,
     /// `work/<dataset>/<scene>/<image>`.
     pub dir: PathBuf,
+    /// `--out`.
+    pub root: PathBuf,
     erp_width: u32,
     erp: OnceLock<Result<LoadedErp, String>>,
 }
 
 impl<'a> ItemCtx<'a> {
     /// A context for one item.
-    pub fn new(record: &'a Record, key: &'a ItemKey, dir: PathBuf, erp_width: u32) -> Self {
-        Self { record, key, dir, erp_width, erp: OnceLock::new() }
+    pub fn new(
+        record: &'a Record,
+        key: &'a ItemKey,
+        dir: PathBuf,
+        root: PathBuf,
+        erp_width: u32,
+    ) -> Self {
+        Self { record, key, dir, root, erp_width, erp: OnceLock::new() }
     }
 
     /// The panorama at the working size, decoded once per item and run.

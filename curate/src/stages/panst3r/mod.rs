@@ -129,7 +129,8 @@ pub struct CropRegions {
 /// One region `(r_i, c_i)`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RegionRecord {
-    /// Region id within the crop (1-based; the component-id map value in "components" mode).
+    /// Region id within the crop: class id + 1 in "class" mode, the component-id map value
+    /// in "components" mode.
     pub region: u32,
     /// Class id.
     pub class_id: u32,
@@ -336,9 +337,10 @@ impl Stage for Panst3rStage {
                 }
                 out.write(&ids_name, &png_gray16(&ids_name, cw, ch, &ids)?)?;
             } else {
-                for (k, (&cls, &n)) in per_class.iter().enumerate() {
+                for (&cls, &n) in per_class.iter() {
                     regions.push(RegionRecord {
-                        region: k as u32 + 1,
+                        // In "class" mode the region id is the class id + 1.
+                        region: cls as u32 + 1,
                         class_id: cls as u32,
                         class: self.vocab.name(cls as usize).into(),
                         pixels: n,

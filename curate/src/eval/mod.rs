@@ -1,0 +1,312 @@
+//! `curate eval`: 2D mIoU and mAcc of any stage's label map against ground truth, in the
+//! dataset's class space, and the verifier's removal statistics (SPEC section 10).
+
+pub mod gt;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use self::gt::{ClassSpace, decode_gt};
+use crate::datasets::{Record, discover};
+use crate::imageio::decode_gray;
+use crate::masks::rle;
+use crate::runner::{WorkDir, known_items};
+use crate::vocab::Vocabulary;
+
+/// Options of `curate eval`.
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    /// Work directory.
+    pub out: PathBuf,
+    /// Ground-truth root.
+    pub gt: PathBuf,
+    /// Class space: `synth`, `stanford2d3d`, `matterport3d`, `tof360`, or a mapping file.
+    pub dataset: String,
+    /// `all` or a subset of the mapping (`shared7`, `shared9`).
+    pub classes: String,
+    /// `raw`, `matched`, `verified`, or `None` for the last present.
+    pub stage: Option<String>,
+    /// Class table of a plain-folder ground truth.
+    pub gt_classes: Option<PathBuf>,
+    /// Vocabulary of the predictions.
+    pub vocab: Vocabulary,
+}
+
+/// Per-class figures.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ClassScore {
+    /// IoU in [0, 1]; null when the class has no ground-truth pixels.
+    pub iou: Option<f64>,
+    /// Accuracy (recall) in [0, 1]; null when no ground-truth pixels.
+    pub acc: Option<f64>,
+    /// Ground-truth pixels.
+    pub gt_pixels: u64,
+}
+
+/// Verifier quality (paper Table "ablation_curation").
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct VerifierStats {
+    /// Labelled masks whose label differs from the ground-truth majority class inside them.
+    pub mislabeled: u64,
+    /// Of those, removed by the verifier.
+    pub wrong_removed: u64,
+    /// Labelled masks whose label is right.
+    pub correct: u64,
+    /// Of those, removed by the verifier.
+    pub correct_removed: u64,
+    /// wrong_removed / mislabeled.
+    pub wrong_removed_fraction: Option<f64>,
+    /// correct_removed / correct.
+    pub correct_removed_fraction: Option<f64>,
+}
+
+/// The result, as `--json` prints it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EvalReport {
+    /// Class space.
+    pub dataset: String,
+    /// Class subset.
+    pub classes: String,
+    /// Stage scored.
+    pub stage: String,
+    /// Images scored.
+    pub images: usize,
+    /// Mean IoU over classes with ground truth.
+    pub miou: f64,
+    /// Mean accuracy over classes with ground truth.
+    pub macc: f64,
+    /// Per class.
+    pub per_class: BTreeMap<String, ClassScore>,
+    /// Verifier statistics, when the verifier ran.
+    pub verifier: Option<VerifierStats>,
+}
+
+/// Why evaluation cannot run.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct EvalError(pub String);
+
+fn stage_file(item_dir: &Path, stage: &str) -> PathBuf {
+    match stage {
+        "raw" => item_dir.join("match/semantic_raw.png"),
+        "matched" => item_dir.join("match/semantic_matched.png"),
+        _ => item_dir.join("verify/semantic_verified.png"),
+    }
+}
+
+/// Runs the evaluation.
+pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport, EvalError> {
+    let space = ClassSpace::load(&opts.dataset, &opts.vocab, opts.gt_classes.as_deref())?;
+    let selected: Vec<usize> = if opts.classes == "all" {
+        (0..space.classes.len()).collect()
+    } else {
+        let names = space.subsets.get(&opts.classes).ok_or_else(|| {
+            EvalError(format!(
+                "--classes {}: {} has no such subset (known: all{})",
+                opts.classes,
+                space.name,
+                space.subsets.keys().map(|k| format!(", {k}")).collect::<String>()
+            ))
+        })?;
+        names.iter().filter_map(|n| space.classes.iter().position(|c| c == n)).collect()
+    };
+    let work = WorkDir::new(&opts.out);
+    let items = known_items(&work);
+    if items.is_empty() {
+        return Err(EvalError(format!("{} has no processed items", opts.out.display())));
+    }
+    let disc = discover(&opts.gt, None).map_err(|e| EvalError(format!("--gt: {e}")))?;
+    let gt_by_key: BTreeMap<_, Record> =
+        disc.records.into_iter().filter(|r| r.gt_label.is_some()).map(|r| (r.key(), r)).collect();
+    if gt_by_key.is_empty() {
+        return Err(EvalError(format!("no ground-truth labels found under {}", opts.gt.display())));
+    }
+    let stage = match &opts.stage {
+        Some(s) => s.clone(),
+        None => ["verified", "matched", "raw"]
+            .into_iter()
+            .find(|s| items.iter().any(|r| stage_file(&work.item_dir(&r.key()), s).exists()))
+            .unwrap_or("raw")
+            .to_string(),
+    };
+    if !["raw", "matched", "verified"].contains(&stage.as_str()) {
+        return Err(EvalError(format!("--stage {stage}: expected raw, matched or verified")));
+    }
+    let n = space.classes.len();
+    // conf[g][p]: g dataset class, p dataset class or n (= unlabelled / unmapped).
+    let mut conf = vec![vec![0u64; n + 1]; n];
+    let mut images = 0;
+    let mut verifier = VerifierStats {
+        mislabeled: 0,
+        wrong_removed: 0,
+        correct: 0,
+        correct_removed: 0,
+        wrong_removed_fraction: None,
+        correct_removed_fraction: None,
+    };
+    let mut verifier_seen = false;
+    let is_selected: Vec<bool> = (0..n).map(|c| selected.contains(&c)).collect();
+    for item in &items {
+        let key = item.key();
+        let Some(gt_rec) = gt_by_key.get(&key) else { continue };
+        let dir = work.item_dir(&key);
+        let pred_path = stage_file(&dir, &stage);
+        if !pred_path.exists() {
+            continue;
+        }
+        let cfg_w = image::image_dimensions(&pred_path)
+            .map_err(|e| EvalError(format!("{}: {e}", pred_path.display())))?;
+        let (w, h) = cfg_w;
+        let pred = decode_gray(&pred_path, w, h).map_err(|e| EvalError(e.to_string()))?;
+        let gt = decode_gt(gt_rec, &space, w, h).map_err(|e| EvalError(format!("{}: {e}", key)))?;
+        images += 1;
+        for (&g, &p) in gt.iter().zip(pred.as_raw()) {
+            if g == 255 || !is_selected[g as usize] {
+                continue;
+            }
+            let pc = if p == 255 {
+                n
+            } else {
+                space.from_vocab.get(p as usize).copied().flatten().map_or(n, |c| c as usize)
+            };
+            conf[g as usize][pc] += 1;
+        }
+        // Verifier statistics: needs the verdicts and the matched masks.
+        let verdicts = dir.join("verify/verdicts.jsonl");
+        if let (Ok(text), Ok(masks)) =
+            (std::fs::read_to_string(&verdicts), std::fs::read(dir.join("sam3/masks.json")))
+        {
+            verifier_seen = true;
+            let masks: Vec<crate::stages::sam3::MaskRecord> =
+                serde_json::from_slice(&masks).unwrap_or_default();
+            let by_id: BTreeMap<u32, &crate::stages::sam3::MaskRecord> =
+                masks.iter().map(|m| (m.id, m)).collect();
+            for line in text.lines().filter(|l| !l.trim().is_empty()) {
+                let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else { continue };
+                let (Some(id), Some(label)) = (v["mask"].as_u64(), v["label_id"].as_u64()) else {
+                    continue;
+                };
+                let removed = v["removed"].as_bool().unwrap_or(false);
+                let Some(m) = by_id.get(&(id as u32)) else { continue };
+                let Ok(bits) = rle::decode(
+                    &m.segmentation.counts,
+                    m.segmentation.size[0],
+                    m.segmentation.size[1],
+                ) else {
+                    continue;
+                };
+                let mut hist = vec![0u64; n];
+                for (x, y) in bits.pixels() {
+                    let g = gt[(y * w + x) as usize];
+                    if g != 255 {
+                        hist[g as usize] += 1;
+                    }
+                }
+                let Some((majority, &count)) =
+                    hist.iter().enumerate().max_by_key(|(i, c)| (**c, std::cmp::Reverse(*i)))
+                else {
+                    continue;
+                };
+                if count == 0 {
+                    continue;
+                }
+                let mapped = space.from_vocab.get(label as usize).copied().flatten();
+                if mapped == Some(majority as u8) {
+                    verifier.correct += 1;
+                    verifier.correct_removed += u64::from(removed);
+                } else {
+                    verifier.mislabeled += 1;
+                    verifier.wrong_removed += u64::from(removed);
+                }
+            }
+        }
+    }
+    if images == 0 {
+        return Err(EvalError(format!(
+            "no item of {} has both ground truth under {} and a `{stage}` label map",
+            opts.out.display(),
+            opts.gt.display()
+        )));
+    }
+    let mut per_class = BTreeMap::new();
+    let (mut ious, mut accs) = (Vec::new(), Vec::new());
+    for &c in &selected {
+        let gt_pixels: u64 = conf[c].iter().sum();
+        let tp = conf[c][c];
+        let fp: u64 = (0..n).filter(|&g| g != c).map(|g| conf[g][c]).sum();
+        let (iou, acc) = if gt_pixels == 0 {
+            (None, None)
+        } else {
+            let iou = tp as f64 / (gt_pixels + fp) as f64;
+            let acc = tp as f64 / gt_pixels as f64;
+            ious.push(iou);
+            accs.push(acc);
+            (Some(iou), Some(acc))
+        };
+        per_class.insert(space.classes[c].clone(), ClassScore { iou, acc, gt_pixels });
+    }
+    let mean = |v: &[f64]| if v.is_empty() { 0.0 } else { v.iter().sum::<f64>() / v.len() as f64 };
+    let frac = |a: u64, b: u64| (b > 0).then(|| a as f64 / b as f64);
+    verifier.wrong_removed_fraction = frac(verifier.wrong_removed, verifier.mislabeled);
+    verifier.correct_removed_fraction = frac(verifier.correct_removed, verifier.correct);
+    Ok(EvalReport {
+        dataset: space.name.clone(),
+        classes: opts.classes.clone(),
+        stage,
+        images,
+        miou: mean(&ious),
+        macc: mean(&accs),
+        per_class,
+        verifier: verifier_seen.then_some(verifier),
+    })
+}
+
+/// The human-readable table.
+pub fn table(r: &EvalReport) -> String {
+    let mut s = format!(
+        "{} ({} classes), stage {}, {} image(s)\n  mIoU {:6.2}   mAcc {:6.2}\n\n  {:<16} {:>7} {:>7} {:>12}\n",
+        r.dataset,
+        r.classes,
+        r.stage,
+        r.images,
+        100.0 * r.miou,
+        100.0 * r.macc,
+        "class",
+        "IoU",
+        "Acc",
+        "GT pixels"
+    );
+    let mut hidden = 0;
+    for (name, c) in &r.per_class {
+        if c.gt_pixels == 0 {
+            hidden += 1;
+            continue;
+        }
+        let f = |v: Option<f64>| v.map_or("     -".to_string(), |x| format!("{:6.2}", 100.0 * x));
+        s.push_str(&format!(
+            "  {:<16} {:>7} {:>7} {:>12}\n",
+            name,
+            f(c.iou),
+            f(c.acc),
+            c.gt_pixels
+        ));
+    }
+    if hidden > 0 {
+        s.push_str(&format!("  ({hidden} classes without ground-truth pixels not shown; they do not enter the means)\n"));
+    }
+    if let Some(v) = &r.verifier {
+        let pct = |x: Option<f64>| x.map_or("-".into(), |x| format!("{:.1}%", 100.0 * x));
+        s.push_str(&format!(
+            "\n  verifier: wrong removed {}/{} ({}), correct removed {}/{} ({})\n",
+            v.wrong_removed,
+            v.mislabeled,
+            pct(v.wrong_removed_fraction),
+            v.correct_removed,
+            v.correct,
+            pct(v.correct_removed_fraction)
+        ));
+    }
+    s
+}

@@ -1,0 +1,381 @@
+//! Stage `match`: PanSt3R's crop labels carried onto SAM3's panorama masks by shape–label
+//! matching (SPEC section 5), plus the raw splatted PanSt3R map.
+
+pub mod core;
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+
+pub use self::core::MaskMatch;
+use self::core::{SplatRegion, assign, compose, merge_regions};
+use super::panst3r::{Regions, region_names};
+use super::project::Cameras;
+use super::sam3::read_masks;
+use super::{ItemCtx, Stage, StageError, StageId, Stats, read_json, to_json};
+use crate::config::Config;
+use crate::imageio::{decode_gray, png_gray, png_gray16};
+use crate::masks::BitMask;
+use crate::store::StageWriter;
+use crate::vocab::Vocabulary;
+use projection::{CropGrid, Erp, Gray8, SplatMap};
+
+/// `matches.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Matches {
+    /// "merged" or "per-crop".
+    pub affinity: String,
+    /// τ.
+    pub iou_threshold: f64,
+    /// The regions masks were matched against.
+    pub regions: Vec<RegionInfo>,
+    /// One entry per SAM3 mask, in `masks.json` order.
+    pub masks: Vec<MaskInfo>,
+}
+
+/// A region of `matches.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RegionInfo {
+    /// Region index.
+    pub id: u32,
+    /// Class id.
+    pub class_id: u32,
+    /// Class name.
+    pub class: String,
+    /// `[crop, region]` pairs it is made of.
+    pub members: Vec<[u32; 2]>,
+    /// ERP pixels.
+    pub pixels: u64,
+}
+
+/// A mask of `matches.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MaskInfo {
+    /// Mask id in `masks.json`.
+    pub mask: u32,
+    /// Class id of the best valid match, or null.
+    pub label: Option<u32>,
+    /// Its name.
+    pub class: Option<String>,
+    /// Best IoU over all regions.
+    pub best_iou: f64,
+    /// Regions of the label's class with IoU > τ.
+    pub matched_regions: Vec<u32>,
+    /// Best IoU of another class.
+    pub second: Option<SecondBest>,
+    /// Pixels.
+    pub area: u64,
+}
+
+/// Second-best class of a mask.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SecondBest {
+    /// Class id.
+    pub class_id: u32,
+    /// Class name.
+    pub class: String,
+    /// IoU.
+    pub iou: f64,
+}
+
+/// Reads `matches.json` of an item.
+pub fn read_matches(item: &ItemCtx<'_>) -> Result<Matches, StageError> {
+    read_json(&item.artifact(StageId::Match, "matches.json"))
+}
+
+fn round6(v: f64) -> f64 {
+    (v * 1e6).round() / 1e6
+}
+
+/// Component regions of every crop: the component-id maps, and each id's class.
+pub type Components<'a> = (&'a [Vec<u16>], &'a [BTreeMap<u32, u32>]);
+
+/// The `match` stage, holding the crop footprints (computed once per run).
+pub struct MatchStage {
+    tau: f64,
+    merged: bool,
+    merge_overlap: f64,
+    use_sam3: bool,
+    splat: Arc<SplatMap>,
+    footprints: Vec<BitMask>,
+    vocab: Vocabulary,
+    params_json: serde_json::Value,
+}
+
+impl MatchStage {
+    /// Builds the footprints of the configured grid.
+    pub fn new(config: &Config, vocab: Vocabulary) -> Result<Self, String> {
+        let grid =
+            CropGrid::new(config.projection.grid_spec()).map_err(|e| format!("projection: {e}"))?;
+        let erp = Erp::new(config.erp.width).map_err(|e| format!("erp.width: {e}"))?;
+        let splat = SplatMap::new(&grid, erp);
+        let footprints = (0..splat.len())
+            .map(|k| {
+                let mut m = BitMask::new(erp.width(), erp.height());
+                for &e in &splat.footprint(k).erp_pixels {
+                    m.set(e % erp.width(), e / erp.width());
+                }
+                m
+            })
+            .collect();
+        let m = &config.matching;
+        let params_json = serde_json::json!({ "match": m, "use_sam3": config.sam3.enabled, "grid": config.projection, "erp": config.erp });
+        Ok(Self {
+            tau: m.iou_threshold,
+            merged: m.affinity == "merged",
+            merge_overlap: m.merge_overlap,
+            use_sam3: config.sam3.enabled,
+            splat: Arc::new(splat),
+            footprints,
+            vocab,
+            params_json,
+        })
+    }
+
+    /// Splats every crop region onto the ERP. Without `components`, a region is a class
+    /// (id = class + 1); with it, `(ids, class of id)` per crop give 8-connected components.
+    pub fn splat_regions(
+        &self,
+        crops: &[Gray8],
+        components: Option<Components<'_>>,
+    ) -> Vec<SplatRegion> {
+        let erp = self.splat.erp();
+        let mut out = Vec::new();
+        for (k, labels) in crops.iter().enumerate() {
+            let fp = self.splat.footprint(k);
+            let mut by_region: BTreeMap<u32, BitMask> = BTreeMap::new();
+            for (&e, &c) in fp.erp_pixels.iter().zip(&fp.crop_pixels) {
+                let region = match components {
+                    Some((ids, _)) => ids[k][c as usize] as u32,
+                    None => {
+                        let l = labels.as_raw()[c as usize];
+                        if l == 255 { 0 } else { l as u32 + 1 }
+                    }
+                };
+                if region == 0 {
+                    continue;
+                }
+                by_region
+                    .entry(region)
+                    .or_insert_with(|| BitMask::new(erp.width(), erp.height()))
+                    .set(e % erp.width(), e / erp.width());
+            }
+            for (region, mask) in by_region {
+                let class = match components {
+                    Some((_, classes)) => classes[k].get(&region).copied(),
+                    None => Some(region - 1),
+                };
+                if let Some(class) = class {
+                    out.push(SplatRegion { crop: k, region, class, mask });
+                }
+            }
+        }
+        out
+    }
+
+    /// Matches decoded masks against splatted regions: the regions matched against (merged
+    /// or per crop), their classes, and each mask's match.
+    pub fn match_masks(
+        &self,
+        splats: &[SplatRegion],
+        masks: &[BitMask],
+    ) -> (Vec<RegionInfo>, Vec<core::MaskMatch>) {
+        // IoU inside the footprint the region was seen in: where no crop looked there is no
+        // label to disagree with (the poles beyond the grid's coverage, for instance).
+        let iou_in =
+            |m: &BitMask, region: &BitMask, region_area: u64, footprint: &BitMask| -> f64 {
+                let inter = m.intersection(region) as f64;
+                if inter == 0.0 {
+                    return 0.0;
+                }
+                let m_in = m.intersection(footprint) as f64;
+                let union = m_in + region_area as f64 - inter;
+                if union > 0.0 { inter / union } else { 0.0 }
+            };
+        let (infos, classes, iou): (Vec<RegionInfo>, Vec<u32>, Vec<Vec<f64>>) = if self.merged {
+            let merged = merge_regions(splats, &self.footprints, self.merge_overlap);
+            let area: Vec<u64> = merged.iter().map(|r| r.mask.area()).collect();
+            let iou = masks
+                .iter()
+                .map(|m| {
+                    merged
+                        .iter()
+                        .enumerate()
+                        .map(|(j, r)| iou_in(m, &r.mask, area[j], &r.footprint))
+                        .collect()
+                })
+                .collect();
+            let infos = merged
+                .iter()
+                .enumerate()
+                .map(|(j, r)| RegionInfo {
+                    id: j as u32,
+                    class_id: r.class,
+                    class: self.vocab.name(r.class as usize).into(),
+                    members: r
+                        .members
+                        .iter()
+                        .map(|&i| [splats[i].crop as u32, splats[i].region])
+                        .collect(),
+                    pixels: area[j],
+                })
+                .collect();
+            (infos, merged.iter().map(|r| r.class).collect(), iou)
+        } else {
+            let area: Vec<u64> = splats.iter().map(|r| r.mask.area()).collect();
+            let iou = masks
+                .iter()
+                .map(|m| {
+                    splats
+                        .iter()
+                        .enumerate()
+                        .map(|(i, r)| iou_in(m, &r.mask, area[i], &self.footprints[r.crop]))
+                        .collect()
+                })
+                .collect();
+            let infos = splats
+                .iter()
+                .enumerate()
+                .map(|(i, r)| RegionInfo {
+                    id: i as u32,
+                    class_id: r.class,
+                    class: self.vocab.name(r.class as usize).into(),
+                    members: vec![[r.crop as u32, r.region]],
+                    pixels: area[i],
+                })
+                .collect();
+            (infos, splats.iter().map(|r| r.class).collect(), iou)
+        };
+        (infos, assign(&iou, &classes, self.tau))
+    }
+
+    /// The raw map: every crop's labels splatted, the nearest crop centre winning overlaps.
+    pub fn raw_map(&self, crops: &[Gray8]) -> Result<Gray8, String> {
+        self.splat.splat_nearest(crops, 255).map_err(|e| e.to_string())
+    }
+
+    /// The ERP size.
+    pub fn erp(&self) -> Erp {
+        self.splat.erp()
+    }
+}
+
+impl Stage for MatchStage {
+    fn id(&self) -> StageId {
+        StageId::Match
+    }
+
+    fn params(&self) -> serde_json::Value {
+        self.params_json.clone()
+    }
+
+    fn upstream(&self) -> Vec<StageId> {
+        if self.use_sam3 {
+            vec![StageId::Project, StageId::Sam3, StageId::Panst3r]
+        } else {
+            vec![StageId::Project, StageId::Panst3r]
+        }
+    }
+
+    fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Stats, StageError> {
+        let cams: Cameras = read_json(&item.artifact(StageId::Project, "cameras.json"))?;
+        if cams.crops.len() != self.splat.len() {
+            return Err(StageError::Item(format!(
+                "cameras.json has {} crops but the configured grid has {}; rerun `project`",
+                cams.crops.len(),
+                self.splat.len()
+            )));
+        }
+        let regions: Regions = read_json(&item.artifact(StageId::Panst3r, "regions.json"))?;
+        let mut crops = Vec::with_capacity(cams.crops.len());
+        let mut ids = Vec::new();
+        for c in &cams.crops {
+            let (name, ids_name) = region_names(c.index as usize);
+            crops.push(decode_gray(&item.artifact(StageId::Panst3r, &name), c.width, c.height)?);
+            if regions.mode == "components" {
+                let path = item.artifact(StageId::Panst3r, &ids_name);
+                let img = image::open(&path)
+                    .map_err(|e| StageError::Item(format!("decoding {}: {e}", path.display())))?
+                    .into_luma16();
+                ids.push(img.into_raw());
+            }
+        }
+        let erp = self.splat.erp();
+        let (w, h) = (erp.width(), erp.height());
+        let raw = self.raw_map(&crops).map_err(StageError::Item)?;
+        out.write("semantic_raw.png", &png_gray("semantic_raw.png", &raw)?)?;
+        let mut stats = Stats::new();
+        let raw_labelled = raw.as_raw().iter().filter(|&&v| v != 255).count();
+        stats.insert(
+            "raw_labelled_fraction".into(),
+            serde_json::json!(round6(raw_labelled as f64 / erp.len() as f64)),
+        );
+        if !self.use_sam3 {
+            return Ok(stats);
+        }
+        let classes_of: Vec<BTreeMap<u32, u32>> = regions
+            .crops
+            .iter()
+            .map(|c| c.regions.iter().map(|r| (r.region, r.class_id)).collect())
+            .collect();
+        let components =
+            (regions.mode == "components").then_some((ids.as_slice(), classes_of.as_slice()));
+        let splats = self.splat_regions(&crops, components);
+        let records = read_masks(item)?;
+        let masks: Vec<BitMask> = records
+            .iter()
+            .map(|r| {
+                r.decode().map_err(|e| StageError::Item(format!("masks.json mask {}: {e}", r.id)))
+            })
+            .collect::<Result<_, _>>()?;
+        if masks.iter().any(|m| m.width() != w || m.height() != h) {
+            return Err(StageError::Item(format!(
+                "masks.json masks are not {w}x{h}; rerun `sam3`"
+            )));
+        }
+        let mask_area: Vec<u64> = masks.iter().map(BitMask::area).collect();
+        let (infos, matched) = self.match_masks(&splats, &masks);
+        let labels: Vec<Option<u32>> = matched.iter().map(|m| m.label).collect();
+        let refs: Vec<&BitMask> = masks.iter().collect();
+        let (class_map, inst_map) = compose(&refs, &labels, w, h);
+        let sem = Gray8::from_raw(w, h, class_map).map_err(|e| StageError::Item(e.to_string()))?;
+        out.write("semantic_matched.png", &png_gray("semantic_matched.png", &sem)?)?;
+        out.write("instances_matched.png", &png_gray16("instances_matched.png", w, h, &inst_map)?)?;
+        let labelled = matched.iter().filter(|m| m.label.is_some()).count();
+        let result = Matches {
+            affinity: if self.merged { "merged".into() } else { "per-crop".into() },
+            iou_threshold: self.tau,
+            regions: infos,
+            masks: matched
+                .iter()
+                .enumerate()
+                .map(|(k, m)| MaskInfo {
+                    mask: records[k].id,
+                    label: m.label,
+                    class: m.label.map(|c| self.vocab.name(c as usize).to_string()),
+                    best_iou: round6(m.best_iou),
+                    matched_regions: m.matched.iter().map(|&j| j as u32).collect(),
+                    second: m.second.map(|(c, v)| SecondBest {
+                        class_id: c,
+                        class: self.vocab.name(c as usize).into(),
+                        iou: round6(v),
+                    }),
+                    area: mask_area[k],
+                })
+                .collect(),
+        };
+        out.write("matches.json", &to_json(&result))?;
+        let covered = sem.as_raw().iter().filter(|&&v| v != 255).count();
+        stats.insert("masks".into(), masks.len().into());
+        stats.insert("labelled_masks".into(), labelled.into());
+        stats.insert("unlabelled_masks".into(), (masks.len() - labelled).into());
+        stats.insert("regions".into(), splats.len().into());
+        stats.insert("merged_regions".into(), result.regions.len().into());
+        stats.insert(
+            "matched_labelled_fraction".into(),
+            serde_json::json!(round6(covered as f64 / erp.len() as f64)),
+        );
+        Ok(stats)
+    }
+}
