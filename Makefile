@@ -12,7 +12,7 @@ export CURATE_PYTHON ?= $(CURDIR)/$(VPY)
 CARGO ?= cargo
 DEMO_OUT ?= out/demo
 
-.PHONY: setup test demo lint fmt bench fixtures clean
+.PHONY: setup chromium test demo lint fmt bench fixtures clean
 
 $(VENV)/.installed: tools/requirements.txt
 	$(PY) -m venv $(VENV)
@@ -22,15 +22,21 @@ $(VENV)/.installed: tools/requirements.txt
 
 setup: $(VENV)/.installed
 
+# Headless Chromium for the audit report's browser test (Debian's package).
+chromium:
+	@command -v chromium >/dev/null || { \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq chromium >/dev/null; }
+
 ## Run every test (unit, end-to-end, golden against Python references).
-test: setup
-	$(CARGO) build --release -p curate
+test: setup chromium
+	$(CARGO) build --release -p curate -p testkit
 	$(CARGO) nextest run --workspace --no-fail-fast
 	$(CARGO) bench --workspace --no-run
 
 ## Run the whole pipeline end to end on the shipped fixtures.
 demo: setup
-	$(CARGO) build --release -p curate
+	$(CARGO) build --release -p curate -p testkit
 	./tools/demo.sh $(DEMO_OUT)
 
 lint:
@@ -43,6 +49,7 @@ fmt:
 bench: setup
 	./projection/benches/compare.sh
 	$(CARGO) bench -p curate --bench amg
+	$(CARGO) bench -p curate --bench vlm_client
 	./curate/benches/compare_ort.sh
 	./curate/benches/compare_match.sh
 

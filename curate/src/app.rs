@@ -60,6 +60,25 @@ pub fn main(cli: Cli) -> Result<u8, AppError> {
         Command::Project { config, json, .. } => explain(&config, json),
         Command::Status { out, config, json } => status(&out, &config, json),
         Command::Datasets { input, dataset, json } => datasets(&input, dataset.as_deref(), json),
+        Command::Audit { out, html, json } => {
+            if json {
+                let report = crate::audit::collect(&out, None)
+                    .map_err(|e| AppError::Usage(e.to_string()))?;
+                println!("{}", serde_json::to_string_pretty(&report).unwrap_or_default());
+            } else {
+                let (page, report) = crate::audit::write(&out, html.as_deref())
+                    .map_err(|e| AppError::Usage(e.to_string()))?;
+                eprintln!(
+                    "wrote {} ({} removed, {} unparsed, {} failed of {} verified masks)",
+                    page.display(),
+                    report.removed,
+                    report.unparsed,
+                    report.failed,
+                    report.kept + report.removed + report.failed
+                );
+            }
+            Ok(0)
+        }
         Command::Eval { out, gt, dataset, classes, stage, gt_classes, config, json } => {
             let cfg = load_config(&config, &[])?;
             let vocab =

@@ -107,6 +107,18 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// A static HTML report of the masks the verifier removed or could not judge.
+    Audit {
+        /// Work directory.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Where to write the page (default: OUT/audit/index.html); images go to assets/ beside it.
+        #[arg(long, value_name = "FILE")]
+        html: Option<PathBuf>,
+        /// Print the report's data as JSON instead.
+        #[arg(long)]
+        json: bool,
+    },
     /// Score label maps against ground truth: mIoU, mAcc, per class, verifier statistics.
     Eval {
         /// Work directory.

@@ -287,6 +287,12 @@ pub struct VerifyConfig {
     pub image_format: String,
     /// Consecutive failed requests that open the circuit breaker.
     pub breaker_threshold: u32,
+    /// How long an open breaker waits for the server to recover, seconds.
+    pub breaker_wait_s: f64,
+    /// First retry delay, seconds (doubles per retry, jittered).
+    pub backoff_base_s: f64,
+    /// Longest retry delay, seconds (`Retry-After` is honoured up to the larger of this and 60 s).
+    pub backoff_max_s: f64,
 }
 
 impl Default for VerifyConfig {
@@ -310,6 +316,9 @@ impl Default for VerifyConfig {
             prompt: String::new(),
             image_format: "jpeg".into(),
             breaker_threshold: 16,
+            breaker_wait_s: 60.0,
+            backoff_base_s: 0.5,
+            backoff_max_s: 8.0,
         }
     }
 }
@@ -455,7 +464,12 @@ impl Config {
                 ConfigError::Syntax { origin: origin.clone(), message: e.to_string() }
             })?;
             check_known(&table, &defaults, "", &origin)?;
-            resolve_paths(&mut table, path.parent().unwrap_or(Path::new(".")));
+            // Absolute, so the effective config saved with a run means the same files
+            // wherever it is read back (`status` does).
+            let base =
+                path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+            let base = std::fs::canonicalize(base).unwrap_or_else(|_| base.to_path_buf());
+            resolve_paths(&mut table, &base);
             merge(&mut merged, table);
         }
         for arg in sets {
@@ -463,6 +477,9 @@ impl Config {
             let mut table = toml::Table::new();
             insert_dotted(&mut table, &key, value);
             check_known(&table, &defaults, "", "--set")?;
+            if let Ok(cwd) = std::env::current_dir() {
+                resolve_paths(&mut table, &cwd);
+            }
             merge(&mut merged, table);
         }
         let config: Config = deserialize_named(merged)?;
@@ -639,6 +656,15 @@ impl Config {
         }
         if v.retries > 20 {
             return Err(range("verify.retries", v.retries.to_string(), "must be between 0 and 20"));
+        }
+        for (key, val) in [
+            ("verify.breaker_wait_s", v.breaker_wait_s),
+            ("verify.backoff_base_s", v.backoff_base_s),
+            ("verify.backoff_max_s", v.backoff_max_s),
+        ] {
+            if !(0.0..=3600.0).contains(&val) {
+                return Err(range(key, val.to_string(), "must be between 0 and 3600 seconds"));
+            }
         }
         if v.breaker_threshold < 1 {
             return Err(range("verify.breaker_threshold", "0".into(), "must be at least 1"));
@@ -926,7 +952,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = write(dir.path(), "[sam3]\nencoder = \"m/enc.onnx\"\n");
         let c = Config::load(Some(&p), &[]).unwrap();
-        assert_eq!(c.sam3.encoder, dir.path().join("m/enc.onnx"));
+        assert_eq!(c.sam3.encoder, std::fs::canonicalize(dir.path()).unwrap().join("m/enc.onnx"));
     }
 
     #[test]
@@ -940,6 +966,9 @@ mod tests {
         assert_eq!(back.projection, c.projection);
         assert_eq!(back.matching, c.matching);
         assert_eq!(back.verify, c.verify);
-        assert_eq!(back.sam3.encoder, dir.path().join(&c.sam3.encoder));
+        assert_eq!(
+            back.sam3.encoder,
+            std::fs::canonicalize(dir.path()).unwrap().join(&c.sam3.encoder)
+        );
     }
 }

@@ -4,6 +4,7 @@
 //! commands live in [`app`], the stage runner in [`runner`], the stages in [`stages`].
 
 pub mod app;
+pub mod audit;
 pub mod cli;
 pub mod config;
 pub mod datasets;

@@ -11,6 +11,7 @@ use crate::stages::matching::MatchStage;
 use crate::stages::panst3r::{Panst3rModel, Panst3rStage};
 use crate::stages::project::ProjectStage;
 use crate::stages::sam3::{Sam3Models, Sam3Stage};
+use crate::stages::verify::{Verifier, VerifyStage};
 use crate::vocab::Vocabulary;
 
 /// Why the pipeline cannot start (nothing has run).
@@ -96,7 +97,7 @@ pub fn plan(
     work: &WorkDir,
 ) -> Result<(Vec<PlannedStage>, Vec<StageId>), PlanError> {
     let mut stages = Vec::new();
-    let mut missing = Vec::new();
+    let missing = Vec::new();
     let vocab = Vocabulary::load(&config.vocabulary.classes).map_err(PlanError::Config)?;
     for id in enabled(config) {
         let stage: Box<dyn crate::stages::Stage> = match id {
@@ -128,13 +129,21 @@ pub fn plan(
             StageId::Match => {
                 Box::new(MatchStage::new(config, vocab.clone()).map_err(PlanError::Config)?)
             }
-            StageId::Export => {
-                let verify_runs = BUILT.contains(&StageId::Verify) && config.verify.enabled;
-                Box::new(ExportStage::new(config, verify_runs))
+            StageId::Verify => {
+                if !config.sam3.enabled {
+                    // Without SAM3 masks there is nothing to verify.
+                    continue;
+                }
+                let verifier = if mode.loads(id) {
+                    Some(Verifier::connect(config).map_err(PlanError::Fatal)?)
+                } else {
+                    None
+                };
+                Box::new(VerifyStage::new(config, verifier))
             }
-            _ => {
-                missing.push(id);
-                continue;
+            StageId::Export => {
+                let verify_runs = config.verify.enabled && config.sam3.enabled;
+                Box::new(ExportStage::new(config, verify_runs))
             }
         };
         stages.push(PlannedStage::new(stage));

@@ -369,6 +369,9 @@ fn process_item(
         let id = ps.stage.id();
         let bump = || {
             if let Some(p) = progress.stage(i) {
+                if let Some(msg) = ps.stage.progress_message() {
+                    p.set_message(msg);
+                }
                 p.inc();
             }
         };
@@ -444,6 +447,27 @@ fn process_item(
                     writer.sweep_outputs(ctx.work.root());
                     writer.commit(record)?;
                     Ok(stats)
+                }
+                Err(StageError::Incomplete { message, stats }) => {
+                    // Artifacts stay for the audit; the failed status makes a rerun redo it.
+                    let record = StageRecord {
+                        stage: id.name().into(),
+                        tool_version: crate::store::TOOL_VERSION.into(),
+                        status: StageStatus::Failed,
+                        params: ps.params_fp.clone(),
+                        inputs: inputs.clone(),
+                        fingerprint: fp.clone(),
+                        artifacts: BTreeMap::new(),
+                        stats: stats.clone(),
+                        outputs: BTreeMap::new(),
+                        error: Some(message.clone()),
+                        timings: Timings {
+                            started_unix_ms: started_ms,
+                            elapsed_ms: started.elapsed().as_millis() as u64,
+                        },
+                    };
+                    writer.commit(record)?;
+                    Err(StageError::Incomplete { message, stats })
                 }
                 Err(err) => {
                     // Fatal errors leave no record: the item is simply not done, so a rerun

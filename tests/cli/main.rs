@@ -6,6 +6,9 @@
 
 mod util;
 
+mod verify;
+
+mod audit;
 mod datasets;
 mod matching;
 mod models;

@@ -14,7 +14,8 @@ fn pipeline(w: &Path, filter: &str, extra: &[&str]) -> std::process::Output {
     let cfg = root().join("configs/fixtures.toml");
     let input = root().join("fixtures/synth");
     let mut args: Vec<String> =
-        ["run", "--input", s(&input), "--out", s(w), "--config", s(&cfg), "--filter", filter]
+        // Verification has its own tests (verify.rs); here the matched map is exported.
+        ["run", "--input", s(&input), "--out", s(w), "--config", s(&cfg), "--filter", filter, "--set", "verify.enabled=false"]
             .iter()
             .map(|a| a.to_string())
             .collect();

@@ -26,6 +26,9 @@ fn run_models(w: &Path, filter: &str, extra: &[&str]) -> std::process::Output {
         s(&cfg),
         "--filter",
         filter,
+        // The verifier has its own tests (verify.rs) with their own test server.
+        "--set",
+        "verify.enabled=false",
     ];
     args.extend_from_slice(extra);
     let args: Vec<String> = args.iter().map(|a| a.to_string()).collect();
@@ -321,6 +324,8 @@ fn kill_9_during_the_model_stages_then_rerun_gives_byte_identical_artifacts() {
             "--jobs",
             "1",
             "--quiet",
+            "--set",
+            "verify.enabled=false",
         ])
         .spawn()
         .unwrap();

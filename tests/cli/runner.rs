@@ -321,6 +321,8 @@ fn the_run_says_which_stages_it_ran_and_never_pretends_to_run_unbuilt_ones() {
         "1",
         "--config",
         s(&cfg),
+        "--set",
+        "verify.enabled=false",
     ]);
     assert_eq!(code(&o), 0);
     let record = tree(&w.join("runs")).into_iter().next().unwrap().1;

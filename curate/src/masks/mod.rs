@@ -155,7 +155,21 @@ impl BitMask {
 
     /// Whether any pixel of column `x` is set.
     pub fn column_any(&self, x: u32) -> bool {
-        (0..self.height).any(|y| self.get(x, y))
+        let Some((y0, y1)) = self.row_range() else { return false };
+        (y0..=y1).any(|y| self.get(x, y))
+    }
+
+    /// For every column, whether any pixel in it is set (one OR over the rows).
+    pub fn column_occupancy(&self) -> Vec<bool> {
+        let mut acc = vec![0u64; self.stride];
+        if let Some((y0, y1)) = self.row_range() {
+            for y in y0..=y1 {
+                for (a, w) in acc.iter_mut().zip(self.row(y)) {
+                    *a |= w;
+                }
+            }
+        }
+        (0..self.width).map(|x| (acc[(x >> 6) as usize] >> (x & 63)) & 1 == 1).collect()
     }
 
     /// Rolls the mask horizontally by `shift` columns (pixel `x` moves to `(x + shift) mod w`).

@@ -16,6 +16,7 @@ pub mod matching;
 pub mod panst3r;
 pub mod project;
 pub mod sam3;
+pub mod verify;
 
 /// The stages, in pipeline order.
 #[derive(
@@ -83,6 +84,15 @@ pub enum StageError {
     /// stops, keeping everything already finished.
     #[error("{0}")]
     Fatal(String),
+    /// The stage wrote its artifacts but some of its work failed (verifier requests): the
+    /// artifacts are kept for the audit, the stage counts as failed, a rerun redoes it.
+    #[error("{message}")]
+    Incomplete {
+        /// What failed.
+        message: String,
+        /// The stage's counts.
+        stats: Stats,
+    },
 }
 
 impl From<ImageError> for StageError {
@@ -173,6 +183,11 @@ pub trait Stage: Send + Sync {
     /// Content hashes of model files or other external inputs, by name.
     fn external_inputs(&self) -> BTreeMap<String, String> {
         BTreeMap::new()
+    }
+
+    /// A progress line for the stage's bar (verify: requests in flight, verdict counts).
+    fn progress_message(&self) -> Option<String> {
+        None
     }
 
     /// Computes the artifacts of one item into `out`.
