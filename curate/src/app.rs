@@ -160,11 +160,33 @@ fn run(args: &RunArgs, selection: Selection) -> Result<u8, AppError> {
     let config = load_config(&args.config, &extra)?;
     let shard = match &args.shard {
         Some(s) => parse_shard(s)?,
-        None => (0, 1),
+        None => {
+            match crate::lock::shard_from_env(|k| std::env::var(k).ok()).map_err(AppError::Usage)? {
+                Some((i, n, from)) => {
+                    if !args.quiet {
+                        eprintln!("shard {i}/{n} (from {from})");
+                    }
+                    (i, n)
+                }
+                None => (0, 1),
+            }
+        }
     };
     let disc = discover(&args.input, args.dataset.as_deref())
         .map_err(|e| AppError::Usage(e.to_string()))?;
     let records = select(disc.records, args, shard)?;
+    if records.is_empty() && shard.1 > 1 && args.filter.is_none() && args.limit.is_none() {
+        // More array tasks than items: an empty shard is not an error.
+        if !args.quiet {
+            eprintln!(
+                "shard {}/{} of {} has no items; nothing to do",
+                shard.0,
+                shard.1,
+                args.input.display()
+            );
+        }
+        return Ok(0);
+    }
     if records.is_empty() {
         return Err(AppError::Usage(format!(
             "no items left under {} after --filter/--shard/--limit",
@@ -172,6 +194,8 @@ fn run(args: &RunArgs, selection: Selection) -> Result<u8, AppError> {
         )));
     }
     let work = WorkDir::new(&args.out);
+    // One process per shard: a second one on the same shard is refused before any work.
+    let _lock = crate::lock::acquire(&args.out, shard.0, shard.1).map_err(AppError::Usage)?;
     let mode = selection.only.map_or(Mode::Run, Mode::Only);
     let (stages, not_built) = plan(&config, mode, &work)?;
     if let Some(only) = selection.only
@@ -269,12 +293,15 @@ fn finalize_labels(
             .collect();
         items.push((record, fps));
     }
-    let n =
-        crate::stages::export::write_manifest(ctx.work.root(), &vocab, &items).map_err(|e| {
-            let fatal = AppError::Fatal(format!("writing labels/manifest.jsonl: {e}"));
-            summary.fatal.get_or_insert_with(|| fatal.to_string());
-            fatal
-        })?;
+    let written = crate::lock::with_manifest_lock(ctx.work.root(), || {
+        crate::stages::export::write_manifest(ctx.work.root(), &vocab, &items)
+    })
+    .map_err(AppError::Fatal)?;
+    let n = written.map_err(|e| {
+        let fatal = AppError::Fatal(format!("writing labels/manifest.jsonl: {e}"));
+        summary.fatal.get_or_insert_with(|| fatal.to_string());
+        fatal
+    })?;
     summary
         .totals
         .entry(StageId::Export)

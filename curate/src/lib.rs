@@ -10,6 +10,7 @@ pub mod config;
 pub mod datasets;
 pub mod eval;
 pub mod imageio;
+pub mod lock;
 pub mod masks;
 pub mod models;
 pub mod pipeline;

@@ -3,11 +3,10 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Instant;
+use std::sync::{Mutex, OnceLock};
+use std::time::{Duration, Instant};
 
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::config::Config;
@@ -136,6 +135,16 @@ pub struct StageTotals {
     pub aborted: usize,
     /// Milliseconds spent running this stage, summed over items.
     pub busy_ms: u64,
+    /// Worker threads the stage had.
+    #[serde(default)]
+    pub workers: usize,
+    /// Milliseconds its workers spent on items (fresh checks included).
+    #[serde(default)]
+    pub worker_busy_ms: u64,
+    /// Milliseconds its workers waited for input after their first item: for a model stage,
+    /// the time the model sat idle waiting for the stages before it.
+    #[serde(default)]
+    pub worker_wait_ms: u64,
     /// Stage-specific counts, summed over items that ran.
     pub stats: BTreeMap<String, f64>,
 }
@@ -169,6 +178,35 @@ pub struct RunSummary {
     pub failures: Vec<Failure>,
     /// The fatal error that stopped the run, if any.
     pub fatal: Option<String>,
+    /// CPU time of the process (user + system), milliseconds.
+    #[serde(default)]
+    pub process_cpu_ms: u64,
+    /// Peak resident memory of the process, KiB.
+    #[serde(default)]
+    pub peak_rss_kib: u64,
+}
+
+/// CPU milliseconds (user + system) and peak resident KiB of this process (Linux `/proc`).
+pub fn process_usage() -> (u64, u64) {
+    let ticks = 100.0; // USER_HZ on Linux
+    let cpu = std::fs::read_to_string("/proc/self/stat")
+        .ok()
+        .and_then(|s| {
+            let rest = s[s.rfind(')')? + 2..].to_string();
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            let (u, k): (f64, f64) = (f.get(11)?.parse().ok()?, f.get(12)?.parse().ok()?);
+            Some(((u + k) / ticks * 1000.0) as u64)
+        })
+        .unwrap_or(0);
+    let rss = std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse().ok())
+        })
+        .unwrap_or(0);
+    (cpu, rss)
 }
 
 impl RunSummary {
@@ -320,202 +358,246 @@ pub fn evaluate(ctx: &RunCtx<'_>, record: &Record) -> Vec<(StageId, Freshness)> 
     out
 }
 
-struct ItemResult {
+/// One item flowing through the pipeline.
+struct Flow<'r> {
+    index: usize,
+    record: &'r Record,
+    key: ItemKey,
+    dir: PathBuf,
+    /// The decoded panorama, shared by every stage of the item.
+    erp: OnceLock<Result<crate::imageio::LoadedErp, String>>,
+    source: OnceLock<Result<String, String>>,
+    done: BTreeMap<StageId, String>,
     outcomes: Vec<(StageId, StageOutcome, u64, crate::stages::Stats)>,
     failure: Option<Failure>,
+    prepared: bool,
+    /// `item.json` could not be written: no stage runs.
+    dead: bool,
 }
 
-fn process_item(
-    ctx: &RunCtx<'_>,
-    record: &Record,
-    abort: &AbortFlag,
-    progress: &Progress,
-) -> ItemResult {
-    let key = record.key();
-    let dir = ctx.work.item_dir(&key);
-    let mut result = ItemResult { outcomes: Vec::new(), failure: None };
-    let fail = |stage: StageId, error: String| Failure {
-        item: key.as_path(),
-        stage,
-        source: record.rgb.clone(),
-        error,
-    };
-    crate::store::remove_leftover_tmp(&dir);
-    if let Err(e) = write_atomic(&dir.join(ITEM_RECORD), &crate::stages::to_json(record)) {
-        let err = StageError::from(e);
-        if let StageError::Fatal(msg) = &err {
-            abort.set(msg.clone());
+impl<'r> Flow<'r> {
+    fn new(ctx: &RunCtx<'_>, index: usize, record: &'r Record) -> Self {
+        let key = record.key();
+        let dir = ctx.work.item_dir(&key);
+        Self {
+            index,
+            record,
+            key,
+            dir,
+            erp: OnceLock::new(),
+            source: OnceLock::new(),
+            done: BTreeMap::new(),
+            outcomes: Vec::new(),
+            failure: None,
+            prepared: false,
+            dead: false,
         }
-        let first = ctx.stages.first().map(|s| s.stage.id()).unwrap_or(StageId::Project);
-        result.failure = Some(fail(first, err.to_string()));
-        return result;
     }
-    let source_cell: std::sync::OnceLock<Result<String, String>> = std::sync::OnceLock::new();
+
+    fn fail(&mut self, stage: StageId, error: String) {
+        if self.failure.is_none() {
+            self.failure = Some(Failure {
+                item: self.key.as_path(),
+                stage,
+                source: self.record.rgb.clone(),
+                error,
+            });
+        }
+    }
+}
+
+/// Writes `item.json` (and clears temporaries a killed run left); false when the item
+/// cannot even start.
+fn prepare(ctx: &RunCtx<'_>, flow: &mut Flow<'_>, abort: &AbortFlag) -> bool {
+    flow.prepared = true;
+    crate::store::remove_leftover_tmp(&flow.dir);
+    match write_atomic(&flow.dir.join(ITEM_RECORD), &crate::stages::to_json(flow.record)) {
+        Ok(_) => true,
+        Err(e) => {
+            let err = StageError::from(e);
+            if let StageError::Fatal(msg) = &err {
+                abort.set(msg.clone());
+            }
+            let first = ctx.stages.first().map(|s| s.stage.id()).unwrap_or(StageId::Project);
+            flow.fail(first, err.to_string());
+            false
+        }
+    }
+}
+
+fn stage_record(
+    ps: &PlannedStage,
+    status: StageStatus,
+    inputs: &BTreeMap<String, String>,
+    fp: &str,
+    stats: crate::stages::Stats,
+    error: Option<String>,
+    started: (Instant, u64),
+) -> StageRecord {
+    StageRecord {
+        stage: ps.stage.id().name().into(),
+        tool_version: crate::store::TOOL_VERSION.into(),
+        status,
+        params: ps.params_fp.clone(),
+        inputs: inputs.clone(),
+        fingerprint: fp.to_string(),
+        artifacts: BTreeMap::new(),
+        stats,
+        outputs: BTreeMap::new(),
+        error,
+        timings: Timings {
+            started_unix_ms: started.1,
+            elapsed_ms: started.0.elapsed().as_millis() as u64,
+        },
+    }
+}
+
+/// Runs stage `si` for one item: decides fresh / stale / blocked, runs, records.
+fn step(ctx: &RunCtx<'_>, si: usize, flow: &mut Flow<'_>, abort: &AbortFlag, progress: &Progress) {
+    let ps = &ctx.stages[si];
+    let id = ps.stage.id();
+    let bump = || {
+        if let Some(p) = progress.stage(si) {
+            if let Some(msg) = ps.stage.progress_message() {
+                p.set_message(msg);
+            }
+            p.inc();
+        }
+    };
+    if abort.is_set() {
+        flow.outcomes.push((id, StageOutcome::Aborted, 0, Default::default()));
+        return;
+    }
+    if !flow.prepared && !prepare(ctx, flow, abort) {
+        flow.dead = true;
+        flow.outcomes.push((id, StageOutcome::Failed, 0, Default::default()));
+        bump();
+        return;
+    }
+    if flow.dead {
+        flow.outcomes.push((id, StageOutcome::Blocked, 0, Default::default()));
+        bump();
+        return;
+    }
+    let (dir, record) = (flow.dir.clone(), flow.record);
+    let source_cell = &flow.source;
     let source = || -> Result<String, StageError> {
         source_cell
             .get_or_init(|| source_hash(&dir, record).map_err(|e| e.to_string()))
             .clone()
             .map_err(StageError::Item)
     };
+    let stage_dir = flow.dir.join(id.name());
+    let selected = ctx.selection.selected(id);
+    let planned = match inputs_for(ps, &source, &flow.done) {
+        Ok(p) => p,
+        Err(e) => {
+            flow.fail(id, e.to_string());
+            flow.outcomes.push((id, StageOutcome::Failed, 0, Default::default()));
+            bump();
+            return;
+        }
+    };
+    let (inputs, fp) = match planned {
+        Ok(x) => x,
+        Err(up) => {
+            if selected {
+                flow.fail(
+                    id,
+                    format!("blocked: upstream stage `{up}` is not done for this item; run `curate run` (or `curate stage {up}`) first"),
+                );
+            }
+            flow.outcomes.push((id, StageOutcome::Blocked, 0, Default::default()));
+            bump();
+            return;
+        }
+    };
+    let existing = StageRecord::read(&stage_dir).ok().flatten();
+    let fresh = existing.as_ref().is_some_and(|r| r.is_fresh(&fp));
+    if !selected {
+        if fresh {
+            flow.done.insert(id, fp);
+        }
+        return;
+    }
+    if fresh && !ctx.selection.forced(id) {
+        flow.done.insert(id, fp);
+        flow.outcomes.push((id, StageOutcome::Skipped, 0, Default::default()));
+        bump();
+        return;
+    }
+    let started = (Instant::now(), now_unix_ms());
     let item = ItemCtx::new(
-        record,
-        &key,
-        dir.clone(),
+        flow.record,
+        &flow.key,
+        flow.dir.clone(),
         ctx.work.root().to_path_buf(),
         ctx.config.erp.width,
+        &flow.erp,
     );
-    let mut done: BTreeMap<StageId, String> = BTreeMap::new();
-    for (i, ps) in ctx.stages.iter().enumerate() {
-        let id = ps.stage.id();
-        let bump = || {
-            if let Some(p) = progress.stage(i) {
-                if let Some(msg) = ps.stage.progress_message() {
-                    p.set_message(msg);
-                }
-                p.inc();
-            }
-        };
-        if abort.is_set() {
-            result.outcomes.push((id, StageOutcome::Aborted, 0, Default::default()));
-            continue;
-        }
-        let stage_dir = dir.join(id.name());
-        let selected = ctx.selection.selected(id);
-        let planned = match inputs_for(ps, &source, &done) {
-            Ok(p) => p,
-            Err(e) => {
-                if result.failure.is_none() {
-                    result.failure = Some(fail(id, e.to_string()));
-                }
-                result.outcomes.push((id, StageOutcome::Failed, 0, Default::default()));
-                bump();
-                continue;
-            }
-        };
-        let (inputs, fp) = match planned {
-            Ok(x) => x,
-            Err(up) => {
-                if selected && result.failure.is_none() {
-                    result.failure = Some(fail(
-                        id,
-                        format!(
-                            "blocked: upstream stage `{up}` is not done for this item; run `curate run` (or `curate stage {up}`) first"
-                        ),
-                    ));
-                }
-                result.outcomes.push((id, StageOutcome::Blocked, 0, Default::default()));
-                bump();
-                continue;
-            }
-        };
-        let existing = StageRecord::read(&stage_dir).ok().flatten();
-        let fresh = existing.as_ref().is_some_and(|r| r.is_fresh(&fp));
-        if !selected {
-            if fresh {
-                done.insert(id, fp);
-            }
-            continue;
-        }
-        if fresh && !ctx.selection.forced(id) {
-            done.insert(id, fp);
-            result.outcomes.push((id, StageOutcome::Skipped, 0, Default::default()));
-            bump();
-            continue;
-        }
-        let started = Instant::now();
-        let started_ms = now_unix_ms();
-        let run = (|| -> Result<crate::stages::Stats, StageError> {
-            let mut writer = StageWriter::begin(&stage_dir)?;
-            match ps.stage.run(&item, &mut writer) {
-                Ok(stats) => {
-                    let record = StageRecord {
-                        stage: id.name().into(),
-                        tool_version: crate::store::TOOL_VERSION.into(),
-                        status: StageStatus::Done,
-                        params: ps.params_fp.clone(),
-                        inputs: inputs.clone(),
-                        fingerprint: fp.clone(),
-                        artifacts: BTreeMap::new(),
-                        stats: stats.clone(),
-                        outputs: BTreeMap::new(),
-                        error: None,
-                        timings: Timings {
-                            started_unix_ms: started_ms,
-                            elapsed_ms: started.elapsed().as_millis() as u64,
-                        },
-                    };
-                    writer.sweep_outputs(ctx.work.root());
-                    writer.commit(record)?;
-                    Ok(stats)
-                }
-                Err(StageError::Incomplete { message, stats }) => {
-                    // Artifacts stay for the audit; the failed status makes a rerun redo it.
-                    let record = StageRecord {
-                        stage: id.name().into(),
-                        tool_version: crate::store::TOOL_VERSION.into(),
-                        status: StageStatus::Failed,
-                        params: ps.params_fp.clone(),
-                        inputs: inputs.clone(),
-                        fingerprint: fp.clone(),
-                        artifacts: BTreeMap::new(),
-                        stats: stats.clone(),
-                        outputs: BTreeMap::new(),
-                        error: Some(message.clone()),
-                        timings: Timings {
-                            started_unix_ms: started_ms,
-                            elapsed_ms: started.elapsed().as_millis() as u64,
-                        },
-                    };
-                    writer.commit(record)?;
-                    Err(StageError::Incomplete { message, stats })
-                }
-                Err(err) => {
-                    // Fatal errors leave no record: the item is simply not done, so a rerun
-                    // after the cause is fixed picks it up without a failure on file.
-                    if let StageError::Item(msg) = &err {
-                        let record = StageRecord {
-                            stage: id.name().into(),
-                            tool_version: crate::store::TOOL_VERSION.into(),
-                            status: StageStatus::Failed,
-                            params: ps.params_fp.clone(),
-                            inputs: inputs.clone(),
-                            fingerprint: fp.clone(),
-                            artifacts: BTreeMap::new(),
-                            stats: Default::default(),
-                            outputs: BTreeMap::new(),
-                            error: Some(msg.clone()),
-                            timings: Timings {
-                                started_unix_ms: started_ms,
-                                elapsed_ms: started.elapsed().as_millis() as u64,
-                            },
-                        };
-                        writer.fail(record)?;
-                    }
-                    Err(err)
-                }
-            }
-        })();
-        let busy = started.elapsed().as_millis() as u64;
-        match run {
+    let run = (|| -> Result<crate::stages::Stats, StageError> {
+        let mut writer = StageWriter::begin(&stage_dir)?;
+        match ps.stage.run(&item, &mut writer) {
             Ok(stats) => {
-                done.insert(id, fp);
-                result.outcomes.push((id, StageOutcome::Ran, busy, stats));
+                writer.sweep_outputs(ctx.work.root());
+                writer.commit(stage_record(
+                    ps,
+                    StageStatus::Done,
+                    &inputs,
+                    &fp,
+                    stats.clone(),
+                    None,
+                    started,
+                ))?;
+                Ok(stats)
+            }
+            Err(StageError::Incomplete { message, stats }) => {
+                // Artifacts stay for the audit; the failed status makes a rerun redo it.
+                writer.commit(stage_record(
+                    ps,
+                    StageStatus::Failed,
+                    &inputs,
+                    &fp,
+                    stats.clone(),
+                    Some(message.clone()),
+                    started,
+                ))?;
+                Err(StageError::Incomplete { message, stats })
             }
             Err(err) => {
-                if let StageError::Fatal(msg) = &err {
-                    abort.set(format!("{}: stage {id}: {msg}", key.as_path()));
-                    result.outcomes.push((id, StageOutcome::Aborted, busy, Default::default()));
-                } else {
-                    if result.failure.is_none() {
-                        result.failure = Some(fail(id, err.to_string()));
-                    }
-                    result.outcomes.push((id, StageOutcome::Failed, busy, Default::default()));
+                // Fatal errors leave no record: the item is simply not done, so a rerun
+                // after the cause is fixed picks it up without a failure on file.
+                if let StageError::Item(msg) = &err {
+                    writer.fail(stage_record(
+                        ps,
+                        StageStatus::Failed,
+                        &inputs,
+                        &fp,
+                        Default::default(),
+                        Some(msg.clone()),
+                        started,
+                    ))?;
                 }
+                Err(err)
             }
         }
-        bump();
+    })();
+    let busy = started.0.elapsed().as_millis() as u64;
+    match run {
+        Ok(stats) => {
+            flow.done.insert(id, fp);
+            flow.outcomes.push((id, StageOutcome::Ran, busy, stats));
+        }
+        Err(StageError::Fatal(msg)) => {
+            abort.set(format!("{}: stage {id}: {msg}", flow.key.as_path()));
+            flow.outcomes.push((id, StageOutcome::Aborted, busy, Default::default()));
+        }
+        Err(err) => {
+            flow.fail(id, err.to_string());
+            flow.outcomes.push((id, StageOutcome::Failed, busy, Default::default()));
+        }
     }
-    result
+    bump();
 }
 
 /// A run-wide stop signal carrying the first fatal message.
@@ -547,24 +629,106 @@ impl AbortFlag {
     }
 }
 
-/// Runs the planned stages over `records`.
+/// Worker threads of a stage: model stages own one session each and run one item at a
+/// time; the verifier holds several items' requests in flight; CPU stages use every core.
+fn workers_for(id: StageId, ctx: &RunCtx<'_>) -> usize {
+    match id {
+        StageId::Sam3 | StageId::Panst3r => 1,
+        StageId::Verify => (ctx.config.verify.concurrency as usize / 8).clamp(2, 32),
+        _ => ctx.jobs.max(1),
+    }
+}
+
+/// How a stage's workers spent the run: processing, and waiting for input after their first
+/// item (the "starved" time of a model stage).
+#[derive(Debug, Default, Clone, Copy)]
+struct Busy {
+    busy: Duration,
+    wait: Duration,
+}
+
+/// Runs the planned stages over `records` as a pipeline: one pool of workers per stage,
+/// joined by bounded queues, so that CPU stages, model inference and VLM requests of
+/// different items overlap while memory stays bounded (a queue holds a few items).
 pub fn run(ctx: &RunCtx<'_>, records: &[Record], summary: &mut RunSummary, abort: &AbortFlag) {
     let started = Instant::now();
     let names: Vec<&str> = ctx.stages.iter().map(|s| s.stage.id().name()).collect();
     let progress = Progress::new(ctx.progress, &names, records.len() as u64);
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(ctx.jobs.max(1)).build();
-    let results: Vec<ItemResult> = match pool {
-        Ok(pool) => pool.install(|| {
-            records.par_iter().map(|r| process_item(ctx, r, abort, &progress)).collect()
-        }),
-        Err(_) => records.iter().map(|r| process_item(ctx, r, abort, &progress)).collect(),
-    };
+    let n = ctx.stages.len();
+    let workers: Vec<usize> = ctx.stages.iter().map(|s| workers_for(s.stage.id(), ctx)).collect();
+    // Queue i feeds stage i; queue n collects finished items.
+    let mut senders = Vec::with_capacity(n + 1);
+    let mut receivers = Vec::with_capacity(n + 1);
+    for i in 0..=n {
+        let cap = if i < n { 2 * workers[i] + 2 } else { 64 };
+        let (tx, rx) = crossbeam_channel::bounded::<Flow<'_>>(cap);
+        senders.push(tx);
+        receivers.push(rx);
+    }
+    let busy: Vec<Mutex<Busy>> = (0..n).map(|_| Mutex::new(Busy::default())).collect();
+    let mut results: Vec<Flow<'_>> = Vec::with_capacity(records.len());
+    std::thread::scope(|s| {
+        let feed = senders[0].clone();
+        s.spawn(move || {
+            for (i, r) in records.iter().enumerate() {
+                if feed.send(Flow::new(ctx, i, r)).is_err() {
+                    break;
+                }
+            }
+        });
+        for si in 0..n {
+            for _ in 0..workers[si] {
+                let (rx, tx) = (receivers[si].clone(), senders[si + 1].clone());
+                let (progress, busy) = (&progress, &busy[si]);
+                s.spawn(move || {
+                    let mut local = Busy::default();
+                    let mut waiting = Instant::now();
+                    let mut first = true;
+                    while let Ok(mut flow) = rx.recv() {
+                        if !first {
+                            local.wait += waiting.elapsed();
+                        }
+                        first = false;
+                        let t = Instant::now();
+                        step(ctx, si, &mut flow, abort, progress);
+                        local.busy += t.elapsed();
+                        if tx.send(flow).is_err() {
+                            break;
+                        }
+                        waiting = Instant::now();
+                    }
+                    if let Ok(mut b) = busy.lock() {
+                        b.busy += local.busy;
+                        b.wait += local.wait;
+                    }
+                });
+            }
+        }
+        // Only the workers hold queue ends now: a stage's queue closes when the one before
+        // it has finished.
+        senders.clear();
+        let done = receivers.pop();
+        receivers.clear();
+        if let Some(done) = done {
+            for flow in done.iter() {
+                results.push(flow);
+            }
+        }
+    });
     progress.finish();
+    results.sort_by_key(|f| f.index);
     for ps in &ctx.stages {
         summary.totals.entry(ps.stage.id()).or_default();
     }
-    for r in results {
-        for (id, outcome, busy, stats) in r.outcomes {
+    for (si, ps) in ctx.stages.iter().enumerate() {
+        let b = busy[si].lock().map(|b| *b).unwrap_or_default();
+        let t = summary.totals.entry(ps.stage.id()).or_default();
+        t.workers = workers[si];
+        t.worker_busy_ms = b.busy.as_millis() as u64;
+        t.worker_wait_ms = b.wait.as_millis() as u64;
+    }
+    for flow in results {
+        for (id, outcome, busy, stats) in flow.outcomes {
             let t = summary.totals.entry(id).or_default();
             match outcome {
                 StageOutcome::Ran => t.ran += 1,
@@ -580,12 +744,13 @@ pub fn run(ctx: &RunCtx<'_>, records: &[Record], summary: &mut RunSummary, abort
                 }
             }
         }
-        if let Some(f) = r.failure {
+        if let Some(f) = flow.failure {
             summary.failures.push(f);
         }
     }
     summary.fatal = abort.message();
     summary.elapsed_s = started.elapsed().as_secs_f64();
+    (summary.process_cpu_ms, summary.peak_rss_kib) = process_usage();
 }
 
 /// Writes the run record `runs/<timestamp>-<pid>.json` and `config.toml` (the effective
@@ -595,7 +760,13 @@ pub fn write_run_record(
     summary: &RunSummary,
     started_ms: u64,
 ) -> Result<PathBuf, StoreError> {
-    let name = format!("{}-{}.json", crate::timefmt::compact_utc(started_ms), std::process::id());
+    let name = format!(
+        "{}-shard-{}-of-{}-{}.json",
+        crate::timefmt::compact_utc(started_ms),
+        summary.shard[0],
+        summary.shard[1],
+        std::process::id()
+    );
     let path = work.runs_dir().join(name);
     write_atomic(&path, &crate::stages::to_json(summary))?;
     write_atomic(&work.root().join("config.toml"), summary.config.as_bytes())?;

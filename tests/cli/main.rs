@@ -14,3 +14,4 @@ mod matching;
 mod models;
 mod project;
 mod runner;
+mod scale;

@@ -258,10 +258,7 @@ fn filter_limit_and_shard_select_items_stably() {
             "--shard",
             &shard,
         ]);
-        if code(&o) == 1 {
-            assert!(text(&o.stderr).contains("no items left"));
-            continue;
-        }
+        assert_eq!(code(&o), 0, "an empty shard is not an error either");
         for k in tree(&wi.join("work")).keys().filter(|k| k.ends_with("project/stage.json")) {
             assert!(seen.insert(k.clone()), "{k} in two shards");
         }

@@ -238,64 +238,78 @@ impl Client {
         }
     }
 
-    /// Checks every endpoint: reachable, and serving the configured model.
+    /// Checks every endpoint: reachable, and serving the configured model. With several
+    /// endpoints, unreachable ones are taken out for now (and retried later) as long as one
+    /// answers; a model that is not served anywhere listed is always an error.
     pub async fn health(&self) -> Result<Health, VlmError> {
         let mut out = Vec::new();
+        let mut unreachable = None;
         for e in &self.endpoints {
-            let url = format!("{}/models", e.url);
-            let resp = self
-                .auth(self.http.get(&url))
-                .timeout(self.cfg.connect_timeout.max(Duration::from_secs(5)) * 2)
-                .send()
-                .await
-                .map_err(|err| VlmError::Unreachable {
-                    url: e.url.clone(),
-                    detail: transport(&err),
-                })?;
-            let status = resp.status().as_u16();
-            let body = resp.text().await.unwrap_or_default();
-            match status {
-                200 => {
-                    let v: Value = serde_json::from_str(&body).unwrap_or(Value::Null);
-                    let models: Vec<String> = v
-                        .get("data")
-                        .or_else(|| v.get("models"))
-                        .and_then(Value::as_array)
-                        .map(|a| {
-                            a.iter()
-                                .filter_map(|m| {
-                                    m.get("id")
-                                        .or_else(|| m.get("name"))
-                                        .or_else(|| m.get("model"))
-                                        .and_then(Value::as_str)
-                                })
-                                .map(str::to_string)
-                                .collect()
-                        })
-                        .unwrap_or_default();
-                    // A server that lists models must list ours; one that lists none is
-                    // given the benefit of the doubt (the first request will tell).
-                    if !models.is_empty() && !models.iter().any(|m| m == &self.cfg.model) {
-                        return Err(VlmError::ModelNotFound {
-                            model: self.cfg.model.clone(),
-                            url: e.url.clone(),
-                            available: models.join(", "),
-                        });
+            match self.check_endpoint(e).await {
+                Ok(models) => out.push((e.url.clone(), models)),
+                Err(err @ VlmError::Unreachable { .. }) if self.endpoints.len() > 1 => {
+                    if let Ok(mut d) = e.down_until.lock() {
+                        *d = Some(Instant::now() + Duration::from_secs(30));
                     }
-                    out.push((e.url.clone(), models));
+                    unreachable.get_or_insert(err);
                 }
-                401 | 403 => {
-                    return Err(VlmError::Unauthorized {
-                        url: e.url.clone(),
-                        status,
-                        message: error_message(&body),
-                    });
-                }
-                // Loading (llama.cpp, vLLM starting) or an endpoint without /models.
-                _ => out.push((e.url.clone(), Vec::new())),
+                Err(err) => return Err(err),
             }
         }
-        Ok(Health { endpoints: out })
+        match (out.is_empty(), unreachable) {
+            (true, Some(err)) => Err(err),
+            _ => Ok(Health { endpoints: out }),
+        }
+    }
+
+    async fn check_endpoint(&self, e: &Endpoint) -> Result<Vec<String>, VlmError> {
+        let url = format!("{}/models", e.url);
+        let resp = self
+            .auth(self.http.get(&url))
+            .timeout(self.cfg.connect_timeout.max(Duration::from_secs(5)) * 2)
+            .send()
+            .await
+            .map_err(|err| VlmError::Unreachable { url: e.url.clone(), detail: transport(&err) })?;
+        let status = resp.status().as_u16();
+        let body = resp.text().await.unwrap_or_default();
+        match status {
+            200 => {
+                let v: Value = serde_json::from_str(&body).unwrap_or(Value::Null);
+                let models: Vec<String> = v
+                    .get("data")
+                    .or_else(|| v.get("models"))
+                    .and_then(Value::as_array)
+                    .map(|a| {
+                        a.iter()
+                            .filter_map(|m| {
+                                m.get("id")
+                                    .or_else(|| m.get("name"))
+                                    .or_else(|| m.get("model"))
+                                    .and_then(Value::as_str)
+                            })
+                            .map(str::to_string)
+                            .collect()
+                    })
+                    .unwrap_or_default();
+                // A server that lists models must list ours; one that lists none is given
+                // the benefit of the doubt (the first request will tell).
+                if !models.is_empty() && !models.iter().any(|m| m == &self.cfg.model) {
+                    return Err(VlmError::ModelNotFound {
+                        model: self.cfg.model.clone(),
+                        url: e.url.clone(),
+                        available: models.join(", "),
+                    });
+                }
+                Ok(models)
+            }
+            401 | 403 => Err(VlmError::Unauthorized {
+                url: e.url.clone(),
+                status,
+                message: error_message(&body),
+            }),
+            // Loading (llama.cpp, vLLM starting) or an endpoint without /models.
+            _ => Ok(Vec::new()),
+        }
     }
 
     /// Readiness, not just liveness: `/models` answers and a tiny text request is not
@@ -303,10 +317,7 @@ impl Client {
     async fn probe_ready(&self) -> Result<(), Option<VlmError>> {
         match self.health().await {
             Ok(_) => {}
-            Err(e @ VlmError::Unreachable { .. }) => {
-                let _ = e;
-                return Err(None);
-            }
+            Err(VlmError::Unreachable { .. }) => return Err(None),
             Err(e) => return Err(Some(e)),
         }
         let body = serde_json::json!({

@@ -278,6 +278,10 @@ impl Model {
             values.push((name.to_string(), v));
         }
         let mut session = self.session.lock().map_err(|_| err("session lock poisoned".into()))?;
+        // Pipeline benchmarks only: emulate a slower accelerator by holding the session.
+        if let Some(ms) = bench_delay() {
+            std::thread::sleep(std::time::Duration::from_millis(ms));
+        }
         let outputs = session.run(values).map_err(|e| err(e.to_string()))?;
         let mut views: Vec<(&[i64], &[f32])> = Vec::new();
         for spec in &self.outputs {
@@ -351,6 +355,18 @@ impl Model {
     pub fn input(&self, name: &str) -> Option<&TensorSpec> {
         self.inputs.iter().find(|t| t.name == name)
     }
+}
+
+/// `CURATE_BENCH_MODEL_DELAY_MS`: extra milliseconds per model call, for pipeline
+/// benchmarks that stand in for slower real models (docs/performance.md). Unset in use.
+fn bench_delay() -> Option<u64> {
+    static DELAY: OnceLock<Option<u64>> = OnceLock::new();
+    *DELAY.get_or_init(|| {
+        std::env::var("CURATE_BENCH_MODEL_DELAY_MS")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .filter(|&v| v > 0)
+    })
 }
 
 /// An output copied out of ONNX Runtime: shape and data.

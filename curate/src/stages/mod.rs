@@ -124,19 +124,20 @@ pub struct ItemCtx<'a> {
     /// `--out`.
     pub root: PathBuf,
     erp_width: u32,
-    erp: OnceLock<Result<LoadedErp, String>>,
+    erp: &'a OnceLock<Result<LoadedErp, String>>,
 }
 
 impl<'a> ItemCtx<'a> {
-    /// A context for one item.
+    /// A context for one item; `erp` caches the decoded panorama across its stages.
     pub fn new(
         record: &'a Record,
         key: &'a ItemKey,
         dir: PathBuf,
         root: PathBuf,
         erp_width: u32,
+        erp: &'a OnceLock<Result<LoadedErp, String>>,
     ) -> Self {
-        Self { record, key, dir, root, erp_width, erp: OnceLock::new() }
+        Self { record, key, dir, root, erp_width, erp }
     }
 
     /// The panorama at the working size, decoded once per item and run.
