@@ -12,7 +12,7 @@ export CURATE_PYTHON ?= $(CURDIR)/$(VPY)
 CARGO ?= cargo
 DEMO_OUT ?= out/demo
 
-.PHONY: setup chromium test demo lint fmt bench fixtures clean
+.PHONY: setup chromium test demo lint fmt bench bench-pipeline slurm-test fixtures clean
 
 $(VENV)/.installed: tools/requirements.txt
 	$(PY) -m venv $(VENV)
@@ -28,11 +28,21 @@ chromium:
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
 	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq chromium >/dev/null; }
 
-## Run every test (unit, end-to-end, golden against Python references).
+## Run every test (unit, end-to-end, golden against Python references), and the Slurm
+## test when running as root (it starts slurmctld/slurmd/munged; CURATE_SLURM_TEST=0 skips).
 test: setup chromium
 	$(CARGO) build --release -p curate -p testkit
 	$(CARGO) nextest run --workspace --no-fail-fast
 	$(CARGO) bench --workspace --no-run
+	@if [ "$${CURATE_SLURM_TEST:-1}" = 0 ]; then echo "slurm test skipped (CURATE_SLURM_TEST=0)"; \
+	elif [ "$$(id -u)" = 0 ]; then ./tools/slurm/test.sh; \
+	else echo "slurm test not run: it needs root; run 'sudo make slurm-test'"; fi
+
+## A single-node Slurm (Debian's slurm-wlm + munge) running a 3-task job array over the
+## fixtures; the labels must be byte-identical to one process's (docs/scale.md).
+slurm-test: setup
+	$(CARGO) build --release -p curate -p testkit
+	./tools/slurm/test.sh
 
 ## Run the whole pipeline end to end on the shipped fixtures.
 demo: setup
@@ -52,6 +62,11 @@ bench: setup
 	$(CARGO) bench -p curate --bench vlm_client
 	./curate/benches/compare_ort.sh
 	./curate/benches/compare_match.sh
+
+## Whole-pipeline figures of docs/performance.md (throughput, memory, no-op rerun).
+bench-pipeline: setup
+	$(CARGO) build --release -p curate -p testkit
+	$(VPY) tools/bench/pipeline.py all
 
 ## Regenerate the committed fixtures (synthetic scenes, then the fixture ONNX models).
 fixtures: setup

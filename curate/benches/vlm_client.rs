@@ -30,6 +30,7 @@ fn client(url: String, concurrency: usize) -> Client {
         backoff_max: Duration::from_millis(200),
         breaker_threshold: 1000,
         breaker_wait: Duration::from_secs(1),
+        endpoint_cooldown: Duration::from_secs(30),
         sampling: Sampling { temperature: 0.0, top_p: 1.0, max_tokens: 64, seed: 0 },
     })
     .unwrap_or_else(|e| panic!("{e}"))

@@ -1,8 +1,8 @@
 //! Command implementations: each turns parsed arguments into work and an exit code.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use crate::cli::{Cli, Command, ConfigArgs, RunArgs};
 use crate::config::Config;
@@ -196,8 +196,8 @@ fn run(args: &RunArgs, selection: Selection) -> Result<u8, AppError> {
     let work = WorkDir::new(&args.out);
     // One process per shard: a second one on the same shard is refused before any work.
     let _lock = crate::lock::acquire(&args.out, shard.0, shard.1).map_err(AppError::Usage)?;
-    let mode = selection.only.map_or(Mode::Run, Mode::Only);
-    let (stages, not_built) = plan(&config, mode, &work)?;
+    // Fingerprints first; models are loaded below for the stages that have work.
+    let (stages, not_built) = plan(&config, &Mode::Evaluate, &work)?;
     if let Some(only) = selection.only
         && !stages.iter().any(|s| s.stage.id() == only)
     {
@@ -220,7 +220,7 @@ fn run(args: &RunArgs, selection: Selection) -> Result<u8, AppError> {
     } else {
         ProgressMode::Auto
     };
-    let ctx = RunCtx {
+    let mut ctx = RunCtx {
         config: &config,
         work: WorkDir::new(&args.out),
         stages,
@@ -229,6 +229,15 @@ fn run(args: &RunArgs, selection: Selection) -> Result<u8, AppError> {
         jobs,
     };
     let started_ms = crate::timefmt::now_unix_ms();
+    let mut triage = crate::runner::triage(&ctx, &records);
+    let needed: BTreeSet<StageId> = triage.iter().flat_map(|t| t.work.iter().copied()).collect();
+    if !needed.is_empty() {
+        // Every model (and the VLM server) a stage with work needs, checked before any work.
+        ctx.stages = plan(&config, &Mode::Load(needed), &work)?.0;
+    }
+    let (todo, done): (Vec<usize>, Vec<usize>) =
+        (0..records.len()).partition(|&i| !triage[i].work.is_empty());
+    let todo_records: Vec<Record> = todo.iter().map(|&i| records[i].clone()).collect();
     let mut summary = RunSummary {
         tool_version: crate::store::TOOL_VERSION.into(),
         started: crate::timefmt::iso_utc(started_ms),
@@ -253,11 +262,27 @@ fn run(args: &RunArgs, selection: Selection) -> Result<u8, AppError> {
             let nb: Vec<&str> = not_built.iter().map(|s| s.name()).collect();
             eprintln!("not built in this version (not run): {}", nb.join(", "));
         }
+        if !done.is_empty() {
+            eprintln!("{} item(s) already done, {} to process", done.len(), todo.len());
+        }
     }
     let abort = AbortFlag::default();
-    crate::runner::run(&ctx, &records, &mut summary, &abort);
+    let ran = crate::runner::run(&ctx, &todo_records, &mut summary, &abort);
+    summary.already_done = done.len();
+    let mut fresh: Vec<Option<BTreeMap<StageId, String>>> = vec![None; records.len()];
+    for (&i, f) in todo.iter().zip(ran) {
+        fresh[i] = f;
+    }
+    for &i in &done {
+        for ps in &ctx.stages {
+            if ctx.selection.selected(ps.stage.id()) {
+                summary.totals.entry(ps.stage.id()).or_default().skipped += 1;
+            }
+        }
+        fresh[i] = Some(std::mem::take(&mut triage[i].fresh));
+    }
     if ctx.stages.iter().any(|s| s.stage.id() == StageId::Export) {
-        finalize_labels(&ctx, &config, &mut summary)?;
+        finalize_labels(&ctx, &config, &mut summary, &records, &fresh)?;
     }
     let record = write_run_record(&ctx.work, &summary, started_ms)
         .map_err(|e| AppError::Fatal(e.to_string()))?;
@@ -269,30 +294,45 @@ fn run(args: &RunArgs, selection: Selection) -> Result<u8, AppError> {
 
 /// Rewrites `labels/classes.json` and `labels/manifest.jsonl` over every item of the work
 /// directory whose export is fresh under this configuration (not only this run's items, so
-/// filtered and sharded runs add up).
+/// filtered and sharded runs add up). This run's items are not evaluated again: `fresh`
+/// holds what the run found (per record, `None` where it cannot tell).
 fn finalize_labels(
     ctx: &RunCtx<'_>,
     config: &Config,
     summary: &mut RunSummary,
+    records: &[Record],
+    fresh: &[Option<BTreeMap<StageId, String>>],
 ) -> Result<(), AppError> {
+    use rayon::prelude::*;
     let vocab =
         crate::vocab::Vocabulary::load(&config.vocabulary.classes).map_err(AppError::Usage)?;
-    let mut items = Vec::new();
-    for record in known_items(&ctx.work) {
-        let states = evaluate(ctx, &record);
-        if !states.iter().any(|(id, f)| *id == StageId::Export && matches!(f, Freshness::Fresh(_)))
-        {
-            continue;
-        }
-        let fps = states
-            .into_iter()
-            .filter_map(|(id, f)| match f {
-                Freshness::Fresh(fp) => Some((id.name().to_string(), fp)),
-                _ => None,
+    let mine: HashMap<PathBuf, (&Record, &BTreeMap<StageId, String>)> = records
+        .iter()
+        .zip(fresh)
+        .filter_map(|(r, f)| f.as_ref().map(|f| (ctx.work.item_dir(&r.key()), (r, f))))
+        .collect();
+    let items: Vec<(Record, BTreeMap<String, String>)> = crate::runner::item_dirs(&ctx.work)
+        .par_iter()
+        .filter_map(|dir| {
+            let (record, fps) = match mine.get(dir) {
+                Some((r, f)) => ((*r).clone(), (*f).clone()),
+                None => {
+                    let r = crate::runner::read_item(dir)?;
+                    let f = evaluate(ctx, &r)
+                        .into_iter()
+                        .filter_map(|(id, f)| match f {
+                            Freshness::Fresh(fp) => Some((id, fp)),
+                            _ => None,
+                        })
+                        .collect::<BTreeMap<_, _>>();
+                    (r, f)
+                }
+            };
+            fps.contains_key(&StageId::Export).then(|| {
+                (record, fps.into_iter().map(|(id, fp)| (id.name().to_string(), fp)).collect())
             })
-            .collect();
-        items.push((record, fps));
-    }
+        })
+        .collect();
     let written = crate::lock::with_manifest_lock(ctx.work.root(), || {
         crate::stages::export::write_manifest(ctx.work.root(), &vocab, &items)
     })
@@ -443,7 +483,7 @@ fn status(out: &Path, args: &ConfigArgs, json: bool) -> Result<u8, AppError> {
     } else {
         Config::default()
     };
-    let (stages, _) = plan(&config, Mode::Evaluate, &work)?;
+    let (stages, _) = plan(&config, &Mode::Evaluate, &work)?;
     let items = known_items(&work);
     let ctx = RunCtx {
         config: &config,

@@ -293,6 +293,9 @@ pub struct VerifyConfig {
     pub backoff_base_s: f64,
     /// Longest retry delay, seconds (`Retry-After` is honoured up to the larger of this and 60 s).
     pub backoff_max_s: f64,
+    /// With several endpoints: how long one that failed three times in a row is left out
+    /// before it gets requests again, seconds.
+    pub endpoint_cooldown_s: f64,
 }
 
 impl Default for VerifyConfig {
@@ -319,6 +322,7 @@ impl Default for VerifyConfig {
             breaker_wait_s: 60.0,
             backoff_base_s: 0.5,
             backoff_max_s: 8.0,
+            endpoint_cooldown_s: 30.0,
         }
     }
 }
@@ -661,6 +665,7 @@ impl Config {
             ("verify.breaker_wait_s", v.breaker_wait_s),
             ("verify.backoff_base_s", v.backoff_base_s),
             ("verify.backoff_max_s", v.backoff_max_s),
+            ("verify.endpoint_cooldown_s", v.endpoint_cooldown_s),
         ] {
             if !(0.0..=3600.0).contains(&val) {
                 return Err(range(key, val.to_string(), "must be between 0 and 3600 seconds"));

@@ -184,7 +184,8 @@ pub fn with_manifest_lock<T>(out: &Path, f: impl FnOnce() -> T) -> Result<T, Str
 }
 
 /// The shard of this process: `--shard I/N`, else `SLURM_ARRAY_TASK_ID` with
-/// `SLURM_ARRAY_TASK_COUNT` (and `SLURM_ARRAY_TASK_MIN`), else Kubernetes'
+/// `CURATE_SHARD_COUNT` when set, or with `SLURM_ARRAY_TASK_COUNT` (and
+/// `SLURM_ARRAY_TASK_MIN`), else Kubernetes'
 /// `JOB_COMPLETION_INDEX` with `CURATE_SHARD_COUNT`; else the whole input.
 pub fn shard_from_env(
     get: impl Fn(&str) -> Option<String>,
@@ -197,6 +198,16 @@ pub fn shard_from_env(
             _ => Ok(None),
         }
     };
+    // Resubmitting some tasks of an array (`--array=3,7`) changes Slurm's count and minimum:
+    // CURATE_SHARD_COUNT keeps the original scheme, with the task id as the shard index.
+    if let (Some(id), Some(count)) = (num("SLURM_ARRAY_TASK_ID")?, num("CURATE_SHARD_COUNT")?) {
+        if id >= count {
+            return Err(format!(
+                "SLURM_ARRAY_TASK_ID {id} is not below CURATE_SHARD_COUNT {count}"
+            ));
+        }
+        return Ok(Some((id, count, "SLURM_ARRAY_TASK_ID/CURATE_SHARD_COUNT")));
+    }
     if let (Some(id), Some(count)) = (num("SLURM_ARRAY_TASK_ID")?, num("SLURM_ARRAY_TASK_COUNT")?) {
         let min = num("SLURM_ARRAY_TASK_MIN")?.unwrap_or(0);
         let index = id.checked_sub(min).ok_or_else(|| {
@@ -250,6 +261,16 @@ mod tests {
             shard_from_env(env(&[("SLURM_ARRAY_TASK_ID", "3"), ("SLURM_ARRAY_TASK_COUNT", "3")]))
                 .is_err()
         );
+        // Tasks 3 and 7 of a 32-task array resubmitted as `--array=3,7`.
+        let s = shard_from_env(env(&[
+            ("SLURM_ARRAY_TASK_ID", "7"),
+            ("SLURM_ARRAY_TASK_COUNT", "2"),
+            ("SLURM_ARRAY_TASK_MIN", "3"),
+            ("CURATE_SHARD_COUNT", "32"),
+        ]))
+        .unwrap()
+        .unwrap();
+        assert_eq!((s.0, s.1), (7, 32));
         let s = shard_from_env(env(&[("JOB_COMPLETION_INDEX", "0"), ("CURATE_SHARD_COUNT", "4")]))
             .unwrap()
             .unwrap();

@@ -1,6 +1,6 @@
 //! Which stages exist in this build and how they are constructed from a configuration.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
 use crate::config::Config;
 use crate::models::ModelError;
@@ -35,26 +35,20 @@ impl From<ModelError> for PlanError {
     }
 }
 
-/// Stages this build implements.
-pub const BUILT: &[StageId] =
-    &[StageId::Project, StageId::Sam3, StageId::Panst3r, StageId::Match, StageId::Export];
-
-/// Whether stages get their models (a run) or only their fingerprints (`status`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Which stages get their models (and the verifier its server): those a run has work
+/// for, or none (`status`, and the triage of a run before it knows what is left to do).
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Mode {
-    /// Load the models of every stage.
-    Run,
-    /// Load the models of this stage only (`--only`); the others give fingerprints.
-    Only(StageId),
+    /// Load the models of these stages; the others give fingerprints only.
+    Load(BTreeSet<StageId>),
     /// Fingerprints only.
     Evaluate,
 }
 
 impl Mode {
-    fn loads(self, id: StageId) -> bool {
+    fn loads(&self, id: StageId) -> bool {
         match self {
-            Mode::Run => true,
-            Mode::Only(s) => s == id,
+            Mode::Load(ids) => ids.contains(&id),
             Mode::Evaluate => false,
         }
     }
@@ -90,10 +84,11 @@ fn hashes(
 }
 
 /// Builds the enabled stages this build has; returns them and the enabled ones it lacks.
-/// In [`Mode::Run`] every model is loaded and checked here, before any work.
+/// The models of the stages [`Mode::Load`] names are loaded and checked here, before any
+/// work.
 pub fn plan(
     config: &Config,
-    mode: Mode,
+    mode: &Mode,
     work: &WorkDir,
 ) -> Result<(Vec<PlannedStage>, Vec<StageId>), PlanError> {
     let mut stages = Vec::new();

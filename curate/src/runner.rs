@@ -1,7 +1,7 @@
 //! The stage runner: decides per item and stage whether to run (fingerprints), runs items
 //! in parallel, records failures, and writes the run record (SPEC section 8).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Mutex, OnceLock};
@@ -79,14 +79,16 @@ pub struct Selection {
 }
 
 impl Selection {
-    fn selected(&self, id: StageId) -> bool {
+    /// Whether this run may run stage `id`.
+    pub fn selected(&self, id: StageId) -> bool {
         match self.only {
             Some(only) => only == id,
             None => true,
         }
     }
 
-    fn forced(&self, id: StageId) -> bool {
+    /// Whether stage `id` reruns even when fresh.
+    pub fn forced(&self, id: StageId) -> bool {
         self.force || self.from.is_some_and(|from| id >= from)
     }
 }
@@ -184,6 +186,14 @@ pub struct RunSummary {
     /// Peak resident memory of the process, KiB.
     #[serde(default)]
     pub peak_rss_kib: u64,
+    /// Items that were already done (every selected stage fresh) and never entered the
+    /// pipeline; they count as `skipped` in `totals`.
+    #[serde(default)]
+    pub already_done: usize,
+    /// CPU time spent inside model calls on the calling threads, milliseconds (see
+    /// `models::model_thread_cpu_ms`).
+    #[serde(default)]
+    pub model_thread_cpu_ms: u64,
 }
 
 /// CPU milliseconds (user + system) and peak resident KiB of this process (Linux `/proc`).
@@ -320,13 +330,16 @@ fn source_hash(item_dir: &Path, record: &Record) -> Result<String, StageError> {
 pub fn evaluate(ctx: &RunCtx<'_>, record: &Record) -> Vec<(StageId, Freshness)> {
     let key = record.key();
     let dir = ctx.work.item_dir(&key);
+    let cell = std::cell::OnceCell::new();
     let source = || -> Result<String, StageError> {
-        let cached: Option<StampedHash> = std::fs::read(dir.join(SOURCE_RECORD))
-            .ok()
-            .and_then(|b| serde_json::from_slice(&b).ok());
-        stamped_hash(&record.rgb, cached.as_ref())
-            .map(|h| h.hash)
-            .map_err(|e| StageError::Item(e.to_string()))
+        cell.get_or_init(|| {
+            let cached: Option<StampedHash> = std::fs::read(dir.join(SOURCE_RECORD))
+                .ok()
+                .and_then(|b| serde_json::from_slice(&b).ok());
+            stamped_hash(&record.rgb, cached.as_ref()).map(|h| h.hash).map_err(|e| e.to_string())
+        })
+        .clone()
+        .map_err(StageError::Item)
     };
     let mut done = BTreeMap::new();
     let mut out = Vec::new();
@@ -356,6 +369,48 @@ pub fn evaluate(ctx: &RunCtx<'_>, record: &Record) -> Vec<(StageId, Freshness)> 
         out.push((id, state));
     }
     out
+}
+
+/// What a run has to do for one item, found before anything is loaded.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Triage {
+    /// Selected stages that are not fresh (or are forced): the item enters the pipeline.
+    pub work: BTreeSet<StageId>,
+    /// Fingerprints of the item's fresh stages.
+    pub fresh: BTreeMap<StageId, String>,
+}
+
+/// Sorts `records` into items with work and items that are already done, in parallel and
+/// without models: a rerun loads only the models (and contacts the VLM server only) where
+/// some item needs them, and fresh items never enter the pipeline. An item the work
+/// directory has never seen is work for every selected stage without hashing its image
+/// here (the pipeline does that once).
+pub fn triage(ctx: &RunCtx<'_>, records: &[Record]) -> Vec<Triage> {
+    use rayon::prelude::*;
+    let selected: Vec<StageId> =
+        ctx.stages.iter().map(|s| s.stage.id()).filter(|&id| ctx.selection.selected(id)).collect();
+    records
+        .par_iter()
+        .map(|record| {
+            let dir = ctx.work.item_dir(&record.key());
+            if !dir.join(SOURCE_RECORD).is_file() || read_item(&dir).as_ref() != Some(record) {
+                // New, or its record changed (moved dataset, new ground truth): the pipeline
+                // rewrites item.json and decides stage by stage.
+                return Triage { work: selected.iter().copied().collect(), ..Default::default() };
+            }
+            let mut t = Triage::default();
+            for (id, state) in evaluate(ctx, record) {
+                let fresh = matches!(state, Freshness::Fresh(_));
+                if let Freshness::Fresh(fp) = state {
+                    t.fresh.insert(id, fp);
+                }
+                if ctx.selection.selected(id) && (!fresh || ctx.selection.forced(id)) {
+                    t.work.insert(id);
+                }
+            }
+            t
+        })
+        .collect()
 }
 
 /// One item flowing through the pipeline.
@@ -650,7 +705,16 @@ struct Busy {
 /// Runs the planned stages over `records` as a pipeline: one pool of workers per stage,
 /// joined by bounded queues, so that CPU stages, model inference and VLM requests of
 /// different items overlap while memory stays bounded (a queue holds a few items).
-pub fn run(ctx: &RunCtx<'_>, records: &[Record], summary: &mut RunSummary, abort: &AbortFlag) {
+///
+/// Returns, per record, the fingerprints of its fresh stages after the run (what
+/// `evaluate` would say), or `None` where the run cannot tell (aborted, or the item could
+/// not start).
+pub fn run(
+    ctx: &RunCtx<'_>,
+    records: &[Record],
+    summary: &mut RunSummary,
+    abort: &AbortFlag,
+) -> Vec<Option<BTreeMap<StageId, String>>> {
     let started = Instant::now();
     let names: Vec<&str> = ctx.stages.iter().map(|s| s.stage.id().name()).collect();
     let progress = Progress::new(ctx.progress, &names, records.len() as u64);
@@ -710,7 +774,10 @@ pub fn run(ctx: &RunCtx<'_>, records: &[Record], summary: &mut RunSummary, abort
         let done = receivers.pop();
         receivers.clear();
         if let Some(done) = done {
-            for flow in done.iter() {
+            for mut flow in done.iter() {
+                // A finished item keeps only its outcomes: memory stays bounded by the
+                // queues, not the dataset.
+                drop(flow.erp.take());
                 results.push(flow);
             }
         }
@@ -727,7 +794,13 @@ pub fn run(ctx: &RunCtx<'_>, records: &[Record], summary: &mut RunSummary, abort
         t.worker_busy_ms = b.busy.as_millis() as u64;
         t.worker_wait_ms = b.wait.as_millis() as u64;
     }
+    let mut fresh = vec![None; records.len()];
     for flow in results {
+        let complete =
+            !flow.dead && !flow.outcomes.iter().any(|o| matches!(o.1, StageOutcome::Aborted));
+        if complete && let Some(slot) = fresh.get_mut(flow.index) {
+            *slot = Some(flow.done.clone());
+        }
         for (id, outcome, busy, stats) in flow.outcomes {
             let t = summary.totals.entry(id).or_default();
             match outcome {
@@ -751,6 +824,8 @@ pub fn run(ctx: &RunCtx<'_>, records: &[Record], summary: &mut RunSummary, abort
     summary.fatal = abort.message();
     summary.elapsed_s = started.elapsed().as_secs_f64();
     (summary.process_cpu_ms, summary.peak_rss_kib) = process_usage();
+    summary.model_thread_cpu_ms = crate::models::model_thread_cpu_ms();
+    fresh
 }
 
 /// Writes the run record `runs/<timestamp>-<pid>.json` and `config.toml` (the effective
@@ -788,12 +863,10 @@ pub fn latest_run(work: &WorkDir) -> Option<RunSummary> {
         .find_map(|p| std::fs::read(p).ok().and_then(|b| serde_json::from_slice(&b).ok()))
 }
 
-/// Every item directory under `work/` that has an `item.json`, sorted.
-pub fn known_items(work: &WorkDir) -> Vec<Record> {
-    let mut out = Vec::new();
-    let root = work.items_root();
-    let Ok(datasets) = std::fs::read_dir(&root) else { return out };
+/// Every item directory under `work/` (`dataset/scene/image`), sorted.
+pub fn item_dirs(work: &WorkDir) -> Vec<PathBuf> {
     let mut dirs: Vec<PathBuf> = Vec::new();
+    let Ok(datasets) = std::fs::read_dir(work.items_root()) else { return dirs };
     for d in datasets.flatten() {
         for s in std::fs::read_dir(d.path()).into_iter().flatten().flatten() {
             for i in std::fs::read_dir(s.path()).into_iter().flatten().flatten() {
@@ -802,14 +875,19 @@ pub fn known_items(work: &WorkDir) -> Vec<Record> {
         }
     }
     dirs.sort();
-    for d in dirs {
-        if let Ok(bytes) = std::fs::read(d.join(ITEM_RECORD))
-            && let Ok(r) = serde_json::from_slice::<Record>(&bytes)
-        {
-            out.push(r);
-        }
-    }
-    out
+    dirs
+}
+
+/// The record an item directory was made for (its `item.json`).
+pub fn read_item(dir: &Path) -> Option<Record> {
+    let bytes = std::fs::read(dir.join(ITEM_RECORD)).ok()?;
+    serde_json::from_slice(&bytes).ok()
+}
+
+/// Every item directory under `work/` that has an `item.json`, sorted.
+pub fn known_items(work: &WorkDir) -> Vec<Record> {
+    use rayon::prelude::*;
+    item_dirs(work).par_iter().filter_map(|d| read_item(d)).collect()
 }
 
 /// Stable shard of an item: a hash of (dataset, scene, image), never a listing position.

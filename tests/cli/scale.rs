@@ -137,3 +137,79 @@ fn requests_spread_over_several_endpoints_and_a_failing_one_is_taken_out() {
     );
     assert!(good.chat_requests() >= masks, "every mask was answered by the good one");
 }
+
+#[test]
+fn a_failing_endpoint_is_retried_after_its_cooldown() {
+    let good = TestServer::start(0, "curate-test-vlm").unwrap();
+    let flaky = TestServer::start(0, "curate-test-vlm").unwrap();
+    // Down for its first three requests, then healthy.
+    flaky.set_rules(vec![Rule::parse("503:first=3").unwrap()]);
+    for s in [&good, &flaky] {
+        s.set_latency_ms(60);
+    }
+    let t = tmp();
+    let w = t.path().join("W");
+    let urls = format!("[\"{}\", \"{}\"]", flaky.base_url(), good.base_url());
+    let o = run(curate().args(args(
+        &w,
+        &urls,
+        &[
+            "--filter",
+            "synth/scene_0000/pano_00",
+            "--set",
+            "verify.backoff_base_s=0.01",
+            "--set",
+            "verify.concurrency=2",
+            "--set",
+            "verify.endpoint_cooldown_s=0.2",
+        ],
+    )));
+    assert_eq!(code(&o), 0, "{}", text(&o.stderr));
+    // Three failures take it out; with 2 requests in flight of 60 ms each the item's
+    // questions last well past the 0.2 s cooldown, so it must be asked again.
+    assert!(
+        flaky.chat_requests() > 3,
+        "the endpoint was not tried again after its cooldown ({} requests)",
+        flaky.chat_requests()
+    );
+}
+
+#[test]
+fn a_finished_rerun_loads_no_model_and_contacts_no_server() {
+    let t = tmp();
+    let w = t.path().join("w");
+    let only = ["--filter", "synth/scene_0000/*"];
+    let url = {
+        let srv = TestServer::start(0, "curate-test-vlm").unwrap();
+        let url = srv.base_url();
+        assert_eq!(code(&run(curate().args(args(&w, &url, &only)))), 0);
+        url
+    }; // the server is gone from here on
+    let before = artifacts(&w.join("work"));
+    // No ONNX Runtime either: nothing may load it when nothing is left to do.
+    let dead_runtime = ["--set", "runtime.onnxruntime=/nonexistent/libonnxruntime.so"];
+    let o = run(curate().env_remove("ORT_DYLIB_PATH").args(args(
+        &w,
+        &url,
+        &[&only[..], &dead_runtime[..]].concat(),
+    )));
+    assert_eq!(code(&o), 0, "{}", text(&o.stderr));
+    let runs: Vec<_> = tree(&w.join("runs")).into_keys().collect();
+    let last = json(&w.join("runs").join(runs.last().unwrap()));
+    assert_eq!(last["already_done"], 2);
+    for stage in ["project", "sam3", "panst3r", "match", "verify", "export"] {
+        assert_eq!(last["totals"][stage]["skipped"], 2, "{stage}");
+        assert_eq!(last["totals"][stage]["ran"], 0, "{stage}");
+    }
+    assert_eq!(json(&w.join("labels/classes.json")).as_array().map(Vec::len), Some(100));
+    assert_eq!(
+        std::fs::read_to_string(w.join("labels/manifest.jsonl")).unwrap().lines().count(),
+        2
+    );
+
+    // Work for the verifier with its server down: refused before anything runs.
+    let o = run(curate().args(args(&w, &url, &[&only[..], &["--from", "verify"][..]].concat())));
+    assert_eq!(code(&o), 2, "{}", text(&o.stderr));
+    assert!(text(&o.stderr).contains("unreachable"), "{}", text(&o.stderr));
+    assert_eq!(artifacts(&w.join("work")), before, "nothing was touched");
+}

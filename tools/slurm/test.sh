@@ -8,7 +8,7 @@ cd "$(dirname "$0")/../.."
 root=$(pwd)
 bin=$root/target/release/curate
 tmp=$(mktemp -d /tmp/curate-slurm.XXXXXX)
-port=${CURATE_SLURM_VLM_PORT:-18181}
+port=${CURATE_SLURM_VLM_PORT:-$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')}
 export ORT_DYLIB_PATH=${ORT_DYLIB_PATH:-$root/.venv/lib/python3.11/site-packages/onnxruntime/capi/libonnxruntime.so.1.31.1}
 
 if ! command -v slurmctld >/dev/null || ! command -v munged >/dev/null; then

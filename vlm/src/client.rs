@@ -37,6 +37,9 @@ pub struct ClientConfig {
     pub breaker_threshold: u32,
     /// How long an open breaker waits for the server to recover before giving up.
     pub breaker_wait: Duration,
+    /// With several endpoints: how long one that failed three times in a row (or did not
+    /// answer the health check) is left out before it gets requests again.
+    pub endpoint_cooldown: Duration,
     /// Sampling parameters.
     pub sampling: Sampling,
 }
@@ -249,7 +252,7 @@ impl Client {
                 Ok(models) => out.push((e.url.clone(), models)),
                 Err(err @ VlmError::Unreachable { .. }) if self.endpoints.len() > 1 => {
                     if let Ok(mut d) = e.down_until.lock() {
-                        *d = Some(Instant::now() + Duration::from_secs(30));
+                        *d = Some(Instant::now() + self.cfg.endpoint_cooldown);
                     }
                     unreachable.get_or_insert(err);
                 }
@@ -379,7 +382,7 @@ impl Client {
         let f = e.failures.fetch_add(1, Ordering::SeqCst) + 1;
         if self.endpoints.len() > 1 && f >= 3 {
             if let Ok(mut d) = e.down_until.lock() {
-                *d = Some(Instant::now() + Duration::from_secs(30));
+                *d = Some(Instant::now() + self.cfg.endpoint_cooldown);
             }
             e.failures.store(0, Ordering::SeqCst);
         }

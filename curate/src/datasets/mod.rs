@@ -222,6 +222,10 @@ pub fn discover(input: &Path, only: Option<&str>) -> Result<Discovery, DatasetEr
     {
         return Err(DatasetError::UnknownDataset { name: name.into(), known: ADAPTERS.join(", ") });
     }
+    // Records carry absolute paths: `item.json` outlives the working directory it was
+    // written from (status, audit and later runs may start elsewhere).
+    let absolute = std::path::absolute(input).unwrap_or_else(|_| input.to_path_buf());
+    let input = absolute.as_path();
     let files = walk(input)?;
     let set: BTreeSet<&str> = files.iter().map(String::as_str).collect();
     let mut disc = Discovery::default();

@@ -6,6 +6,7 @@ pub mod npy;
 pub mod preprocess;
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Mutex, OnceLock};
 
 use ort::session::Session;
@@ -282,7 +283,11 @@ impl Model {
         if let Some(ms) = bench_delay() {
             std::thread::sleep(std::time::Duration::from_millis(ms));
         }
+        let cpu_before = thread_cpu_ns();
         let outputs = session.run(values).map_err(|e| err(e.to_string()))?;
+        if let (Some(a), Some(b)) = (cpu_before, thread_cpu_ns()) {
+            MODEL_THREAD_CPU_NS.fetch_add(b.saturating_sub(a), Ordering::Relaxed);
+        }
         let mut views: Vec<(&[i64], &[f32])> = Vec::new();
         for spec in &self.outputs {
             let value = outputs
@@ -355,6 +360,28 @@ impl Model {
     pub fn input(&self, name: &str) -> Option<&TensorSpec> {
         self.inputs.iter().find(|t| t.name == name)
     }
+}
+
+static MODEL_THREAD_CPU_NS: AtomicU64 = AtomicU64::new(0);
+
+/// CPU milliseconds the calling threads spent inside `session.run` so far in this process.
+/// ONNX Runtime's own intra-op pool threads are not counted, so this is all of the models'
+/// CPU time only with `runtime.intra_threads = 1` (docs/performance.md uses it to tell CPU
+/// time outside the models apart).
+pub fn model_thread_cpu_ms() -> u64 {
+    MODEL_THREAD_CPU_NS.load(Ordering::Relaxed) / 1_000_000
+}
+
+/// This thread's CPU time in nanoseconds (`CLOCK_THREAD_CPUTIME_ID`). The one `unsafe` in
+/// the workspace: the clock has no safe wrapper in `std`.
+#[allow(unsafe_code)]
+fn thread_cpu_ns() -> Option<u64> {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid, writable timespec owned by this frame for the whole call, and
+    // CLOCK_THREAD_CPUTIME_ID is a clock every Linux and macOS libc provides; the call
+    // writes only into `ts` and reports failure through its return value.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    (rc == 0).then(|| ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64)
 }
 
 /// `CURATE_BENCH_MODEL_DELAY_MS`: extra milliseconds per model call, for pipeline

@@ -269,6 +269,55 @@ pub struct ManifestLine {
     pub fingerprints: BTreeMap<String, String>,
 }
 
+/// The manifest line of one item from its export, match and verify records.
+fn manifest_line(
+    root: &Path,
+    record: &crate::datasets::Record,
+    fps: &BTreeMap<String, String>,
+) -> Option<ManifestLine> {
+    let dir = root.join("work").join(record.key().rel_dir());
+    let exp = StageRecord::read(&dir.join("export")).ok().flatten()?;
+    if exp.status != StageStatus::Done {
+        return None;
+    }
+    let mut stats: BTreeMap<String, serde_json::Value> = BTreeMap::new();
+    for (name, keys) in [
+        ("match", &["labelled_masks", "unlabelled_masks"][..]),
+        ("verify", &["kept", "removed", "unparsed", "failed"][..]),
+    ] {
+        let Ok(Some(r)) = StageRecord::read(&dir.join(name)) else { continue };
+        for k in keys {
+            if let Some(v) = r.stats.get(*k) {
+                stats.insert(format!("{name}.{k}"), v.clone());
+            }
+        }
+    }
+    for k in ["labelled_fraction", "classes", "instances"] {
+        if let Some(v) = exp.stats.get(k) {
+            stats.insert(k.into(), v.clone());
+        }
+    }
+    let get = |k: &str| exp.stats.get(k).cloned().unwrap_or_default();
+    let label = get("label").as_str().unwrap_or_default().trim_start_matches("labels/").to_string();
+    Some(ManifestLine {
+        dataset: record.dataset.clone(),
+        scene_id: record.scene_id.clone(),
+        image_id: record.image_id.clone(),
+        // Discovery makes record paths absolute, so this makes no system call.
+        source: std::path::absolute(&record.rgb)
+            .unwrap_or_else(|_| record.rgb.clone())
+            .display()
+            .to_string(),
+        label,
+        width: get("width").as_u64().unwrap_or(0) as u32,
+        height: get("height").as_u64().unwrap_or(0) as u32,
+        format: get("format").as_str().unwrap_or_default().into(),
+        label_source: get("label_source").as_str().unwrap_or_default().into(),
+        stats,
+        fingerprints: fps.clone(),
+    })
+}
+
 /// Writes `labels/classes.json` and `labels/manifest.jsonl` for `items` (records with the
 /// fingerprints of their fresh stages), sorted by dataset, scene and image.
 pub fn write_manifest(
@@ -278,54 +327,9 @@ pub fn write_manifest(
 ) -> Result<usize, StoreError> {
     let labels = root.join("labels");
     write_atomic(&labels.join("classes.json"), &classes_json(vocab))?;
-    let mut lines = Vec::new();
-    for (record, fps) in items {
-        let key = record.key();
-        let dir = root.join("work").join(key.rel_dir());
-        let Ok(Some(exp)) = StageRecord::read(&dir.join("export")) else { continue };
-        if exp.status != StageStatus::Done {
-            continue;
-        }
-        let mut stats: BTreeMap<String, serde_json::Value> = BTreeMap::new();
-        for (name, k) in [
-            ("match", "labelled_masks"),
-            ("match", "unlabelled_masks"),
-            ("verify", "kept"),
-            ("verify", "removed"),
-            ("verify", "unparsed"),
-            ("verify", "failed"),
-        ] {
-            if let Ok(Some(r)) = StageRecord::read(&dir.join(name))
-                && let Some(v) = r.stats.get(k)
-            {
-                stats.insert(format!("{name}.{k}"), v.clone());
-            }
-        }
-        for k in ["labelled_fraction", "classes", "instances"] {
-            if let Some(v) = exp.stats.get(k) {
-                stats.insert(k.into(), v.clone());
-            }
-        }
-        let get = |k: &str| exp.stats.get(k).cloned().unwrap_or_default();
-        let label =
-            get("label").as_str().unwrap_or_default().trim_start_matches("labels/").to_string();
-        lines.push(ManifestLine {
-            dataset: record.dataset.clone(),
-            scene_id: record.scene_id.clone(),
-            image_id: record.image_id.clone(),
-            source: std::fs::canonicalize(&record.rgb)
-                .unwrap_or_else(|_| record.rgb.clone())
-                .display()
-                .to_string(),
-            label,
-            width: get("width").as_u64().unwrap_or(0) as u32,
-            height: get("height").as_u64().unwrap_or(0) as u32,
-            format: get("format").as_str().unwrap_or_default().into(),
-            label_source: get("label_source").as_str().unwrap_or_default().into(),
-            stats,
-            fingerprints: fps.clone(),
-        });
-    }
+    use rayon::prelude::*;
+    let mut lines: Vec<ManifestLine> =
+        items.par_iter().filter_map(|(record, fps)| manifest_line(root, record, fps)).collect();
     lines.sort_by(|a, b| {
         (&a.dataset, &a.scene_id, &a.image_id).cmp(&(&b.dataset, &b.scene_id, &b.image_id))
     });

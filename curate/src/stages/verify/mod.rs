@@ -105,6 +105,7 @@ impl Verifier {
             backoff_max: std::time::Duration::from_secs_f64(v.backoff_max_s),
             breaker_threshold: v.breaker_threshold,
             breaker_wait: std::time::Duration::from_secs_f64(v.breaker_wait_s),
+            endpoint_cooldown: std::time::Duration::from_secs_f64(v.endpoint_cooldown_s),
             sampling: sampling(config),
         };
         let client = Client::new(cfg).map_err(|e| e.to_string())?;

@@ -1,0 +1,260 @@
+#!/usr/bin/env python3
+"""Whole-pipeline benchmarks for docs/performance.md (issue 6).
+
+Runs the real `curate` binary on copies of the shipped synthetic fixtures with the fixture
+ONNX models and the loopback test VLM server, and reads every figure from the run records
+`curate` writes (`OUT/runs/*.json`). Nothing here is estimated: each number printed is
+measured by this script on the machine it runs on.
+
+  throughput   images/s end to end, pipelined run vs. the stage-at-a-time alternative
+               (one `curate run --only STAGE` over the whole folder per stage, the way a
+               batch script would chain the models), with an artificial per-call model
+               latency (CURATE_BENCH_MODEL_DELAY_MS) and VLM latency; model-stage idle
+               fraction; CPU ms per image outside the models
+  memory       peak RSS for 10 and for N (default 1,000) images, cheap settings
+  noop         a no-op rerun over 10,000 finished items (fabricated by hard-linking the
+               artifacts of a real finished run, see `fabricate`)
+
+usage: tools/bench/pipeline.py [throughput|memory|noop|all] [--copies 10] [--delay-ms 30]
+       [--vlm-latency-ms 200] [--memory-images 1000] [--noop-items 10000] [--keep DIR]
+"""
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+BIN = ROOT / "target" / "release" / "curate"
+VLM_BIN = ROOT / "target" / "release" / "curate-test-vlm"
+FIXTURES = ROOT / "fixtures" / "synth"
+CONFIG = ROOT / "configs" / "fixtures.toml"
+CHEAP = ["--set", "sam3.points_per_side=8", "--set", "sam3.points_per_side_y=4"]
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Vlm:
+    """The test VLM server (test equipment) on a free loopback port."""
+
+    def __init__(self, latency_ms):
+        self.port = free_port()
+        self.proc = subprocess.Popen(
+            [str(VLM_BIN), "--port", str(self.port), "--latency-ms", str(latency_ms)],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        for _ in range(100):
+            try:
+                socket.create_connection(("127.0.0.1", self.port), timeout=0.1).close()
+                break
+            except OSError:
+                time.sleep(0.05)
+        self.url = f"http://127.0.0.1:{self.port}/v1"
+
+    def close(self):
+        self.proc.send_signal(signal.SIGTERM)
+        self.proc.wait()
+
+
+def make_input(dst, n_images):
+    """A synth dataset of `n_images` panoramas hard-linked from the 6 fixture panoramas:
+    `scene_00000/` holds one copy of each, named `<fixture scene>_<fixture image>`."""
+    originals = sorted(p.parent for p in FIXTURES.glob("*/*/rgb.jpg"))
+    dst.mkdir(parents=True)
+    shutil.copy(FIXTURES / "synth.json", dst / "synth.json")
+    for i in range(n_images):
+        src = originals[i % len(originals)]
+        d = dst / f"scene_{i // len(originals):05d}" / f"{src.parent.name}_{src.name}"
+        d.mkdir(parents=True)
+        for f in src.iterdir():
+            os.link(f, d / f.name)
+
+
+def curate(args, env=None, check=True):
+    e = dict(os.environ)
+    e.update(env or {})
+    t = time.perf_counter()
+    p = subprocess.run([str(BIN), *args], env=e, capture_output=True, text=True)
+    wall = time.perf_counter() - t
+    if check and p.returncode != 0:
+        sys.exit(f"curate {' '.join(args)} failed ({p.returncode}):\n{p.stderr[-3000:]}")
+    return wall
+
+
+def records(out):
+    return [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
+
+
+def common(vlm):
+    return ["--config", str(CONFIG), "--set", f"verify.base_url={vlm.url}", "--quiet"]
+
+
+def throughput(tmp, a):
+    n = a.copies * 6
+    inp = tmp / "in-throughput"
+    make_input(inp, n)
+    vlm = Vlm(a.vlm_latency_ms)
+    env = {"CURATE_BENCH_MODEL_DELAY_MS": str(a.delay_ms)}
+    knobs = ["--set", "runtime.intra_threads=1"]
+    try:
+        out = tmp / "pipelined"
+        wall = curate(["run", "--input", str(inp), "--out", str(out), *common(vlm), *knobs], env)
+        rec = records(out)[-1]
+        base = tmp / "staged"
+        stage_walls = {}
+        for stage in rec["stages"]:
+            stage_walls[stage] = curate(
+                ["run", "--input", str(inp), "--out", str(base), "--only", stage,
+                 *common(vlm), *knobs], env)
+    finally:
+        vlm.close()
+    same = subprocess.run(["diff", "-r", "-q", str(out / "labels"), str(base / "labels")],
+                          capture_output=True).returncode == 0
+    staged = sum(stage_walls.values())
+    print(f"## throughput: {n} images, model delay {a.delay_ms} ms/call, "
+          f"VLM latency {a.vlm_latency_ms} ms, runtime.intra_threads=1")
+    print(f"pipelined run      {wall:8.1f} s  {n / wall:6.2f} images/s")
+    print(f"stage at a time    {staged:8.1f} s  {n / staged:6.2f} images/s  "
+          + "  ".join(f"{k} {v:.1f}s" for k, v in stage_walls.items()))
+    print(f"speed-up           {staged / wall:8.2f}x   labels identical: {same}")
+    print("stage     workers  busy_ms  wait_ms  idle")
+    for stage, t in rec["totals"].items():
+        busy, wait = t["worker_busy_ms"], t["worker_wait_ms"]
+        idle = wait / (busy + wait) if busy + wait else 0.0
+        print(f"{stage:9} {t['workers']:7} {busy:8} {wait:8}  {idle:6.1%}")
+    models = ("sam3", "panst3r")
+    busy = sum(rec["totals"][m]["worker_busy_ms"] for m in models)
+    elapsed_ms = rec["elapsed_s"] * 1000
+    print(f"model stages busy (sam3 + panst3r): {busy} ms of {elapsed_ms:.0f} ms wall "
+          f"→ device idle {max(0.0, 1 - busy / elapsed_ms):.1%}")
+    cpu, model_cpu = rec["process_cpu_ms"], rec["model_thread_cpu_ms"]
+    print(f"process CPU {cpu} ms, inside model calls {model_cpu} ms → "
+          f"outside the models {(cpu - model_cpu) / n:.0f} CPU ms/image")
+    print(f"peak RSS {rec['peak_rss_kib'] / 1024:.0f} MiB")
+
+
+def memory(tmp, a):
+    vlm = Vlm(0)
+    try:
+        print(f"## memory: cheap settings ({' '.join(CHEAP[1::2])}), VLM latency 0")
+        for n in (10, a.memory_images):
+            inp = tmp / f"in-mem-{n}"
+            make_input(inp, n)
+            out = tmp / f"mem-{n}"
+            wall = curate(["run", "--input", str(inp), "--out", str(out), *common(vlm), *CHEAP])
+            rec = records(out)[-1]
+            print(f"{n:6} images  {wall:7.1f} s  peak RSS {rec['peak_rss_kib'] / 1024:7.0f} MiB")
+            shutil.rmtree(out)
+            shutil.rmtree(inp)
+    finally:
+        vlm.close()
+
+
+def fabricate(out, inp):
+    """Turns `out`, a finished run over the first copy (`scene_00000`, the 6 fixture
+    panoramas) of `inp`, into a finished work directory over every item of `inp`: each
+    item's artifacts are hard links of its original's, and the records that name the item
+    (`item.json`, `source.json`, the export record) are rewritten for it. The stage
+    fingerprints are those of a real run because image bytes, configuration and models are
+    the same."""
+    count = 0
+    for rgb in sorted(inp.glob("*/*/rgb.jpg")):
+        d = rgb.parent
+        scene, image = d.parent.name, d.name
+        count += 1
+        if scene == "scene_00000":
+            continue
+        src = out / "work" / "synth" / "scene_00000" / image
+        dst = out / "work" / "synth" / scene / image
+        shutil.copytree(src, dst, copy_function=os.link)
+
+        def rewrite(name, edit):
+            r = json.loads((src / name).read_text())
+            edit(r)
+            (dst / name).unlink()
+            (dst / name).write_text(json.dumps(r, indent=2))
+
+        rewrite("item.json", lambda r: r.update(
+            scene_id=scene, rgb=str(rgb), gt_label=str(d / "semantic.png")))
+        rewrite("source.json", lambda r: r.update(path=str(rgb)))
+        old = f"labels/synth/scene_00000/{image}.png"
+        new = f"labels/synth/{scene}/{image}.png"
+
+        def relabel(r):
+            r["stats"]["label"] = new
+            r["outputs"] = {new: r["outputs"][old]}
+
+        rewrite("export/stage.json", relabel)
+        (out / new).parent.mkdir(parents=True, exist_ok=True)
+        os.link(out / old, out / new)
+    return count
+
+
+def noop(tmp, a):
+    inp = tmp / "in-noop"
+    make_input(inp, a.noop_items)
+    out = tmp / "noop"
+    vlm = Vlm(0)
+    try:
+        # A real finished run over the first 6 items, then the other items fabricated.
+        curate(["run", "--input", str(inp), "--out", str(out), "--filter", "synth/scene_00000/*",
+                *common(vlm), *CHEAP])
+        n = fabricate(out, inp)
+        args = ["run", "--input", str(inp), "--out", str(out), *common(vlm), *CHEAP]
+        walls = [curate(args) for _ in range(4)]
+        rec = records(out)[-1]
+        ran = {k: v["ran"] for k, v in rec["totals"].items()}
+        skipped = {k: v["skipped"] for k, v in rec["totals"].items()}
+        status_wall = curate(["status", "--out", str(out)])
+    finally:
+        vlm.close()
+    if any(ran.values()) or rec["items"] != n:
+        sys.exit(f"the rerun was not a no-op over {n} items: {rec['items']} items, ran {ran}")
+    print(f"## no-op rerun over {n} finished items (ran nothing: skipped {skipped})")
+    print(f"first (the manifest is rewritten for the fabricated items) {walls[0]:.2f} s, then "
+          + ", ".join(f"{w:.2f}" for w in walls[1:])
+          + f" s; median of the last three {statistics.median(walls[1:]):.2f} s")
+    print(f"curate status over the same: {status_wall:.2f} s")
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("what", nargs="?", default="all",
+                    choices=["throughput", "memory", "noop", "all"])
+    ap.add_argument("--copies", type=int, default=10)
+    ap.add_argument("--delay-ms", type=int, default=30)
+    ap.add_argument("--vlm-latency-ms", type=int, default=200)
+    ap.add_argument("--memory-images", type=int, default=1000)
+    ap.add_argument("--noop-items", type=int, default=10000)
+    ap.add_argument("--keep", type=Path, help="work here and keep it (default: a temp dir)")
+    a = ap.parse_args()
+    for b in (BIN, VLM_BIN):
+        if not b.exists():
+            sys.exit(f"{b} missing: cargo build --release -p curate -p testkit")
+    tmp = a.keep or Path(tempfile.mkdtemp(prefix="curate-bench-"))
+    tmp.mkdir(parents=True, exist_ok=True)
+    print(f"# curate pipeline benchmarks, {time.strftime('%Y-%m-%d')}, "
+          f"{os.cpu_count()} CPUs, {os.uname().machine}, in {tmp}")
+    try:
+        for what, f in (("throughput", throughput), ("memory", memory), ("noop", noop)):
+            if a.what in (what, "all"):
+                f(tmp, a)
+                sys.stdout.flush()
+    finally:
+        if not a.keep:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
