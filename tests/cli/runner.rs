@@ -344,3 +344,54 @@ fn the_run_says_which_stages_it_ran_and_never_pretends_to_run_unbuilt_ones() {
     assert!(v["config"].as_str().unwrap().contains("[projection]"), "effective config saved");
     assert!(w.join("config.toml").exists());
 }
+
+/// Mounts a tmpfs of `size` at `dir`; false where this process may not (not root, or no
+/// mount namespace privileges), and the caller says it did not run.
+fn mount_tmpfs(dir: &Path, size: &str) -> bool {
+    std::fs::create_dir_all(dir).unwrap();
+    std::process::Command::new("mount")
+        .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs", s(dir)])
+        .output()
+        .is_ok_and(|o| o.status.success())
+}
+
+#[test]
+fn a_full_disk_stops_the_run_and_keeps_what_was_finished() {
+    let t = tmp();
+    let input = copies(t.path(), 12);
+    let w = t.path().join("W");
+    if !mount_tmpfs(&w, "2m") {
+        eprintln!("NOT RUN: needs root to mount a 2 MiB tmpfs (make test as root runs it)");
+        return;
+    }
+    let o = curate_out(&[
+        "run",
+        "--only",
+        "project",
+        "--jobs",
+        "1",
+        "--input",
+        s(&input),
+        "--out",
+        s(&w),
+    ]);
+    let listing = tree(&w.join("work"));
+    let _ = std::process::Command::new("umount").arg(&w).output();
+    assert_eq!(code(&o), 2, "a full disk is fatal: {}", text(&o.stderr));
+    assert!(text(&o.stderr).contains("disk is full"), "{}", text(&o.stderr));
+    let done = listing.keys().filter(|k| k.ends_with("project/stage.json")).count();
+    assert!((1..12).contains(&done), "{done} items finished before the disk filled");
+    assert!(!listing.keys().any(|k| k.ends_with(".tmp")), "no temporary file is left");
+    // On a disk with room, the same work directory resumes: the finished items are kept.
+    let w2 = t.path().join("W2");
+    std::fs::create_dir_all(&w2).unwrap();
+    for (k, v) in &listing {
+        let p = w2.join("work").join(k);
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+        std::fs::write(p, v).unwrap();
+    }
+    let o = curate_out(&["run", "--only", "project", "--input", s(&input), "--out", s(&w2)]);
+    assert_eq!(code(&o), 0, "{}", text(&o.stderr));
+    let expect = format!("ran {:>5}  fresh {:>5}", 12 - done, done);
+    assert!(text(&o.stderr).contains(&expect), "{expect}: {}", text(&o.stderr));
+}

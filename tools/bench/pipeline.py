@@ -16,7 +16,7 @@ measured by this script on the machine it runs on.
                artifacts of a real finished run, see `fabricate`)
 
 usage: tools/bench/pipeline.py [throughput|memory|noop|all] [--copies 10] [--delay-ms 30]
-       [--vlm-latency-ms 200] [--memory-images 1000] [--noop-items 10000] [--keep DIR]
+       [--cheap] [--vlm-latency-ms 200] [--memory-images 1000] [--noop-items 10000] [--keep DIR]
 """
 
 import argparse
@@ -106,7 +106,7 @@ def throughput(tmp, a):
     make_input(inp, n)
     vlm = Vlm(a.vlm_latency_ms)
     env = {"CURATE_BENCH_MODEL_DELAY_MS": str(a.delay_ms)}
-    knobs = ["--set", "runtime.intra_threads=1"]
+    knobs = ["--set", "runtime.intra_threads=1", *(CHEAP if a.cheap else [])]
     try:
         out = tmp / "pipelined"
         wall = curate(["run", "--input", str(inp), "--out", str(out), *common(vlm), *knobs], env)
@@ -122,7 +122,8 @@ def throughput(tmp, a):
     same = subprocess.run(["diff", "-r", "-q", str(out / "labels"), str(base / "labels")],
                           capture_output=True).returncode == 0
     staged = sum(stage_walls.values())
-    print(f"## throughput: {n} images, model delay {a.delay_ms} ms/call, "
+    grid = "SAM3 grid 8×4 (--cheap)" if a.cheap else "SAM3 grid 24×12 (configs/fixtures.toml)"
+    print(f"## throughput: {n} images, {grid}, model delay {a.delay_ms} ms/call, "
           f"VLM latency {a.vlm_latency_ms} ms, runtime.intra_threads=1")
     print(f"pipelined run      {wall:8.1f} s  {n / wall:6.2f} images/s")
     print(f"stage at a time    {staged:8.1f} s  {n / staged:6.2f} images/s  "
@@ -133,11 +134,6 @@ def throughput(tmp, a):
         busy, wait = t["worker_busy_ms"], t["worker_wait_ms"]
         idle = wait / (busy + wait) if busy + wait else 0.0
         print(f"{stage:9} {t['workers']:7} {busy:8} {wait:8}  {idle:6.1%}")
-    models = ("sam3", "panst3r")
-    busy = sum(rec["totals"][m]["worker_busy_ms"] for m in models)
-    elapsed_ms = rec["elapsed_s"] * 1000
-    print(f"model stages busy (sam3 + panst3r): {busy} ms of {elapsed_ms:.0f} ms wall "
-          f"→ device idle {max(0.0, 1 - busy / elapsed_ms):.1%}")
     cpu, model_cpu = rec["process_cpu_ms"], rec["model_thread_cpu_ms"]
     print(f"process CPU {cpu} ms, inside model calls {model_cpu} ms → "
           f"outside the models {(cpu - model_cpu) / n:.0f} CPU ms/image")
@@ -235,6 +231,8 @@ def main():
     ap.add_argument("--copies", type=int, default=10)
     ap.add_argument("--delay-ms", type=int, default=30)
     ap.add_argument("--vlm-latency-ms", type=int, default=200)
+    ap.add_argument("--cheap", action="store_true",
+                    help="throughput with the 8×4 SAM3 grid: model time is mostly the delay")
     ap.add_argument("--memory-images", type=int, default=1000)
     ap.add_argument("--noop-items", type=int, default=10000)
     ap.add_argument("--keep", type=Path, help="work here and keep it (default: a temp dir)")
