@@ -246,7 +246,12 @@ fn run(args: &RunArgs, selection: Selection) -> Result<u8, AppError> {
         config: config.to_toml(),
         items: records.len(),
         shard: [shard.0, shard.1],
-        stages: ctx.stages.iter().map(|s| s.stage.id()).collect(),
+        stages: ctx
+            .stages
+            .iter()
+            .map(|s| s.stage.id())
+            .filter(|&id| ctx.selection.selected(id))
+            .collect(),
         not_built: not_built.clone(),
         ..Default::default()
     };
@@ -281,7 +286,7 @@ fn run(args: &RunArgs, selection: Selection) -> Result<u8, AppError> {
         }
         fresh[i] = Some(std::mem::take(&mut triage[i].fresh));
     }
-    if ctx.stages.iter().any(|s| s.stage.id() == StageId::Export) {
+    if summary.stages.contains(&StageId::Export) {
         finalize_labels(&ctx, &config, &mut summary, &records, &fresh)?;
     }
     let record = write_run_record(&ctx.work, &summary, started_ms)

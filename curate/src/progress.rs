@@ -82,12 +82,13 @@ impl StageProgress {
 /// All the stage counters of a run.
 pub struct Progress {
     _multi: Option<MultiProgress>,
-    stages: Vec<StageProgress>,
+    stages: Vec<Option<StageProgress>>,
 }
 
 impl Progress {
-    /// Creates one counter per stage name.
-    pub fn new(mode: ProgressMode, names: &[&str], total: u64) -> Self {
+    /// Creates one counter per stage name; `None` is a stage this run passes through without
+    /// running (`--only`), which gets no counter.
+    pub fn new(mode: ProgressMode, names: &[Option<&str>], total: u64) -> Self {
         let term = std::io::stderr().is_terminal() && std::env::var_os("CI").is_none();
         let bars = mode == ProgressMode::Auto && term;
         let lines = (mode == ProgressMode::Auto && !term) || mode == ProgressMode::Log;
@@ -100,17 +101,19 @@ impl Progress {
         let now = Instant::now();
         let stages = names
             .iter()
-            .map(|name| StageProgress {
-                name: (*name).to_string(),
-                total,
-                bar: multi.as_ref().map(|m| {
-                    let b = m.add(ProgressBar::new(total));
-                    b.set_style(style.clone());
-                    b.set_prefix((*name).to_string());
-                    b
-                }),
-                line: lines.then(|| Mutex::new(LineState { last: now, done: 0, started: now })),
-                extra: Mutex::new(String::new()),
+            .map(|name| {
+                name.map(|name| StageProgress {
+                    name: name.to_string(),
+                    total,
+                    bar: multi.as_ref().map(|m| {
+                        let b = m.add(ProgressBar::new(total));
+                        b.set_style(style.clone());
+                        b.set_prefix(name.to_string());
+                        b
+                    }),
+                    line: lines.then(|| Mutex::new(LineState { last: now, done: 0, started: now })),
+                    extra: Mutex::new(String::new()),
+                })
             })
             .collect();
         Self { _multi: multi, stages }
@@ -118,12 +121,12 @@ impl Progress {
 
     /// The counter of stage `i` (in the order given to `new`).
     pub fn stage(&self, i: usize) -> Option<&StageProgress> {
-        self.stages.get(i)
+        self.stages.get(i).and_then(Option::as_ref)
     }
 
     /// Finishes every bar.
     pub fn finish(&self) {
-        for s in &self.stages {
+        for s in self.stages.iter().flatten() {
             s.finish();
         }
     }

@@ -170,7 +170,7 @@ pub struct RunSummary {
     pub items: usize,
     /// Shard `[index, count]`.
     pub shard: [u32; 2],
-    /// Stages that ran in this build, in order.
+    /// The stages this run selected (all built ones, or the one of `--only`), in order.
     pub stages: Vec<StageId>,
     /// Stages the pipeline has that this build does not (never pretended to run).
     pub not_built: Vec<StageId>,
@@ -716,7 +716,12 @@ pub fn run(
     abort: &AbortFlag,
 ) -> Vec<Option<BTreeMap<StageId, String>>> {
     let started = Instant::now();
-    let names: Vec<&str> = ctx.stages.iter().map(|s| s.stage.id().name()).collect();
+    let names: Vec<Option<&str>> = ctx
+        .stages
+        .iter()
+        .map(|s| s.stage.id())
+        .map(|id| ctx.selection.selected(id).then(|| id.name()))
+        .collect();
     let progress = Progress::new(ctx.progress, &names, records.len() as u64);
     let n = ctx.stages.len();
     let workers: Vec<usize> = ctx.stages.iter().map(|s| workers_for(s.stage.id(), ctx)).collect();
@@ -784,10 +789,11 @@ pub fn run(
     });
     progress.finish();
     results.sort_by_key(|f| f.index);
-    for ps in &ctx.stages {
-        summary.totals.entry(ps.stage.id()).or_default();
-    }
+    // Stages an `--only` run passes through without running are not reported.
     for (si, ps) in ctx.stages.iter().enumerate() {
+        if !ctx.selection.selected(ps.stage.id()) {
+            continue;
+        }
         let b = busy[si].lock().map(|b| *b).unwrap_or_default();
         let t = summary.totals.entry(ps.stage.id()).or_default();
         t.workers = workers[si];
@@ -802,6 +808,9 @@ pub fn run(
             *slot = Some(flow.done.clone());
         }
         for (id, outcome, busy, stats) in flow.outcomes {
+            if !ctx.selection.selected(id) {
+                continue;
+            }
             let t = summary.totals.entry(id).or_default();
             match outcome {
                 StageOutcome::Ran => t.ran += 1,

@@ -30,6 +30,13 @@ fn synth_then_project_writes_crops_and_cameras_as_the_spec_says() {
         "erp.width=512",
     ]);
     assert_eq!(code(&o), 0);
+    // It says what it ran, and only that: no progress or totals for the stages it skipped.
+    let log = text(&o.stderr);
+    assert!(log.contains("stages: project\n"), "{log}");
+    for other in ["sam3", "panst3r", "match", "verify", "export"] {
+        assert!(!log.contains(other), "`{other}` reported by `stage project`: {log}");
+    }
+    assert!(!w.join("labels").exists(), "`stage project` wrote labels/");
     let dir = w.join("work/synth/scene_0000/pano_00/project");
     for i in 0..15 {
         let img = rgb(&dir.join(format!("crops/{i:02}.png")));
