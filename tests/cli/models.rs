@@ -16,10 +16,11 @@ fn fixtures_config() -> PathBuf {
 /// Runs project, sam3 and panst3r on one fixture scene.
 fn run_models(w: &Path, filter: &str, extra: &[&str]) -> std::process::Output {
     let cfg = fixtures_config();
+    let input = root().join("fixtures/synth");
     let mut args = vec![
         "run",
         "--input",
-        s(&root().join("fixtures/synth")).to_owned().leak(),
+        s(&input),
         "--out",
         s(w),
         "--config",
@@ -31,7 +32,6 @@ fn run_models(w: &Path, filter: &str, extra: &[&str]) -> std::process::Output {
         "verify.enabled=false",
     ];
     args.extend_from_slice(extra);
-    let args: Vec<String> = args.iter().map(|a| a.to_string()).collect();
     run(curate().args(&args))
 }
 
