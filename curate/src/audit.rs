@@ -7,17 +7,35 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
+use crate::artifacts::{self, ItemView};
+use crate::config::Config;
+use crate::freshness::ItemStates;
 use crate::imageio::{decode_rgb, jpeg_rgb};
 use crate::masks::rle;
-use crate::runner::{WorkDir, known_items};
-use crate::stages::verify::VerdictRecord;
-use crate::store::write_atomic;
+use crate::pipeline::{Mode, plan};
+use crate::store::{StoreError, write_atomic};
+use crate::workdir::WorkDir;
 use projection::{Rgb8, resize_area};
 
 /// Why the report could not be written.
 #[derive(Debug, thiserror::Error)]
-#[error("{0}")]
-pub struct AuditError(pub String);
+pub enum AuditError {
+    /// Nothing to report.
+    #[error("{0}")]
+    Empty(String),
+    /// The work directory's configuration.
+    #[error(transparent)]
+    Load(#[from] crate::stages::LoadError),
+    /// An artifact of a fresh stage cannot be read.
+    #[error(transparent)]
+    Artifact(#[from] crate::artifacts::ArtifactError),
+    /// Writing the report.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// Encoding an image of the report.
+    #[error(transparent)]
+    Image(#[from] crate::imageio::ImageError),
+}
 
 /// One listed mask.
 #[derive(Debug, Clone, Serialize)]
@@ -131,36 +149,54 @@ fn highlight(pano: &Rgb8, counts: &str, h: u32, w: u32) -> Option<Rgb8> {
     Some(resize_area(&img, (w / 2).max(1), (h / 2).max(1)))
 }
 
-/// Collects the report and copies its images into `assets` (beside the HTML file).
-pub fn collect(out: &Path, assets: Option<&Path>) -> Result<Report, AuditError> {
+/// Collects the report of the work directory `out`, judged with `config` (its effective
+/// configuration: only fresh stages are shown), and copies its images into `assets`
+/// (beside the HTML file).
+pub fn collect(out: &Path, config: &Config, assets: Option<&Path>) -> Result<Report, AuditError> {
+    use rayon::prelude::*;
     let work = WorkDir::new(out);
-    let items = known_items(&work);
+    let stages = plan(config, &Mode::Evaluate, &work)?;
+    let items: Vec<ItemStates> = work
+        .known_items()
+        .into_par_iter()
+        .map(|r| ItemStates::evaluate(&stages, &work, r))
+        .collect();
     if items.is_empty() {
-        return Err(AuditError(format!("{} has no processed items", out.display())));
+        return Err(AuditError::Empty(format!("{} has no processed items", out.display())));
     }
+    let fresh = |item: &ItemStates, stage| item.state_of(stage).is_none();
     let mut r = Report { items: items.len(), ..Default::default() };
-    for record in &items {
+    for item in &items {
+        let record = &item.record;
         let key = record.key().as_path();
-        let dir = work.item_dir(&record.key());
-        let masks: Vec<crate::stages::sam3::MaskRecord> =
-            std::fs::read(dir.join("sam3/masks.json"))
-                .ok()
-                .and_then(|b| serde_json::from_slice(&b).ok())
-                .unwrap_or_default();
+        let dir = &item.dir;
+        let masks = if fresh(item, artifacts::MASKS.stage()) {
+            artifacts::MASKS.read(item)?
+        } else {
+            Vec::new()
+        };
         r.sam3_masks += masks.len() as u64;
-        let matches: Option<crate::stages::matching::Matches> =
-            std::fs::read(dir.join("match/matches.json"))
-                .ok()
-                .and_then(|b| serde_json::from_slice(&b).ok());
+        let matches = if fresh(item, artifacts::MATCHES.stage()) {
+            Some(artifacts::MATCHES.read(item)?)
+        } else {
+            None
+        };
         if let Some(m) = &matches {
             r.labelled_masks += m.masks.iter().filter(|x| x.label.is_some()).count() as u64;
         }
-        let Ok(text) = std::fs::read_to_string(dir.join("verify/verdicts.jsonl")) else { continue };
+        // A verify stage that failed keeps its artifacts for exactly this report.
+        let verify_state = item.decision(artifacts::VERDICTS.stage()).map(|d| d.state());
+        let readable = matches!(
+            verify_state,
+            Some(crate::freshness::State::Done | crate::freshness::State::Failed)
+        );
+        if !readable || !artifacts::VERDICTS.path(dir).is_file() {
+            continue;
+        }
+        let verdicts = artifacts::VERDICTS.read(&Unchecked(item))?;
         r.verified_items += 1;
         let mut pano: Option<Rgb8> = None;
-        for line in text.lines().filter(|l| !l.trim().is_empty()) {
-            let v: VerdictRecord = serde_json::from_str(line)
-                .map_err(|e| AuditError(format!("{key}: verdicts.jsonl: {e}")))?;
+        for v in verdicts {
             let verdict = serde_json::to_value(v.verdict)
                 .ok()
                 .and_then(|x| x.as_str().map(str::to_string))
@@ -198,20 +234,14 @@ pub fn collect(out: &Path, assets: Option<&Path>) -> Result<Report, AuditError> 
             if let Some(assets) = assets {
                 let src = dir.join(&v.crop);
                 if let Ok(bytes) = std::fs::read(&src) {
-                    write_atomic(&assets.join(format!("crops/{s}.{ext}")), &bytes)
-                        .map_err(|e| AuditError(e.to_string()))?;
+                    write_atomic(&assets.join(format!("crops/{s}.{ext}")), &bytes)?;
                 }
                 if pano.is_none() {
-                    pano = crate::imageio::load_erp(
-                        &record.rgb,
-                        projection::Erp::new(
-                            masks.first().map_or(1024, |m| m.segmentation.size[1]),
-                        )
-                        .map_err(|e| AuditError(e.to_string()))?,
-                    )
-                    .ok()
-                    .map(|l| l.rgb)
-                    .or_else(|| decode_rgb(&record.rgb).ok());
+                    pano = projection::Erp::new(config.erp.width)
+                        .ok()
+                        .and_then(|erp| crate::imageio::load_erp(&record.rgb, erp).ok())
+                        .map(|l| l.rgb)
+                        .or_else(|| decode_rgb(&record.rgb).ok());
                 }
                 if let (Some(p), Some(m)) = (&pano, masks.iter().find(|m| m.id == v.mask))
                     && let Some(img) = highlight(
@@ -221,10 +251,8 @@ pub fn collect(out: &Path, assets: Option<&Path>) -> Result<Report, AuditError> 
                         m.segmentation.size[1],
                     )
                 {
-                    let bytes =
-                        jpeg_rgb("highlight", &img, 85).map_err(|e| AuditError(e.to_string()))?;
-                    write_atomic(&assets.join(format!("panoramas/{s}.jpg")), &bytes)
-                        .map_err(|e| AuditError(e.to_string()))?;
+                    let bytes = jpeg_rgb("highlight", &img, 85)?;
+                    write_atomic(&assets.join(format!("panoramas/{s}.jpg")), &bytes)?;
                 }
             }
             let area = masks.iter().find(|m| m.id == v.mask).map_or(0, |m| m.area);
@@ -353,12 +381,36 @@ pub fn html(r: &Report) -> String {
     s
 }
 
+/// Reads a failed verify stage's verdicts: they are kept for this report although the
+/// stage is not fresh.
+struct Unchecked<'a>(&'a ItemStates);
+
+impl ItemView for Unchecked<'_> {
+    fn item_dir(&self) -> &Path {
+        &self.0.dir
+    }
+
+    fn item_name(&self) -> String {
+        self.0.item_name()
+    }
+
+    fn state_of(&self, _: crate::stages::StageId) -> Option<String> {
+        None
+    }
+}
+
 /// Writes the report folder: `index.html` (or `html`) with `assets/` beside it.
-pub fn write(out: &Path, html_file: Option<&Path>) -> Result<(PathBuf, Report), AuditError> {
-    let page = html_file.map(Path::to_path_buf).unwrap_or_else(|| out.join("audit/index.html"));
+pub fn write(
+    out: &Path,
+    config: &Config,
+    html_file: Option<&Path>,
+) -> Result<(PathBuf, Report), AuditError> {
+    let page = html_file
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| WorkDir::new(out).audit_dir().join("index.html"));
     let dir = page.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."));
-    let report = collect(out, Some(&dir.join("assets")))?;
-    write_atomic(&page, html(&report).as_bytes()).map_err(|e| AuditError(e.to_string()))?;
+    let report = collect(out, config, Some(&dir.join("assets")))?;
+    write_atomic(&page, html(&report).as_bytes())?;
     Ok((page, report))
 }
 

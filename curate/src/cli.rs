@@ -4,6 +4,10 @@ use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand};
 
+use crate::args::Shard;
+use crate::stages::StageId;
+use crate::stages::export::LabelSource;
+
 /// Turns folders of indoor 360° panoramas into semantic pseudo-labels.
 #[derive(Debug, Parser)]
 #[command(name = "curate", version, about, long_about = None, propagate_version = true)]
@@ -40,7 +44,7 @@ pub struct RunArgs {
     pub force: bool,
     /// Process only shard I of N (stable hash of dataset/scene/image), e.g. `--shard 0/3`.
     #[arg(long, value_name = "I/N")]
-    pub shard: Option<String>,
+    pub shard: Option<Shard>,
     /// Process at most N items (after filter and shard).
     #[arg(long, value_name = "N")]
     pub limit: Option<usize>,
@@ -54,8 +58,8 @@ pub struct RunArgs {
     #[arg(long)]
     pub no_sam3: bool,
     /// Images processed in parallel (default: number of CPUs).
-    #[arg(long, value_name = "N")]
-    pub jobs: Option<usize>,
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
+    pub jobs: Option<u32>,
     /// Log lines instead of progress bars.
     #[arg(long, conflicts_with = "quiet")]
     pub log: bool,
@@ -73,15 +77,15 @@ pub enum Command {
         args: RunArgs,
         /// Rerun from this stage on (it and all later stages are forced).
         #[arg(long, value_name = "STAGE", conflicts_with = "only")]
-        from: Option<String>,
+        from: Option<StageId>,
         /// Run only this stage (its upstream stages must be done).
         #[arg(long, value_name = "STAGE")]
-        only: Option<String>,
+        only: Option<StageId>,
     },
     /// Run one stage (same as `run --only STAGE`).
     Stage {
         /// The stage: project, sam3, panst3r, match, verify, export.
-        stage: String,
+        stage: StageId,
         #[command(flatten)]
         args: RunArgs,
     },
@@ -103,6 +107,9 @@ pub enum Command {
         out: PathBuf,
         #[command(flatten)]
         config: ConfigArgs,
+        /// Also list every item with the state of each stage.
+        #[arg(long)]
+        items: bool,
         /// Machine-readable output.
         #[arg(long)]
         json: bool,
@@ -115,6 +122,8 @@ pub enum Command {
         /// Where to write the page (default: OUT/audit/index.html); images go to assets/ beside it.
         #[arg(long, value_name = "FILE")]
         html: Option<PathBuf>,
+        #[command(flatten)]
+        config: ConfigArgs,
         /// Print the report's data as JSON instead.
         #[arg(long)]
         json: bool,
@@ -135,7 +144,7 @@ pub enum Command {
         classes: String,
         /// Which map to score: raw, matched or verified (default: the last present).
         #[arg(long)]
-        stage: Option<String>,
+        stage: Option<LabelSource>,
         /// Class table of a plain-folder ground truth: one name per label value, `<void>` = ignore.
         #[arg(long, value_name = "FILE")]
         gt_classes: Option<PathBuf>,
@@ -175,7 +184,7 @@ pub enum Command {
         #[arg(long, default_value_t = 7)]
         seed: u64,
         /// RGB encoding: jpg or png.
-        #[arg(long, default_value = "jpg")]
+        #[arg(long, default_value = "jpg", value_parser = ["jpg", "png"])]
         format: String,
     },
 }

@@ -1,23 +1,30 @@
 //! `curate`: the PanoSeg3R data-curation pipeline as a resumable batch tool.
 //!
 //! The binary (`main.rs`) only parses arguments and maps the outcome to an exit code; the
-//! commands live in [`app`], the stage runner in [`runner`], the stages in [`stages`].
+//! commands live in [`app`], the stage runner in [`runner`], the stages in [`stages`], the freshness rule in
+//! [`freshness`].
 
 pub mod app;
+pub mod args;
+pub mod artifacts;
 pub mod audit;
 pub mod cli;
 pub mod config;
 pub mod datasets;
 pub mod eval;
+pub mod freshness;
 pub mod imageio;
 pub mod lock;
 pub mod masks;
 pub mod models;
 pub mod pipeline;
+pub mod pool;
 pub mod progress;
 pub mod runner;
 pub mod stages;
 pub mod store;
+pub mod summary;
 pub mod synth;
 pub mod timefmt;
 pub mod vocab;
+pub mod workdir;

@@ -111,8 +111,9 @@ pub fn acquire(out: &Path, index: u32, count: u32) -> Result<ShardLock, String> 
     for _ in 0..2 {
         match std::fs::OpenOptions::new().write(true).create_new(true).open(&path) {
             Ok(mut f) => {
-                f.write_all(&serde_json::to_vec_pretty(&info).unwrap_or_default())
-                    .map_err(|e| format!("writing {}: {e}", path.display()))?;
+                let bytes = serde_json::to_vec_pretty(&info)
+                    .map_err(|e| format!("serialising {}: {e}", path.display()))?;
+                f.write_all(&bytes).map_err(|e| format!("writing {}: {e}", path.display()))?;
                 return Ok(ShardLock { path });
             }
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {

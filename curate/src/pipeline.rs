@@ -1,47 +1,41 @@
-//! Which stages exist in this build and how they are constructed from a configuration.
+//! Which stages a configuration has, in order, and planning them for a run: specs always
+//! (fingerprints, `status`, the triage), models only for the stages that have work.
 
 use std::collections::{BTreeMap, BTreeSet};
 
 use crate::config::Config;
-use crate::models::ModelError;
-use crate::runner::{PlannedStage, WorkDir};
-use crate::stages::StageId;
-use crate::stages::export::ExportStage;
-use crate::stages::matching::MatchStage;
-use crate::stages::panst3r::{Panst3rModel, Panst3rStage};
-use crate::stages::project::ProjectStage;
-use crate::stages::sam3::{Sam3Models, Sam3Stage};
-use crate::stages::verify::{Verifier, VerifyStage};
+use crate::stages::{
+    LoadCtx, LoadError, ModelFile, StageId, StageRun, StageSpec, export, matching, panst3r,
+    project, sam3, verify,
+};
 use crate::vocab::Vocabulary;
+use crate::workdir::WorkDir;
 
-/// Why the pipeline cannot start (nothing has run).
-#[derive(Debug, thiserror::Error)]
-pub enum PlanError {
-    /// A configuration problem: exit code 1.
-    #[error("{0}")]
-    Config(String),
-    /// A missing model, runtime or server: exit code 2.
-    #[error("{0}")]
-    Fatal(String),
+/// A stage planned for a run or for `status`: its spec, the hashes of its model files, and
+/// its run when it was loaded.
+pub struct Planned {
+    /// What the stage is.
+    pub spec: StageSpec,
+    /// `file:<key>` → content hash of each model file ("missing" when it is not there and
+    /// the stage was not loaded).
+    pub external: BTreeMap<String, String>,
+    /// The loaded stage; `None` when no item needs it.
+    pub run: Option<Box<dyn StageRun>>,
 }
 
-impl From<ModelError> for PlanError {
-    fn from(e: ModelError) -> Self {
-        match e {
-            // A graph that does not fit the contract is a configuration mistake.
-            ModelError::Contract { .. } => PlanError::Config(e.to_string()),
-            _ => PlanError::Fatal(e.to_string()),
-        }
+impl Planned {
+    /// The stage.
+    pub fn id(&self) -> StageId {
+        self.spec.id()
     }
 }
 
-/// Which stages get their models (and the verifier its server): those a run has work
-/// for, or none (`status`, and the triage of a run before it knows what is left to do).
+/// Which stages get their models (and the verifier its server).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Mode {
-    /// Load the models of these stages; the others give fingerprints only.
+    /// Load these stages; the others give fingerprints only.
     Load(BTreeSet<StageId>),
-    /// Fingerprints only.
+    /// Fingerprints only (`status`, and a run's triage before it knows what is left).
     Evaluate,
 }
 
@@ -54,110 +48,158 @@ impl Mode {
     }
 }
 
-/// The stages of the pipeline that this configuration enables, in order.
-pub fn enabled(config: &Config) -> Vec<StageId> {
-    StageId::ALL
-        .into_iter()
-        .filter(|s| match s {
-            StageId::Sam3 => config.sam3.enabled,
-            StageId::Verify => config.verify.enabled,
-            _ => true,
-        })
-        .collect()
+/// The stages of the pipeline this configuration enables, in order.
+pub fn specs(config: &Config) -> Result<Vec<StageSpec>, LoadError> {
+    let vocab = Vocabulary::load(&config.vocabulary.classes).map_err(LoadError::Config)?;
+    let mut specs = vec![project::spec(config)?];
+    if config.sam3.enabled {
+        specs.push(sam3::spec(config)?);
+    }
+    specs.push(panst3r::spec(config, &vocab)?);
+    specs.push(matching::spec(config, &vocab)?);
+    // Without SAM3 masks there is nothing to verify.
+    if config.verify.enabled && config.sam3.enabled {
+        specs.push(verify::spec(config)?);
+    }
+    specs.push(export::spec(config)?);
+    Ok(specs)
 }
 
-fn hashes(
-    work: &WorkDir,
-    files: &[(&str, &std::path::Path)],
-) -> Result<BTreeMap<String, String>, PlanError> {
-    let cache = work.cache_dir().join("model-hashes.json");
-    let mut out = BTreeMap::new();
-    for (name, path) in files {
-        if path.as_os_str().is_empty() {
-            continue;
-        }
-        let h = crate::models::model_hash(path, &cache)
-            .map_err(|e| PlanError::Fatal(format!("hashing {name} {}: {e}", path.display())))?;
-        out.insert(format!("file:{name}"), h);
+/// The enabled stages, in order.
+pub fn enabled(config: &Config) -> Result<Vec<StageId>, LoadError> {
+    Ok(specs(config)?.iter().map(StageSpec::id).collect())
+}
+
+/// Plans the configuration's stages. The stages [`Mode::Load`] names are loaded here (their
+/// models checked, their server connected) before any work, in pipeline order.
+pub fn plan(config: &Config, mode: &Mode, work: &WorkDir) -> Result<Vec<Planned>, LoadError> {
+    let ctx = LoadCtx { config, work };
+    let mut out = Vec::new();
+    for spec in specs(config)? {
+        let (run, external) = if mode.loads(spec.id()) {
+            // Load first: a missing model gets the stage's own message with its hint.
+            let run = spec.load(&ctx)?;
+            (Some(run), hashes(work, spec.models())?)
+        } else {
+            (None, hashes_if_present(work, spec.models()))
+        };
+        out.push(Planned { spec, external, run });
     }
     Ok(out)
 }
 
-/// Builds the enabled stages this build has; returns them and the enabled ones it lacks.
-/// The models of the stages [`Mode::Load`] names are loaded and checked here, before any
-/// work.
-pub fn plan(
-    config: &Config,
-    mode: &Mode,
-    work: &WorkDir,
-) -> Result<(Vec<PlannedStage>, Vec<StageId>), PlanError> {
-    let mut stages = Vec::new();
-    let missing = Vec::new();
-    let vocab = Vocabulary::load(&config.vocabulary.classes).map_err(PlanError::Config)?;
-    for id in enabled(config) {
-        let stage: Box<dyn crate::stages::Stage> = match id {
-            StageId::Project => Box::new(ProjectStage::new(config).map_err(PlanError::Config)?),
-            StageId::Sam3 => {
-                let files = [
-                    ("sam3.encoder", config.sam3.encoder.as_path()),
-                    ("sam3.decoder", config.sam3.decoder.as_path()),
-                ];
-                let (models, h) = if mode.loads(id) {
-                    (Some(Sam3Models::load(config)?), hashes(work, &files)?)
-                } else {
-                    (None, hashes_if_present(work, &files))
-                };
-                Box::new(Sam3Stage::new(config, models, h))
-            }
-            StageId::Panst3r => {
-                let files = [
-                    ("panst3r.model", config.panst3r.model.as_path()),
-                    ("panst3r.class_embeddings", config.panst3r.class_embeddings.as_path()),
-                ];
-                let (model, h) = if mode.loads(id) {
-                    (Some(Panst3rModel::load(config, &vocab)?), hashes(work, &files)?)
-                } else {
-                    (None, hashes_if_present(work, &files))
-                };
-                Box::new(Panst3rStage::new(config, vocab.clone(), model, h))
-            }
-            StageId::Match => {
-                Box::new(MatchStage::new(config, vocab.clone()).map_err(PlanError::Config)?)
-            }
-            StageId::Verify => {
-                if !config.sam3.enabled {
-                    // Without SAM3 masks there is nothing to verify.
-                    continue;
-                }
-                let verifier = if mode.loads(id) {
-                    Some(Verifier::connect(config).map_err(PlanError::Fatal)?)
-                } else {
-                    None
-                };
-                Box::new(VerifyStage::new(config, verifier))
-            }
-            StageId::Export => {
-                let verify_runs = config.verify.enabled && config.sam3.enabled;
-                Box::new(ExportStage::new(config, verify_runs))
-            }
-        };
-        stages.push(PlannedStage::new(stage));
+fn hashes(work: &WorkDir, files: &[ModelFile]) -> Result<BTreeMap<String, String>, LoadError> {
+    let cache = work.model_hash_cache();
+    let mut out = BTreeMap::new();
+    for f in files {
+        if f.path.as_os_str().is_empty() {
+            continue;
+        }
+        let h = crate::models::model_hash(&f.path, &cache).map_err(|e| {
+            LoadError::Unavailable(format!("hashing {} {}: {e}", f.key, f.path.display()))
+        })?;
+        out.insert(format!("file:{}", f.key), h);
     }
-    Ok((stages, missing))
+    Ok(out)
 }
 
-/// For `status`: hash what exists, so a moved or missing model shows as stale, not as an error.
-fn hashes_if_present(
-    work: &WorkDir,
-    files: &[(&str, &std::path::Path)],
-) -> BTreeMap<String, String> {
-    let present: Vec<(&str, &std::path::Path)> =
-        files.iter().copied().filter(|(_, p)| p.is_file()).collect();
+/// For `status`: hash what exists, so a moved or missing model shows as stale, not as an
+/// error.
+fn hashes_if_present(work: &WorkDir, files: &[ModelFile]) -> BTreeMap<String, String> {
+    let present: Vec<ModelFile> = files.iter().filter(|f| f.path.is_file()).cloned().collect();
     let mut h = hashes(work, &present).unwrap_or_default();
-    for (name, p) in files {
-        if !p.as_os_str().is_empty() && !p.is_file() {
-            h.insert(format!("file:{name}"), "missing".into());
+    for f in files {
+        if !f.path.as_os_str().is_empty() && !f.path.is_file() {
+            h.insert(format!("file:{}", f.key), "missing".into());
         }
     }
     h
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ids(config: &Config) -> Vec<StageId> {
+        enabled(config).unwrap()
+    }
+
+    #[test]
+    fn the_pipeline_follows_the_configuration() {
+        let all = Config::load(None, &[]).unwrap();
+        assert_eq!(ids(&all), StageId::ALL.to_vec());
+        let no_verify = Config::load(None, &["verify.enabled=false".into()]).unwrap();
+        assert!(!ids(&no_verify).contains(&StageId::Verify));
+        // Without SAM3 there are no masks to verify, whatever verify.enabled says.
+        let no_sam3 = Config::load(None, &["sam3.enabled=false".into()]).unwrap();
+        assert_eq!(
+            ids(&no_sam3),
+            vec![StageId::Project, StageId::Panst3r, StageId::Match, StageId::Export]
+        );
+    }
+
+    #[test]
+    fn upstream_stages_come_first_and_follow_the_label_source() {
+        for sets in
+            [vec![], vec!["verify.enabled=false".to_string()], vec!["sam3.enabled=false".into()]]
+        {
+            let config = Config::load(None, &sets).unwrap();
+            let specs = specs(&config).unwrap();
+            let order: Vec<StageId> = specs.iter().map(StageSpec::id).collect();
+            for s in &specs {
+                for up in s.upstream() {
+                    let (i, j) = (
+                        order.iter().position(|x| x == up),
+                        order.iter().position(|x| *x == s.id()),
+                    );
+                    assert!(i.is_some() && i < j, "{sets:?}: {} needs {up} before it", s.id());
+                }
+            }
+            let export = specs.iter().find(|s| s.id() == StageId::Export).unwrap();
+            assert_eq!(
+                export.upstream().contains(&StageId::Verify),
+                order.contains(&StageId::Verify)
+            );
+        }
+    }
+
+    #[test]
+    fn evaluate_mode_loads_nothing_and_marks_missing_models() {
+        let dir = tempfile::tempdir().unwrap();
+        let work = WorkDir::new(dir.path());
+        // The default model paths do not exist here: planning for status must still work.
+        let config = Config::load(None, &[]).unwrap();
+        let planned = plan(&config, &Mode::Evaluate, &work).unwrap();
+        assert!(planned.iter().all(|p| p.run.is_none()));
+        let sam3 = planned.iter().find(|p| p.id() == StageId::Sam3).unwrap();
+        assert_eq!(sam3.external.get("file:sam3.encoder").map(String::as_str), Some("missing"));
+        // Loading a stage whose model is missing fails before any work, naming the file.
+        let err = plan(&config, &Mode::Load([StageId::Sam3].into()), &work)
+            .err()
+            .expect("a missing model must stop the plan");
+        assert!(err.to_string().contains("vision_encoder.onnx"), "{err}");
+        assert_eq!(err.exit_code(), 2);
+    }
+
+    #[test]
+    fn params_fingerprints_change_only_with_their_own_keys() {
+        let base = Config::load(None, &[]).unwrap();
+        let fp = |c: &Config| -> BTreeMap<StageId, String> {
+            specs(c).unwrap().iter().map(|s| (s.id(), s.params_fp().to_string())).collect()
+        };
+        let a = fp(&base);
+        let tau = fp(&Config::load(None, &["match.iou_threshold=0.6".into()]).unwrap());
+        let changed: Vec<StageId> = a.keys().copied().filter(|k| a[k] != tau[k]).collect();
+        assert_eq!(changed, vec![StageId::Match]);
+        // Server addresses and client limits do not change any verdict.
+        let url = fp(&Config::load(
+            None,
+            &["verify.base_url=http://10.0.0.1:9/v1".into(), "verify.concurrency=64".into()],
+        )
+        .unwrap());
+        assert_eq!(a, url);
+        // Model paths are not parameters (their content hash is an input).
+        let enc = fp(&Config::load(None, &["sam3.encoder=/elsewhere/enc.onnx".into()]).unwrap());
+        assert_eq!(a, enc);
+    }
 }

@@ -1,71 +1,24 @@
-//! The stage runner: decides per item and stage whether to run (fingerprints), runs items
-//! in parallel, records failures, and writes the run record (SPEC section 8).
+//! The stage runner: the triage before anything is loaded, then every item through the
+//! planned stages on the pipelined pool, each stage decided by [`freshness::decide`], its
+//! artifacts written through a [`StageWriter`], failures recorded, totals summed into the
+//! run summary.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Mutex, OnceLock};
-use std::time::{Duration, Instant};
-
-use serde::{Deserialize, Serialize};
+use std::time::Instant;
 
 use crate::config::Config;
 use crate::datasets::{ItemKey, Record};
+use crate::freshness::{self, Decision, Inputs};
+use crate::pipeline::Planned;
 use crate::progress::{Progress, ProgressMode};
-use crate::stages::{ItemCtx, Stage, StageError, StageId};
-use crate::store::{
-    STAGE_RECORD, StageRecord, StageStatus, StageWriter, StampedHash, StoreError, Timings,
-    hash_json, stage_fingerprint, stamped_hash, write_atomic,
-};
+use crate::stages::{ItemCtx, StageError, StageId, Stats};
+use crate::store::{StageRecord, StageStatus, StageWriter, Timings, write_atomic};
+use crate::summary::{Failure, RunSummary, StageOutcome};
 use crate::timefmt::now_unix_ms;
-
-/// The work directory (`--out`) layout.
-#[derive(Debug, Clone)]
-pub struct WorkDir {
-    root: PathBuf,
-}
-
-impl WorkDir {
-    /// A work directory rooted at `root` (created on first write).
-    pub fn new(root: &Path) -> Self {
-        Self { root: root.to_path_buf() }
-    }
-
-    /// `--out`.
-    pub fn root(&self) -> &Path {
-        &self.root
-    }
-
-    /// `work/<dataset>/<scene>/<image>`.
-    pub fn item_dir(&self, key: &ItemKey) -> PathBuf {
-        self.root.join("work").join(key.rel_dir())
-    }
-
-    /// `work/`.
-    pub fn items_root(&self) -> PathBuf {
-        self.root.join("work")
-    }
-
-    /// `runs/`.
-    pub fn runs_dir(&self) -> PathBuf {
-        self.root.join("runs")
-    }
-
-    /// `labels/`.
-    pub fn labels_dir(&self) -> PathBuf {
-        self.root.join("labels")
-    }
-
-    /// `audit/`.
-    pub fn audit_dir(&self) -> PathBuf {
-        self.root.join("audit")
-    }
-
-    /// `cache/`.
-    pub fn cache_dir(&self) -> PathBuf {
-        self.root.join("cache")
-    }
-}
+use crate::workdir::{ITEM_RECORD, SOURCE_RECORD, WorkDir, read_item, source_hash};
 
 /// Which stages a run touches and which it forces.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -81,173 +34,12 @@ pub struct Selection {
 impl Selection {
     /// Whether this run may run stage `id`.
     pub fn selected(&self, id: StageId) -> bool {
-        match self.only {
-            Some(only) => only == id,
-            None => true,
-        }
+        self.only.is_none_or(|only| only == id)
     }
 
     /// Whether stage `id` reruns even when fresh.
     pub fn forced(&self, id: StageId) -> bool {
         self.force || self.from.is_some_and(|from| id >= from)
-    }
-}
-
-/// What happened to one stage of one item.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum StageOutcome {
-    /// Fresh: nothing to do.
-    Skipped,
-    /// Ran and finished.
-    Ran,
-    /// Not run: an upstream stage is not done.
-    Blocked,
-    /// Ran and failed.
-    Failed,
-    /// Not reached: the run stopped on a fatal error.
-    Aborted,
-}
-
-/// A failed item in the run summary.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Failure {
-    /// `dataset/scene/image`.
-    pub item: String,
-    /// The stage.
-    pub stage: StageId,
-    /// The source image.
-    pub source: PathBuf,
-    /// Why.
-    pub error: String,
-}
-
-/// Per-stage totals of a run.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct StageTotals {
-    /// Items that ran.
-    pub ran: usize,
-    /// Items already fresh.
-    pub skipped: usize,
-    /// Items that failed.
-    pub failed: usize,
-    /// Items blocked by an upstream stage.
-    pub blocked: usize,
-    /// Items not reached after a fatal error.
-    pub aborted: usize,
-    /// Milliseconds spent running this stage, summed over items.
-    pub busy_ms: u64,
-    /// Worker threads the stage had.
-    #[serde(default)]
-    pub workers: usize,
-    /// Milliseconds its workers spent on items (fresh checks included).
-    #[serde(default)]
-    pub worker_busy_ms: u64,
-    /// Milliseconds its workers waited for input after their first item: for a model stage,
-    /// the time the model sat idle waiting for the stages before it.
-    #[serde(default)]
-    pub worker_wait_ms: u64,
-    /// Stage-specific counts, summed over items that ran.
-    pub stats: BTreeMap<String, f64>,
-}
-
-/// The result of a run, also written to `runs/<timestamp>.json`.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct RunSummary {
-    /// `curate` version.
-    pub tool_version: String,
-    /// Start, ISO 8601.
-    pub started: String,
-    /// Wall-clock seconds.
-    pub elapsed_s: f64,
-    /// `--input`.
-    pub input: PathBuf,
-    /// The command line.
-    pub args: Vec<String>,
-    /// The effective configuration, as TOML.
-    pub config: String,
-    /// Items considered (after filter, shard and limit).
-    pub items: usize,
-    /// Shard `[index, count]`.
-    pub shard: [u32; 2],
-    /// The stages this run selected (all built ones, or the one of `--only`), in order.
-    pub stages: Vec<StageId>,
-    /// Stages the pipeline has that this build does not (never pretended to run).
-    pub not_built: Vec<StageId>,
-    /// Totals per stage.
-    pub totals: BTreeMap<StageId, StageTotals>,
-    /// Failed items.
-    pub failures: Vec<Failure>,
-    /// The fatal error that stopped the run, if any.
-    pub fatal: Option<String>,
-    /// CPU time of the process (user + system), milliseconds.
-    #[serde(default)]
-    pub process_cpu_ms: u64,
-    /// Peak resident memory of the process, KiB.
-    #[serde(default)]
-    pub peak_rss_kib: u64,
-    /// Items that were already done (every selected stage fresh) and never entered the
-    /// pipeline; they count as `skipped` in `totals`.
-    #[serde(default)]
-    pub already_done: usize,
-    /// CPU time spent inside model calls on the calling threads, milliseconds (see
-    /// `models::model_thread_cpu_ms`).
-    #[serde(default)]
-    pub model_thread_cpu_ms: u64,
-}
-
-/// CPU milliseconds (user + system) and peak resident KiB of this process (Linux `/proc`).
-pub fn process_usage() -> (u64, u64) {
-    let ticks = 100.0; // USER_HZ on Linux
-    let cpu = std::fs::read_to_string("/proc/self/stat")
-        .ok()
-        .and_then(|s| {
-            let rest = s[s.rfind(')')? + 2..].to_string();
-            let f: Vec<&str> = rest.split_whitespace().collect();
-            let (u, k): (f64, f64) = (f.get(11)?.parse().ok()?, f.get(12)?.parse().ok()?);
-            Some(((u + k) / ticks * 1000.0) as u64)
-        })
-        .unwrap_or(0);
-    let rss = std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmHWM:"))
-                .and_then(|l| l.split_whitespace().nth(1)?.parse().ok())
-        })
-        .unwrap_or(0);
-    (cpu, rss)
-}
-
-impl RunSummary {
-    /// Exit code: 0 all done, 2 fatal, 3 some items failed.
-    pub fn exit_code(&self) -> u8 {
-        if self.fatal.is_some() {
-            2
-        } else if !self.failures.is_empty() {
-            3
-        } else {
-            0
-        }
-    }
-}
-
-/// A stage prepared for a run: the stage and its fingerprinted parameters.
-pub struct PlannedStage {
-    /// The stage.
-    pub stage: Box<dyn Stage>,
-    /// Fingerprint of its parameters.
-    pub params_fp: String,
-    /// External inputs (model hashes), computed once.
-    pub external: BTreeMap<String, String>,
-}
-
-impl PlannedStage {
-    /// Prepares a stage.
-    pub fn new(stage: Box<dyn Stage>) -> Self {
-        let params_fp = hash_json(&stage.params());
-        let external = stage.external_inputs();
-        Self { stage, params_fp, external }
     }
 }
 
@@ -258,7 +50,7 @@ pub struct RunCtx<'a> {
     /// The work directory.
     pub work: WorkDir,
     /// Stages in order.
-    pub stages: Vec<PlannedStage>,
+    pub stages: Vec<Planned>,
     /// `--from` / `--only` / `--force`.
     pub selection: Selection,
     /// Progress display.
@@ -267,108 +59,11 @@ pub struct RunCtx<'a> {
     pub jobs: usize,
 }
 
-/// The fingerprint state of one stage of one item, as `status` reports it.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum Freshness {
-    /// Done with the current fingerprint.
-    Fresh(String),
-    /// Done, but with another fingerprint (config, inputs or version changed).
-    Stale,
-    /// Failed; the error.
-    Failed(String),
-    /// Never ran, or was interrupted.
-    Missing,
-    /// Cannot be evaluated: an upstream stage is not fresh.
-    Blocked(StageId),
-}
-
-/// A stage's inputs and fingerprint, or the upstream stage that is not done.
-type Planned = Result<(BTreeMap<String, String>, String), StageId>;
-
-/// Computes the inputs and fingerprint of stage `ps` for an item.
-fn inputs_for(
-    ps: &PlannedStage,
-    source: &dyn Fn() -> Result<String, StageError>,
-    done: &BTreeMap<StageId, String>,
-) -> Result<Planned, StageError> {
-    let mut inputs = BTreeMap::new();
-    if ps.stage.uses_source() {
-        inputs.insert("source".to_string(), source()?);
+impl RunCtx<'_> {
+    /// The stages this run selects, in order.
+    pub fn selected(&self) -> Vec<StageId> {
+        self.stages.iter().map(Planned::id).filter(|&id| self.selection.selected(id)).collect()
     }
-    for up in ps.stage.upstream() {
-        match done.get(&up) {
-            Some(fp) => {
-                inputs.insert(format!("stage:{}", up.name()), fp.clone());
-            }
-            None => return Ok(Err(up)),
-        }
-    }
-    for (k, v) in &ps.external {
-        inputs.insert(k.clone(), v.clone());
-    }
-    let fp = stage_fingerprint(ps.stage.id().name(), &ps.params_fp, &inputs);
-    Ok(Ok((inputs, fp)))
-}
-
-const SOURCE_RECORD: &str = "source.json";
-const ITEM_RECORD: &str = "item.json";
-
-/// The content hash of an item's source image, cached by size and mtime in `source.json`.
-fn source_hash(item_dir: &Path, record: &Record) -> Result<String, StageError> {
-    let path = item_dir.join(SOURCE_RECORD);
-    let cached: Option<StampedHash> =
-        std::fs::read(&path).ok().and_then(|b| serde_json::from_slice(&b).ok());
-    let h =
-        stamped_hash(&record.rgb, cached.as_ref()).map_err(|e| StageError::Item(e.to_string()))?;
-    if cached.as_ref() != Some(&h) {
-        write_atomic(&path, &serde_json::to_vec_pretty(&h).unwrap_or_default())?;
-    }
-    Ok(h.hash)
-}
-
-/// Evaluates every stage of one item without running anything (for `status`).
-pub fn evaluate(ctx: &RunCtx<'_>, record: &Record) -> Vec<(StageId, Freshness)> {
-    let key = record.key();
-    let dir = ctx.work.item_dir(&key);
-    let cell = std::cell::OnceCell::new();
-    let source = || -> Result<String, StageError> {
-        cell.get_or_init(|| {
-            let cached: Option<StampedHash> = std::fs::read(dir.join(SOURCE_RECORD))
-                .ok()
-                .and_then(|b| serde_json::from_slice(&b).ok());
-            stamped_hash(&record.rgb, cached.as_ref()).map(|h| h.hash).map_err(|e| e.to_string())
-        })
-        .clone()
-        .map_err(StageError::Item)
-    };
-    let mut done = BTreeMap::new();
-    let mut out = Vec::new();
-    for ps in &ctx.stages {
-        let id = ps.stage.id();
-        let existing = StageRecord::read(&dir.join(id.name())).ok().flatten();
-        let state = match inputs_for(ps, &source, &done) {
-            Err(e) => Freshness::Failed(e.to_string()),
-            Ok(Err(up)) => match existing {
-                Some(r) if r.status == StageStatus::Failed => {
-                    Freshness::Failed(r.error.unwrap_or_default())
-                }
-                _ => Freshness::Blocked(up),
-            },
-            Ok(Ok((_, fp))) => match existing {
-                None => Freshness::Missing,
-                Some(r) if r.status == StageStatus::Failed => {
-                    Freshness::Failed(r.error.unwrap_or_default())
-                }
-                Some(r) if r.is_fresh(&fp) => {
-                    done.insert(id, fp.clone());
-                    Freshness::Fresh(fp)
-                }
-                Some(_) => Freshness::Stale,
-            },
-        };
-        out.push((id, state));
-    }
-    out
 }
 
 /// What a run has to do for one item, found before anything is loaded.
@@ -387,8 +82,7 @@ pub struct Triage {
 /// here (the pipeline does that once).
 pub fn triage(ctx: &RunCtx<'_>, records: &[Record]) -> Vec<Triage> {
     use rayon::prelude::*;
-    let selected: Vec<StageId> =
-        ctx.stages.iter().map(|s| s.stage.id()).filter(|&id| ctx.selection.selected(id)).collect();
+    let selected = ctx.selected();
     records
         .par_iter()
         .map(|record| {
@@ -399,18 +93,25 @@ pub fn triage(ctx: &RunCtx<'_>, records: &[Record]) -> Vec<Triage> {
                 return Triage { work: selected.iter().copied().collect(), ..Default::default() };
             }
             let mut t = Triage::default();
-            for (id, state) in evaluate(ctx, record) {
-                let fresh = matches!(state, Freshness::Fresh(_));
-                if let Freshness::Fresh(fp) = state {
-                    t.fresh.insert(id, fp);
+            for (id, d) in freshness::evaluate(&ctx.stages, &ctx.work, record) {
+                if let Some(fp) = d.fresh_fingerprint() {
+                    t.fresh.insert(id, fp.to_string());
                 }
-                if ctx.selection.selected(id) && (!fresh || ctx.selection.forced(id)) {
+                if ctx.selection.selected(id) && (!d.is_fresh() || ctx.selection.forced(id)) {
                     t.work.insert(id);
                 }
             }
             t
         })
         .collect()
+}
+
+/// One stage's outcome for one item.
+struct Step {
+    stage: StageId,
+    outcome: StageOutcome,
+    busy_ms: u64,
+    stats: Stats,
 }
 
 /// One item flowing through the pipeline.
@@ -421,9 +122,10 @@ struct Flow<'r> {
     dir: PathBuf,
     /// The decoded panorama, shared by every stage of the item.
     erp: OnceLock<Result<crate::imageio::LoadedErp, String>>,
-    source: OnceLock<Result<String, String>>,
+    source: Option<Result<String, String>>,
+    /// Fingerprints of the item's stages that are fresh so far.
     done: BTreeMap<StageId, String>,
-    outcomes: Vec<(StageId, StageOutcome, u64, crate::stages::Stats)>,
+    steps: Vec<Step>,
     failure: Option<Failure>,
     prepared: bool,
     /// `item.json` could not be written: no stage runs.
@@ -431,18 +133,18 @@ struct Flow<'r> {
 }
 
 impl<'r> Flow<'r> {
-    fn new(ctx: &RunCtx<'_>, index: usize, record: &'r Record) -> Self {
+    fn new(work: &WorkDir, index: usize, record: &'r Record) -> Self {
         let key = record.key();
-        let dir = ctx.work.item_dir(&key);
+        let dir = work.item_dir(&key);
         Self {
             index,
             record,
             key,
             dir,
             erp: OnceLock::new(),
-            source: OnceLock::new(),
+            source: None,
             done: BTreeMap::new(),
-            outcomes: Vec::new(),
+            steps: Vec::new(),
             failure: None,
             prepared: false,
             dead: false,
@@ -459,6 +161,10 @@ impl<'r> Flow<'r> {
             });
         }
     }
+
+    fn push(&mut self, stage: StageId, outcome: StageOutcome, busy_ms: u64, stats: Stats) {
+        self.steps.push(Step { stage, outcome, busy_ms, stats });
+    }
 }
 
 /// Writes `item.json` (and clears temporaries a killed run left); false when the item
@@ -466,38 +172,42 @@ impl<'r> Flow<'r> {
 fn prepare(ctx: &RunCtx<'_>, flow: &mut Flow<'_>, abort: &AbortFlag) -> bool {
     flow.prepared = true;
     crate::store::remove_leftover_tmp(&flow.dir);
-    match write_atomic(&flow.dir.join(ITEM_RECORD), &crate::stages::to_json(flow.record)) {
+    let written = serde_json::to_vec_pretty(flow.record)
+        .map_err(|e| StageError::fatal_from("serialising item.json", e))
+        .and_then(|mut bytes| {
+            bytes.push(b'\n');
+            write_atomic(&flow.dir.join(ITEM_RECORD), &bytes).map_err(StageError::from)
+        });
+    match written {
         Ok(_) => true,
-        Err(e) => {
-            let err = StageError::from(e);
-            if let StageError::Fatal(msg) = &err {
-                abort.set(msg.clone());
+        Err(err) => {
+            if let StageError::Fatal { .. } = &err {
+                abort.set(err.chain());
             }
-            let first = ctx.stages.first().map(|s| s.stage.id()).unwrap_or(StageId::Project);
-            flow.fail(first, err.to_string());
+            let first = ctx.stages.first().map(Planned::id).unwrap_or(StageId::Project);
+            flow.fail(first, err.chain());
             false
         }
     }
 }
 
 fn stage_record(
-    ps: &PlannedStage,
+    planned: &Planned,
     status: StageStatus,
-    inputs: &BTreeMap<String, String>,
-    fp: &str,
-    stats: crate::stages::Stats,
+    inputs: &Inputs,
+    stats: Stats,
     error: Option<String>,
     started: (Instant, u64),
 ) -> StageRecord {
     StageRecord {
-        stage: ps.stage.id().name().into(),
+        stage: planned.id().name().into(),
         tool_version: crate::store::TOOL_VERSION.into(),
         status,
-        params: ps.params_fp.clone(),
-        inputs: inputs.clone(),
-        fingerprint: fp.to_string(),
+        params: planned.spec.params_fp().to_string(),
+        inputs: inputs.map.clone(),
+        fingerprint: inputs.fingerprint.clone(),
         artifacts: BTreeMap::new(),
-        stats,
+        stats: stats.into_map(),
         outputs: BTreeMap::new(),
         error,
         timings: Timings {
@@ -507,149 +217,162 @@ fn stage_record(
     }
 }
 
-/// Runs stage `si` for one item: decides fresh / stale / blocked, runs, records.
+/// Runs the stage of `planned` for one item with `inputs` and records the result.
+fn execute(
+    ctx: &RunCtx<'_>,
+    planned: &Planned,
+    flow: &Flow<'_>,
+    inputs: &Inputs,
+) -> Result<Stats, StageError> {
+    let id = planned.id();
+    let run = planned.run.as_ref().ok_or_else(|| {
+        // The triage found no work for this stage, so it was not loaded; the item changed
+        // since (a file edited during the run).
+        StageError::item(format!(
+            "stage `{id}` has work that appeared after the run started; run the command again"
+        ))
+    })?;
+    let started = (Instant::now(), now_unix_ms());
+    let stage_dir = flow.dir.join(id.name());
+    let item = ItemCtx::new(
+        flow.record,
+        &flow.key,
+        &ctx.work,
+        &flow.done,
+        ctx.config.erp.width,
+        &flow.erp,
+    );
+    let mut writer = StageWriter::begin(&stage_dir)?;
+    match run.run(&item, &mut writer) {
+        Ok(stats) => {
+            writer.sweep_outputs(ctx.work.root());
+            writer.commit(stage_record(
+                planned,
+                StageStatus::Done,
+                inputs,
+                stats.clone(),
+                None,
+                started,
+            ))?;
+            Ok(stats)
+        }
+        Err(StageError::Incomplete { message, stats }) => {
+            // Artifacts stay for the audit; the failed status makes a rerun redo it.
+            let record = stage_record(
+                planned,
+                StageStatus::Failed,
+                inputs,
+                stats.clone(),
+                Some(message.clone()),
+                started,
+            );
+            writer.commit(record)?;
+            Err(StageError::Incomplete { message, stats })
+        }
+        Err(err) => {
+            // Fatal errors leave no record: the item is simply not done, so a rerun after
+            // the cause is fixed picks it up without a failure on file.
+            if let StageError::Item { .. } = &err {
+                let record = stage_record(
+                    planned,
+                    StageStatus::Failed,
+                    inputs,
+                    Stats::default(),
+                    Some(err.chain()),
+                    started,
+                );
+                writer.fail(record)?;
+            }
+            Err(err)
+        }
+    }
+}
+
+/// Runs stage `si` for one item: decides, runs if it must, records.
 fn step(ctx: &RunCtx<'_>, si: usize, flow: &mut Flow<'_>, abort: &AbortFlag, progress: &Progress) {
-    let ps = &ctx.stages[si];
-    let id = ps.stage.id();
+    let planned = &ctx.stages[si];
+    let id = planned.id();
+    let selected = ctx.selection.selected(id);
     let bump = || {
         if let Some(p) = progress.stage(si) {
-            if let Some(msg) = ps.stage.progress_message() {
+            if let Some(msg) = planned.run.as_ref().and_then(|r| r.progress_message()) {
                 p.set_message(msg);
             }
             p.inc();
         }
     };
     if abort.is_set() {
-        flow.outcomes.push((id, StageOutcome::Aborted, 0, Default::default()));
+        flow.push(id, StageOutcome::Aborted, 0, Stats::default());
         return;
     }
     if !flow.prepared && !prepare(ctx, flow, abort) {
         flow.dead = true;
-        flow.outcomes.push((id, StageOutcome::Failed, 0, Default::default()));
+        flow.push(id, StageOutcome::Failed, 0, Stats::default());
         bump();
         return;
     }
     if flow.dead {
-        flow.outcomes.push((id, StageOutcome::Blocked, 0, Default::default()));
+        flow.push(id, StageOutcome::Blocked, 0, Stats::default());
         bump();
         return;
     }
-    let (dir, record) = (flow.dir.clone(), flow.record);
-    let source_cell = &flow.source;
-    let source = || -> Result<String, StageError> {
-        source_cell
-            .get_or_init(|| source_hash(&dir, record).map_err(|e| e.to_string()))
-            .clone()
-            .map_err(StageError::Item)
+    let decision = {
+        let (dir, record, cached) = (&flow.dir, flow.record, &mut flow.source);
+        let mut source = || {
+            cached
+                .get_or_insert_with(|| source_hash(dir, record, true).map_err(|e| e.to_string()))
+                .clone()
+        };
+        freshness::decide(planned, &flow.dir, &mut source, &flow.done)
     };
-    let stage_dir = flow.dir.join(id.name());
-    let selected = ctx.selection.selected(id);
-    let planned = match inputs_for(ps, &source, &flow.done) {
-        Ok(p) => p,
-        Err(e) => {
-            flow.fail(id, e.to_string());
-            flow.outcomes.push((id, StageOutcome::Failed, 0, Default::default()));
-            bump();
-            return;
-        }
-    };
-    let (inputs, fp) = match planned {
-        Ok(x) => x,
-        Err(up) => {
-            if selected {
-                flow.fail(
-                    id,
-                    format!("blocked: upstream stage `{up}` is not done for this item; run `curate run` (or `curate stage {up}`) first"),
-                );
-            }
-            flow.outcomes.push((id, StageOutcome::Blocked, 0, Default::default()));
-            bump();
-            return;
-        }
-    };
-    let existing = StageRecord::read(&stage_dir).ok().flatten();
-    let fresh = existing.as_ref().is_some_and(|r| r.is_fresh(&fp));
     if !selected {
-        if fresh {
-            flow.done.insert(id, fp);
+        // A stage an `--only` run passes through: only its freshness matters downstream.
+        if let Decision::Fresh(inputs) = decision {
+            flow.done.insert(id, inputs.fingerprint);
         }
         return;
     }
-    if fresh && !ctx.selection.forced(id) {
-        flow.done.insert(id, fp);
-        flow.outcomes.push((id, StageOutcome::Skipped, 0, Default::default()));
-        bump();
-        return;
-    }
-    let started = (Instant::now(), now_unix_ms());
-    let item = ItemCtx::new(
-        flow.record,
-        &flow.key,
-        flow.dir.clone(),
-        ctx.work.root().to_path_buf(),
-        ctx.config.erp.width,
-        &flow.erp,
-    );
-    let run = (|| -> Result<crate::stages::Stats, StageError> {
-        let mut writer = StageWriter::begin(&stage_dir)?;
-        match ps.stage.run(&item, &mut writer) {
-            Ok(stats) => {
-                writer.sweep_outputs(ctx.work.root());
-                writer.commit(stage_record(
-                    ps,
-                    StageStatus::Done,
-                    &inputs,
-                    &fp,
-                    stats.clone(),
-                    None,
-                    started,
-                ))?;
-                Ok(stats)
-            }
-            Err(StageError::Incomplete { message, stats }) => {
-                // Artifacts stay for the audit; the failed status makes a rerun redo it.
-                writer.commit(stage_record(
-                    ps,
-                    StageStatus::Failed,
-                    &inputs,
-                    &fp,
-                    stats.clone(),
-                    Some(message.clone()),
-                    started,
-                ))?;
-                Err(StageError::Incomplete { message, stats })
-            }
-            Err(err) => {
-                // Fatal errors leave no record: the item is simply not done, so a rerun
-                // after the cause is fixed picks it up without a failure on file.
-                if let StageError::Item(msg) = &err {
-                    writer.fail(stage_record(
-                        ps,
-                        StageStatus::Failed,
-                        &inputs,
-                        &fp,
-                        Default::default(),
-                        Some(msg.clone()),
-                        started,
-                    ))?;
-                }
-                Err(err)
-            }
+    let inputs = match decision {
+        Decision::Fresh(inputs) if !ctx.selection.forced(id) => {
+            flow.done.insert(id, inputs.fingerprint);
+            flow.push(id, StageOutcome::Skipped, 0, Stats::default());
+            bump();
+            return;
         }
-    })();
-    let busy = started.0.elapsed().as_millis() as u64;
-    match run {
+        Decision::Fresh(inputs) | Decision::Run { inputs, .. } => inputs,
+        Decision::Blocked(up) => {
+            flow.fail(
+                id,
+                format!(
+                    "blocked: upstream stage `{up}` is not done for this item; run `curate run` (or `curate stage {up}`) first"
+                ),
+            );
+            flow.push(id, StageOutcome::Blocked, 0, Stats::default());
+            bump();
+            return;
+        }
+        Decision::Failed(reason) => {
+            flow.fail(id, reason);
+            flow.push(id, StageOutcome::Failed, 0, Stats::default());
+            bump();
+            return;
+        }
+    };
+    let t = Instant::now();
+    let result = execute(ctx, planned, flow, &inputs);
+    let busy = t.elapsed().as_millis() as u64;
+    match result {
         Ok(stats) => {
-            flow.done.insert(id, fp);
-            flow.outcomes.push((id, StageOutcome::Ran, busy, stats));
+            flow.done.insert(id, inputs.fingerprint);
+            flow.push(id, StageOutcome::Ran, busy, stats);
         }
-        Err(StageError::Fatal(msg)) => {
-            abort.set(format!("{}: stage {id}: {msg}", flow.key.as_path()));
-            flow.outcomes.push((id, StageOutcome::Aborted, busy, Default::default()));
+        Err(err @ StageError::Fatal { .. }) => {
+            abort.set(format!("{}: stage {id}: {}", flow.key.as_path(), err.chain()));
+            flow.push(id, StageOutcome::Aborted, busy, Stats::default());
         }
         Err(err) => {
-            flow.fail(id, err.to_string());
-            flow.outcomes.push((id, StageOutcome::Failed, busy, Default::default()));
+            flow.fail(id, err.chain());
+            flow.push(id, StageOutcome::Failed, busy, Stats::default());
         }
     }
     bump();
@@ -684,31 +407,11 @@ impl AbortFlag {
     }
 }
 
-/// Worker threads of a stage: model stages own one session each and run one item at a
-/// time; the verifier holds several items' requests in flight; CPU stages use every core.
-fn workers_for(id: StageId, ctx: &RunCtx<'_>) -> usize {
-    match id {
-        StageId::Sam3 | StageId::Panst3r => 1,
-        StageId::Verify => (ctx.config.verify.concurrency as usize / 8).clamp(2, 32),
-        _ => ctx.jobs.max(1),
-    }
-}
-
-/// How a stage's workers spent the run: processing, and waiting for input after their first
-/// item (the "starved" time of a model stage).
-#[derive(Debug, Default, Clone, Copy)]
-struct Busy {
-    busy: Duration,
-    wait: Duration,
-}
-
-/// Runs the planned stages over `records` as a pipeline: one pool of workers per stage,
-/// joined by bounded queues, so that CPU stages, model inference and VLM requests of
-/// different items overlap while memory stays bounded (a queue holds a few items).
+/// Runs the planned stages over `records` as a pipeline (see [`crate::pool`]): CPU stages,
+/// model inference and VLM requests of different items overlap while memory stays bounded.
 ///
-/// Returns, per record, the fingerprints of its fresh stages after the run (what
-/// `evaluate` would say), or `None` where the run cannot tell (aborted, or the item could
-/// not start).
+/// Returns, per record, the fingerprints of its fresh stages after the run (what `status`
+/// would say), or `None` where the run cannot tell (aborted, or the item could not start).
 pub fn run(
     ctx: &RunCtx<'_>,
     records: &[Record],
@@ -719,111 +422,57 @@ pub fn run(
     let names: Vec<Option<&str>> = ctx
         .stages
         .iter()
-        .map(|s| s.stage.id())
+        .map(Planned::id)
         .map(|id| ctx.selection.selected(id).then(|| id.name()))
         .collect();
     let progress = Progress::new(ctx.progress, &names, records.len() as u64);
-    let n = ctx.stages.len();
-    let workers: Vec<usize> = ctx.stages.iter().map(|s| workers_for(s.stage.id(), ctx)).collect();
-    // Queue i feeds stage i; queue n collects finished items.
-    let mut senders = Vec::with_capacity(n + 1);
-    let mut receivers = Vec::with_capacity(n + 1);
-    for i in 0..=n {
-        let cap = if i < n { 2 * workers[i] + 2 } else { 64 };
-        let (tx, rx) = crossbeam_channel::bounded::<Flow<'_>>(cap);
-        senders.push(tx);
-        receivers.push(rx);
-    }
-    let busy: Vec<Mutex<Busy>> = (0..n).map(|_| Mutex::new(Busy::default())).collect();
+    let workers: Vec<usize> = ctx.stages.iter().map(|s| s.spec.workers().count(ctx.jobs)).collect();
     let mut results: Vec<Flow<'_>> = Vec::with_capacity(records.len());
-    std::thread::scope(|s| {
-        let feed = senders[0].clone();
-        s.spawn(move || {
-            for (i, r) in records.iter().enumerate() {
-                if feed.send(Flow::new(ctx, i, r)).is_err() {
-                    break;
-                }
-            }
-        });
-        for si in 0..n {
-            for _ in 0..workers[si] {
-                let (rx, tx) = (receivers[si].clone(), senders[si + 1].clone());
-                let (progress, busy) = (&progress, &busy[si]);
-                s.spawn(move || {
-                    let mut local = Busy::default();
-                    let mut waiting = Instant::now();
-                    let mut first = true;
-                    while let Ok(mut flow) = rx.recv() {
-                        if !first {
-                            local.wait += waiting.elapsed();
-                        }
-                        first = false;
-                        let t = Instant::now();
-                        step(ctx, si, &mut flow, abort, progress);
-                        local.busy += t.elapsed();
-                        if tx.send(flow).is_err() {
-                            break;
-                        }
-                        waiting = Instant::now();
-                    }
-                    if let Ok(mut b) = busy.lock() {
-                        b.busy += local.busy;
-                        b.wait += local.wait;
-                    }
-                });
-            }
-        }
-        // Only the workers hold queue ends now: a stage's queue closes when the one before
-        // it has finished.
-        senders.clear();
-        let done = receivers.pop();
-        receivers.clear();
-        if let Some(done) = done {
-            for mut flow in done.iter() {
-                // A finished item keeps only its outcomes: memory stays bounded by the
-                // queues, not the dataset.
-                drop(flow.erp.take());
-                results.push(flow);
-            }
-        }
-    });
+    let flows = records.iter().enumerate().map(|(i, r)| Flow::new(&ctx.work, i, r));
+    let busy = crate::pool::run_pipeline(
+        flows,
+        &workers,
+        &|si, flow: &mut Flow<'_>| step(ctx, si, flow, abort, &progress),
+        |mut flow| {
+            // A finished item keeps only its outcomes: memory stays bounded by the queues,
+            // not the dataset.
+            drop(flow.erp.take());
+            results.push(flow);
+        },
+    );
     progress.finish();
     results.sort_by_key(|f| f.index);
     // Stages an `--only` run passes through without running are not reported.
-    for (si, ps) in ctx.stages.iter().enumerate() {
-        if !ctx.selection.selected(ps.stage.id()) {
+    for (si, planned) in ctx.stages.iter().enumerate() {
+        if !ctx.selection.selected(planned.id()) {
             continue;
         }
-        let b = busy[si].lock().map(|b| *b).unwrap_or_default();
-        let t = summary.totals.entry(ps.stage.id()).or_default();
+        let t = summary.totals.entry(planned.id()).or_default();
         t.workers = workers[si];
-        t.worker_busy_ms = b.busy.as_millis() as u64;
-        t.worker_wait_ms = b.wait.as_millis() as u64;
+        t.worker_busy_ms = busy[si].busy.as_millis() as u64;
+        t.worker_wait_ms = busy[si].wait.as_millis() as u64;
     }
     let mut fresh = vec![None; records.len()];
     for flow in results {
-        let complete =
-            !flow.dead && !flow.outcomes.iter().any(|o| matches!(o.1, StageOutcome::Aborted));
+        let complete = !flow.dead && !flow.steps.iter().any(|s| s.outcome == StageOutcome::Aborted);
         if complete && let Some(slot) = fresh.get_mut(flow.index) {
             *slot = Some(flow.done.clone());
         }
-        for (id, outcome, busy, stats) in flow.outcomes {
-            if !ctx.selection.selected(id) {
+        for s in flow.steps {
+            if !ctx.selection.selected(s.stage) {
                 continue;
             }
-            let t = summary.totals.entry(id).or_default();
-            match outcome {
+            let t = summary.totals.entry(s.stage).or_default();
+            match s.outcome {
                 StageOutcome::Ran => t.ran += 1,
                 StageOutcome::Skipped => t.skipped += 1,
                 StageOutcome::Failed => t.failed += 1,
                 StageOutcome::Blocked => t.blocked += 1,
                 StageOutcome::Aborted => t.aborted += 1,
             }
-            t.busy_ms += busy;
-            for (k, v) in stats {
-                if let Some(x) = v.as_f64() {
-                    *t.stats.entry(k).or_default() += x;
-                }
+            t.busy_ms += s.busy_ms;
+            for (k, v) in s.stats.numbers() {
+                *t.stats.entry(k.to_string()).or_default() += v;
             }
         }
         if let Some(f) = flow.failure {
@@ -832,71 +481,9 @@ pub fn run(
     }
     summary.fatal = abort.message();
     summary.elapsed_s = started.elapsed().as_secs_f64();
-    (summary.process_cpu_ms, summary.peak_rss_kib) = process_usage();
+    (summary.process_cpu_ms, summary.peak_rss_kib) = crate::summary::process_usage();
     summary.model_thread_cpu_ms = crate::models::model_thread_cpu_ms();
     fresh
-}
-
-/// Writes the run record `runs/<timestamp>-<pid>.json` and `config.toml` (the effective
-/// config of the latest run).
-pub fn write_run_record(
-    work: &WorkDir,
-    summary: &RunSummary,
-    started_ms: u64,
-) -> Result<PathBuf, StoreError> {
-    let name = format!(
-        "{}-shard-{}-of-{}-{}.json",
-        crate::timefmt::compact_utc(started_ms),
-        summary.shard[0],
-        summary.shard[1],
-        std::process::id()
-    );
-    let path = work.runs_dir().join(name);
-    write_atomic(&path, &crate::stages::to_json(summary))?;
-    write_atomic(&work.root().join("config.toml"), summary.config.as_bytes())?;
-    Ok(path)
-}
-
-/// The newest run record, if any.
-pub fn latest_run(work: &WorkDir) -> Option<RunSummary> {
-    let mut names: Vec<PathBuf> = std::fs::read_dir(work.runs_dir())
-        .ok()?
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| p.extension().is_some_and(|x| x == "json"))
-        .collect();
-    names.sort();
-    names
-        .iter()
-        .rev()
-        .find_map(|p| std::fs::read(p).ok().and_then(|b| serde_json::from_slice(&b).ok()))
-}
-
-/// Every item directory under `work/` (`dataset/scene/image`), sorted.
-pub fn item_dirs(work: &WorkDir) -> Vec<PathBuf> {
-    let mut dirs: Vec<PathBuf> = Vec::new();
-    let Ok(datasets) = std::fs::read_dir(work.items_root()) else { return dirs };
-    for d in datasets.flatten() {
-        for s in std::fs::read_dir(d.path()).into_iter().flatten().flatten() {
-            for i in std::fs::read_dir(s.path()).into_iter().flatten().flatten() {
-                dirs.push(i.path());
-            }
-        }
-    }
-    dirs.sort();
-    dirs
-}
-
-/// The record an item directory was made for (its `item.json`).
-pub fn read_item(dir: &Path) -> Option<Record> {
-    let bytes = std::fs::read(dir.join(ITEM_RECORD)).ok()?;
-    serde_json::from_slice(&bytes).ok()
-}
-
-/// Every item directory under `work/` that has an `item.json`, sorted.
-pub fn known_items(work: &WorkDir) -> Vec<Record> {
-    use rayon::prelude::*;
-    item_dirs(work).par_iter().filter_map(|d| read_item(d)).collect()
 }
 
 /// Stable shard of an item: a hash of (dataset, scene, image), never a listing position.
@@ -908,6 +495,3 @@ pub fn shard_of(record: &Record, count: u32) -> u32 {
     b.copy_from_slice(&h.as_bytes()[..8]);
     (u64::from_le_bytes(b) % count.max(1) as u64) as u32
 }
-
-/// Name of a stage record (re-exported for tests and tools).
-pub const RECORD_NAME: &str = STAGE_RECORD;

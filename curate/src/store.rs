@@ -52,9 +52,25 @@ pub fn hash_bytes(bytes: &[u8]) -> String {
     h.to_hex()[..32].to_string()
 }
 
-/// Fingerprint of a serializable value (canonical JSON: struct order, `BTreeMap` keys).
-pub fn hash_json<T: Serialize>(value: &T) -> String {
-    hash_bytes(&serde_json::to_vec(value).unwrap_or_default())
+/// Fingerprint of a serializable value (its compact JSON: struct order, `BTreeMap` keys).
+pub fn hash_json<T: Serialize>(value: &T) -> Result<String, serde_json::Error> {
+    Ok(hash_bytes(&serde_json::to_vec(value)?))
+}
+
+/// Fingerprint of a serializable value in canonical form: through a JSON value, so object
+/// keys are sorted whatever the field order of the type (typed parameters hash like the
+/// same JSON written by hand).
+pub fn hash_canonical<T: Serialize>(value: &T) -> Result<String, serde_json::Error> {
+    hash_json(&serde_json::to_value(value)?)
+}
+
+/// Serialises a record as pretty JSON, or says which file could not be written.
+fn record_bytes<T: Serialize>(value: &T, path: &Path) -> Result<Vec<u8>, StoreError> {
+    serde_json::to_vec_pretty(value).map_err(|e| StoreError {
+        action: "serialising",
+        path: path.to_path_buf(),
+        source: io::Error::other(e),
+    })
 }
 
 /// Hashes a file's content, streaming.
@@ -211,6 +227,11 @@ impl StageRecord {
         }
     }
 
+    /// The stage's typed record (its `stats`), e.g. [`crate::stages::export::ExportRecord`].
+    pub fn output<T: serde::de::DeserializeOwned>(&self) -> Result<T, serde_json::Error> {
+        crate::stages::read_stats(&self.stats)
+    }
+
     /// True when this record is a success with exactly this fingerprint.
     pub fn is_fresh(&self, fingerprint: &str) -> bool {
         self.status == StageStatus::Done
@@ -221,7 +242,9 @@ impl StageRecord {
 
 /// Fingerprint of a stage run from its name, parameter fingerprint and inputs.
 pub fn stage_fingerprint(stage: &str, params: &str, inputs: &BTreeMap<String, String>) -> String {
-    hash_json(&(stage, TOOL_VERSION, params, inputs))
+    // Strings and a map of strings always serialise.
+    let text = serde_json::json!([stage, TOOL_VERSION, params, inputs]).to_string();
+    hash_bytes(text.as_bytes())
 }
 
 /// Collects one stage's artifacts and publishes them with the record last.
@@ -305,8 +328,8 @@ impl StageWriter {
         sweep(&self.dir, &self.dir, &self.artifacts)?;
         record.artifacts = self.artifacts;
         record.outputs = self.outputs;
-        let bytes = serde_json::to_vec_pretty(&record).unwrap_or_default();
-        write_atomic(&self.dir.join(STAGE_RECORD), &bytes)?;
+        let path = self.dir.join(STAGE_RECORD);
+        write_atomic(&path, &record_bytes(&record, &path)?)?;
         Ok(())
     }
 
@@ -315,8 +338,8 @@ impl StageWriter {
         let empty = BTreeMap::new();
         sweep(&self.dir, &self.dir, &empty)?;
         record.artifacts.clear();
-        let bytes = serde_json::to_vec_pretty(&record).unwrap_or_default();
-        write_atomic(&self.dir.join(STAGE_RECORD), &bytes)?;
+        let path = self.dir.join(STAGE_RECORD);
+        write_atomic(&path, &record_bytes(&record, &path)?)?;
         Ok(())
     }
 }

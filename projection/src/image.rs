@@ -185,9 +185,45 @@ pub fn resize_area<const C: usize>(src: &Image<C>, width: u32, height: u32) -> I
     Image { width, height, data }
 }
 
+/// Nearest-neighbour resampling of a row-major `sw × sh` map (labels, ids) to `w × h`, on
+/// pixel centres as everywhere in this crate: destination pixel `x` takes source pixel
+/// `floor((x + 0.5)·sw / w)`. Exact integer arithmetic, so the result never depends on
+/// floating-point rounding.
+///
+/// # Panics
+/// When `src.len() != sw·sh` or a source side is 0 while the destination is not empty.
+pub fn resize_nearest<T: Copy>(src: &[T], sw: u32, sh: u32, w: u32, h: u32) -> Vec<T> {
+    assert_eq!(src.len(), sw as usize * sh as usize, "source is not {sw}x{sh}");
+    let centre = |i: u32, s: u32, d: u32| -> usize {
+        let j = ((2 * i as u64 + 1) * s as u64) / (2 * d as u64);
+        j.min(s as u64 - 1) as usize
+    };
+    let cols: Vec<usize> = (0..w).map(|x| centre(x, sw, w)).collect();
+    let mut out = Vec::with_capacity(w as usize * h as usize);
+    for y in 0..h {
+        let row = centre(y, sh, h) * sw as usize;
+        out.extend(cols.iter().map(|&sx| src[row + sx]));
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn nearest_uses_pixel_centres_and_is_exact_on_integer_ratios() {
+        // 2x up: every source pixel becomes a 2x2 block.
+        let up = resize_nearest(&[1u8, 2, 3, 4], 2, 2, 4, 4);
+        assert_eq!(up, vec![1, 1, 2, 2, 1, 1, 2, 2, 3, 3, 4, 4, 3, 3, 4, 4]);
+        // 3 -> 2: destination centres 0.75 and 2.25 of the source: pixels 0 and 2 (a floor
+        // convention would take 0 and 1).
+        assert_eq!(resize_nearest(&[10u16, 20, 30], 3, 1, 2, 1), vec![10, 30]);
+        // Down and back up by an integer factor is the identity.
+        let src: Vec<u8> = (0..12).collect();
+        let big = resize_nearest(&src, 4, 3, 12, 9);
+        assert_eq!(resize_nearest(&big, 12, 9, 4, 3), src);
+    }
 
     #[test]
     fn halving_averages_two_by_two_blocks() {

@@ -23,7 +23,7 @@ pub use camera::{PinholeCrop, ProjectionReject};
 pub use erp::Erp;
 pub use error::GeometryError;
 pub use grid::{CropGrid, GridSpec, focal_from_overlap, overlap_from_focal};
-pub use image::{Gray8, Image, Rgb8, resize_area};
+pub use image::{Gray8, Image, Rgb8, resize_area, resize_nearest};
 pub use math::{Mat3, Vec3};
 pub use sample::CropSampler;
 pub use splat::{Coverage, Footprint, SplatMap};

@@ -263,20 +263,20 @@ fn no_sam3_exports_the_raw_splatted_panst3r_map() {
 }
 
 /// A work directory with one item whose `stage` map is `pred` (vocabulary ids).
-fn fake_prediction(
-    w: &Path,
-    dataset: &str,
-    scene: &str,
-    image: &str,
-    rgb: &Path,
-    pred: &image::GrayImage,
-) {
-    let dir = w.join("work").join(dataset).join(scene).join(image);
-    std::fs::create_dir_all(dir.join("match")).unwrap();
-    let record =
-        serde_json::json!({"dataset": dataset, "scene_id": scene, "image_id": image, "rgb": rgb});
-    std::fs::write(dir.join("item.json"), serde_json::to_vec(&record).unwrap()).unwrap();
-    pred.save(dir.join("match/semantic_raw.png")).unwrap();
+/// A work directory over the ground-truth folder `gt` whose raw label map of `item`
+/// (`dataset/scene/image`) is `pred`: the real pipeline runs (`--no-sam3`, fixture models),
+/// then the map is replaced and its record re-stamped, so `eval` scores a controlled
+/// prediction through the same freshness checks as a real one.
+fn plant_prediction(w: &Path, gt: &Path, item: &str, pred: &image::GrayImage) {
+    Curate::fixtures_run(gt, w).arg("--no-sam3").expect(0);
+    let stage = w.join("work").join(item).join("match");
+    let mut png = std::io::Cursor::new(Vec::new());
+    pred.write_to(&mut png, image::ImageFormat::Png).unwrap();
+    let bytes = png.into_inner();
+    std::fs::write(stage.join("semantic_raw.png"), &bytes).unwrap();
+    let mut record = json(&stage.join("stage.json"));
+    record["artifacts"]["semantic_raw.png"] = curate::store::hash_bytes(&bytes).into();
+    std::fs::write(stage.join("stage.json"), serde_json::to_vec_pretty(&record).unwrap()).unwrap();
 }
 
 fn halves(left: u8, right: u8) -> image::GrayImage {
@@ -298,15 +298,8 @@ fn ground_truth_adapters_decode_each_datasets_encoding() {
     let w = t.path().join("stanford");
     let gt = fixture("gt/stanford2d3d");
     let img = "camera_0a70cd8d4f2b48239aaa5db59719158a_office_12_frame_equirectangular_domain";
-    let rgb = gt.join(format!("area_1/pano/rgb/{img}_rgb.png"));
-    fake_prediction(
-        &w,
-        "stanford2d3d",
-        "area_1",
-        img,
-        &rgb,
-        &halves(id("wall"), id("office chair")),
-    );
+    let item = format!("stanford2d3d/area_1/{img}");
+    plant_prediction(&w, &gt, &item, &halves(id("wall"), id("office chair")));
     let o = curate_out(&[
         "eval",
         "--out",
@@ -327,14 +320,7 @@ fn ground_truth_adapters_decode_each_datasets_encoding() {
     assert_eq!(v["per_class"]["wall"]["gt_pixels"], 512 * gt_rows * 16);
     assert!(v["per_class"]["sofa"]["iou"].is_null());
     // A prediction that maps to nothing counts as wrong.
-    fake_prediction(
-        &w,
-        "stanford2d3d",
-        "area_1",
-        img,
-        &rgb,
-        &halves(id("wall"), id("ceiling lamp")),
-    );
+    plant_prediction(&w, &gt, &item, &halves(id("wall"), id("ceiling lamp")));
     let o = curate_out(&[
         "eval",
         "--out",
@@ -355,15 +341,7 @@ fn ground_truth_adapters_decode_each_datasets_encoding() {
     // (→ objects), void rows, and black RGB pixels ignored.
     let w = t.path().join("mp3d");
     let gt = fixture("gt/matterport3d");
-    let rgb = gt.join("17DRP5sb8fy/rgb/pano.png");
-    fake_prediction(
-        &w,
-        "matterport3d",
-        "17DRP5sb8fy",
-        "pano",
-        &rgb,
-        &halves(id("wall"), id("floor")),
-    );
+    plant_prediction(&w, &gt, "matterport3d/17DRP5sb8fy/pano", &halves(id("wall"), id("floor")));
     let o = curate_out(&[
         "eval",
         "--out",
@@ -386,14 +364,7 @@ fn ground_truth_adapters_decode_each_datasets_encoding() {
     // A plain folder with a label PNG beside the image and a class table.
     let w = t.path().join("folder");
     let gt = fixture("gt/folder");
-    fake_prediction(
-        &w,
-        "folder",
-        "room",
-        "pano",
-        &gt.join("room/pano.png"),
-        &halves(id("wall"), id("floor")),
-    );
+    plant_prediction(&w, &gt, "folder/room/pano", &halves(id("wall"), id("floor")));
     let o = curate_out(&[
         "eval",
         "--out",

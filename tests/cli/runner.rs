@@ -304,45 +304,112 @@ fn usage_and_config_errors_exit_1_and_name_the_problem() {
 }
 
 #[test]
-fn the_run_says_which_stages_it_ran_and_never_pretends_to_run_unbuilt_ones() {
+fn the_run_record_lists_the_stages_that_ran_and_disabled_ones_leave_no_trace() {
     let t = tmp();
     let w = t.path().join("W");
-    let cfg = root().join("configs/fixtures.toml");
-    let o = curate_out(&[
-        "run",
-        "--input",
-        s(&fixture("synth")),
-        "--out",
-        s(&w),
-        "--limit",
-        "1",
-        "--config",
-        s(&cfg),
-        "--set",
-        "verify.enabled=false",
-    ]);
-    assert_eq!(code(&o), 0);
-    let record = tree(&w.join("runs")).into_iter().next().unwrap().1;
-    let v: serde_json::Value = serde_json::from_slice(&record).unwrap();
+    let o = Curate::fixtures_run(&fixture("synth"), &w).arg("--limit").arg("1").expect(0);
+    let v = latest_record(&w);
     let ran: Vec<String> =
         v["stages"].as_array().unwrap().iter().map(|s| s.as_str().unwrap().to_string()).collect();
+    assert_eq!(ran, ["project", "sam3", "panst3r", "match", "export"], "verify is disabled");
+    let item = w.join("work/synth/scene_0000/pano_00");
     for stage in &ran {
-        assert!(
-            w.join(format!("work/synth/scene_0000/pano_00/{stage}/stage.json")).exists(),
-            "{stage} ran"
-        );
+        assert_eq!(json(&item.join(format!("{stage}/stage.json")))["status"], "done", "{stage}");
+        assert_eq!(v["totals"][stage]["ran"], 1, "{stage}");
     }
-    for stage in v["not_built"].as_array().unwrap() {
-        let stage = stage.as_str().unwrap();
-        assert!(!ran.iter().any(|r| r == stage));
-        assert!(
-            !w.join(format!("work/synth/scene_0000/pano_00/{stage}")).exists(),
-            "{stage} left no trace"
-        );
-        assert!(text(&o.stderr).contains(stage));
-    }
+    assert!(!item.join("verify").exists(), "the disabled verifier left no trace");
+    assert!(
+        o.stderr().contains("stages: project → sam3 → panst3r → match → export"),
+        "{}",
+        o.stderr()
+    );
     assert!(v["config"].as_str().unwrap().contains("[projection]"), "effective config saved");
     assert!(w.join("config.toml").exists());
+    // A disabled stage cannot be run alone either.
+    let o = Curate::fixtures_run(&fixture("synth"), &w).only("verify").expect(1);
+    assert!(
+        o.stderr().contains("stage `verify` is disabled by the configuration"),
+        "{}",
+        o.stderr()
+    );
+}
+
+/// The newest run record of a work directory.
+fn latest_record(w: &Path) -> serde_json::Value {
+    let runs = tree(&w.join("runs"));
+    let (_, bytes) = runs.iter().next_back().expect("a run record");
+    serde_json::from_slice(bytes).unwrap()
+}
+
+/// Per item, per stage, the state `status --items --json` reports.
+fn states(w: &Path) -> std::collections::BTreeMap<String, serde_json::Value> {
+    let v = Curate::new("status").out(w).arg("--items").arg("--json").output().json();
+    v["per_item"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|i| (i["item"].as_str().unwrap().to_string(), i["stages"].clone()))
+        .collect()
+}
+
+#[test]
+fn status_and_run_agree_on_failed_blocked_stale_missing_and_fresh_items() {
+    let t = tmp();
+    let input = copies(t.path(), 6);
+    let w = t.path().join("W");
+    let run = |only: &str| Curate::fixtures_run(&input, &w).only(only).output();
+    assert_eq!(run("project").code(), 0);
+    assert_eq!(run("panst3r").code(), 0);
+    // p000: a corrupt source that fails `project`; p001: a new image (stale); p003: its
+    // project record gone (missing); p002, p004, p005 untouched.
+    let p =
+        |name: &str| input.join(format!("s{}/{name}.jpg", name[1..].parse::<usize>().unwrap() % 3));
+    let good = std::fs::read(p("p000")).unwrap();
+    std::fs::write(p("p000"), &good[..good.len() / 2]).unwrap();
+    assert_eq!(run("project").code(), 3, "the corrupt item fails");
+    std::fs::copy(fixture("synth/scene_0002/pano_01/rgb.jpg"), p("p001")).unwrap();
+    std::fs::remove_file(w.join("work/folder/s0/p003/project/stage.json")).unwrap();
+
+    let s = states(&w);
+    let state =
+        |item: &str, stage: &str| s[&format!("folder/{item}")][stage].as_str().unwrap().to_string();
+    assert_eq!(state("s0/p000", "project"), "failed");
+    assert_eq!(state("s1/p001", "project"), "stale");
+    assert_eq!(state("s0/p003", "project"), "missing");
+    for i in ["s0/p000", "s1/p001", "s0/p003"] {
+        assert_eq!(state(i, "panst3r"), "blocked", "{i}: its project is not fresh");
+    }
+    for i in ["s2/p002", "s1/p004", "s2/p005"] {
+        assert_eq!(
+            (state(i, "project"), state(i, "panst3r")),
+            ("done".into(), "done".into()),
+            "{i}"
+        );
+    }
+    let count = |stage: &str, st: &str| s.values().filter(|v| v[stage] == st).count() as u64;
+
+    // `run` sees the same: panst3r skips the fresh ones and is blocked on the others…
+    assert_eq!(run("panst3r").code(), 3, "blocked items are reported");
+    let t_pan = &latest_record(&w)["totals"]["panst3r"];
+    assert_eq!(t_pan["skipped"], count("panst3r", "done"));
+    assert_eq!(t_pan["blocked"], count("panst3r", "blocked"));
+    assert_eq!(t_pan["ran"], 0);
+    // …and project reruns the stale and missing ones, fails the failed one again, skips
+    // the fresh ones.
+    assert_eq!(run("project").code(), 3);
+    let t_proj = &latest_record(&w)["totals"]["project"];
+    assert_eq!(t_proj["ran"], count("project", "stale") + count("project", "missing"));
+    assert_eq!(t_proj["failed"], count("project", "failed"));
+    assert_eq!(t_proj["skipped"], count("project", "done"));
+
+    // Afterwards: the missing item's project came back with the same fingerprint, so its
+    // panst3r is fresh again; the changed image's panst3r is stale; the failed one blocks.
+    let s = states(&w);
+    let state =
+        |item: &str, stage: &str| s[&format!("folder/{item}")][stage].as_str().unwrap().to_string();
+    assert_eq!(state("s0/p003", "panst3r"), "done");
+    assert_eq!(state("s1/p001", "panst3r"), "stale");
+    assert_eq!(state("s0/p000", "panst3r"), "blocked");
 }
 
 /// Mounts a tmpfs of `size` at `dir`; false where this process may not (not root, or no

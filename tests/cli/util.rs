@@ -41,6 +41,126 @@ pub fn curate_out(args: &[&str]) -> Output {
     run(curate().args(args))
 }
 
+/// A `curate` command line under construction (ripgrep's `TestCommand` style):
+/// `Curate::new("run").input(&dir).out(&w).only("project").expect(0)`.
+pub struct Curate {
+    cmd: Command,
+}
+
+impl Curate {
+    /// `curate SUBCOMMAND`.
+    pub fn new(subcommand: &str) -> Self {
+        let mut cmd = curate();
+        cmd.arg(subcommand);
+        Self { cmd }
+    }
+
+    /// `curate run --input … --out … --config configs/fixtures.toml`: the fixture models;
+    /// the verifier is off unless a test server is given with [`Curate::vlm`].
+    pub fn fixtures_run(input: &Path, out: &Path) -> Self {
+        Self::new("run")
+            .input(input)
+            .out(out)
+            .config(&root().join("configs/fixtures.toml"))
+            .set("verify.enabled=false")
+    }
+
+    /// One argument.
+    pub fn arg(mut self, a: impl AsRef<std::ffi::OsStr>) -> Self {
+        self.cmd.arg(a);
+        self
+    }
+
+    /// Several arguments.
+    pub fn args<I, S>(mut self, a: I) -> Self
+    where
+        I: IntoIterator<Item = S>,
+        S: AsRef<std::ffi::OsStr>,
+    {
+        self.cmd.args(a);
+        self
+    }
+
+    /// `--input DIR`.
+    pub fn input(self, dir: &Path) -> Self {
+        self.arg("--input").arg(dir)
+    }
+
+    /// `--out DIR`.
+    pub fn out(self, dir: &Path) -> Self {
+        self.arg("--out").arg(dir)
+    }
+
+    /// `--config FILE`.
+    pub fn config(self, file: &Path) -> Self {
+        self.arg("--config").arg(file)
+    }
+
+    /// `--set KEY=VALUE`.
+    pub fn set(self, kv: &str) -> Self {
+        self.arg("--set").arg(kv)
+    }
+
+    /// `--only STAGE`.
+    pub fn only(self, stage: &str) -> Self {
+        self.arg("--only").arg(stage)
+    }
+
+    /// The verifier on, against a test server at `base_url`.
+    pub fn vlm(self, base_url: &str) -> Self {
+        self.set("verify.enabled=true").set(&format!("verify.base_url={base_url}"))
+    }
+
+    /// An environment variable.
+    pub fn env(mut self, k: &str, v: impl AsRef<std::ffi::OsStr>) -> Self {
+        self.cmd.env(k, v);
+        self
+    }
+
+    /// Runs it and returns what it printed (shown when the test fails).
+    pub fn output(mut self) -> Out {
+        Out(run(&mut self.cmd))
+    }
+
+    /// Runs it and asserts the exit code.
+    pub fn expect(self, code_expected: i32) -> Out {
+        let o = self.output();
+        assert_eq!(o.code(), code_expected, "exit code; stderr:\n{}", o.stderr());
+        o
+    }
+
+    /// Starts it without waiting.
+    pub fn spawn(mut self) -> std::process::Child {
+        self.cmd.spawn().expect("spawn curate")
+    }
+}
+
+/// What a command printed, and how it ended.
+pub struct Out(pub Output);
+
+impl Out {
+    /// The exit code.
+    pub fn code(&self) -> i32 {
+        code(&self.0)
+    }
+
+    /// Standard output, lossy UTF-8.
+    pub fn stdout(&self) -> String {
+        text(&self.0.stdout)
+    }
+
+    /// Standard error, lossy UTF-8.
+    pub fn stderr(&self) -> String {
+        text(&self.0.stderr)
+    }
+
+    /// Standard output as JSON.
+    pub fn json(&self) -> serde_json::Value {
+        serde_json::from_slice(&self.0.stdout)
+            .unwrap_or_else(|e| panic!("stdout is not JSON ({e}):\n{}", self.stdout()))
+    }
+}
+
 /// Lossy UTF-8.
 pub fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()

@@ -17,6 +17,9 @@ measured by this script on the machine it runs on.
 
 usage: tools/bench/pipeline.py [throughput|memory|noop|all] [--copies 10] [--delay-ms 30]
        [--cheap] [--vlm-latency-ms 200] [--memory-images 1000] [--noop-items 10000] [--keep DIR]
+
+CURATE_BENCH_BIN (and CURATE_BENCH_VLM_BIN) point it at another build, e.g. a baseline, so a
+before/after comparison runs the same script on the same machine in one session.
 """
 
 import argparse
@@ -33,8 +36,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-BIN = ROOT / "target" / "release" / "curate"
-VLM_BIN = ROOT / "target" / "release" / "curate-test-vlm"
+# CURATE_BENCH_BIN / CURATE_BENCH_VLM_BIN measure another build (a baseline) the same way.
+BIN = Path(os.environ.get("CURATE_BENCH_BIN", ROOT / "target" / "release" / "curate"))
+VLM_BIN = Path(os.environ.get("CURATE_BENCH_VLM_BIN", ROOT / "target" / "release" / "curate-test-vlm"))
 FIXTURES = ROOT / "fixtures" / "synth"
 CONFIG = ROOT / "configs" / "fixtures.toml"
 CHEAP = ["--set", "sam3.points_per_side=8", "--set", "sam3.points_per_side_y=4"]

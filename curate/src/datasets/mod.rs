@@ -146,6 +146,13 @@ pub enum DatasetError {
     },
 }
 
+mod layouts;
+
+use layouts::{
+    folder_records, matterport_records, omniscenes_records, realsee_records, stanford_records,
+    synth_records,
+};
+
 /// Adapter names, in detection order.
 pub const ADAPTERS: &[&str] =
     &["synth", "realsee3d", "omniscenes", "stanford2d3d", "matterport3d", "folder"];
@@ -194,24 +201,24 @@ fn walk(input: &Path) -> Result<Vec<String>, DatasetError> {
     Ok(out)
 }
 
-fn is_image(name: &str) -> bool {
+pub(super) fn is_image(name: &str) -> bool {
     let l = name.to_ascii_lowercase();
     l.ends_with(".jpg") || l.ends_with(".jpeg") || l.ends_with(".png")
 }
 
-fn parent(rel: &str) -> &str {
+pub(super) fn parent(rel: &str) -> &str {
     rel.rsplit_once('/').map(|(p, _)| p).unwrap_or("")
 }
 
-fn file_name(rel: &str) -> &str {
+pub(super) fn file_name(rel: &str) -> &str {
     rel.rsplit_once('/').map(|(_, n)| n).unwrap_or(rel)
 }
 
-fn stem(name: &str) -> &str {
+pub(super) fn stem(name: &str) -> &str {
     name.rsplit_once('.').map(|(s, _)| s).unwrap_or(name)
 }
 
-fn components(rel: &str) -> Vec<&str> {
+pub(super) fn components(rel: &str) -> Vec<&str> {
     rel.split('/').collect()
 }
 
@@ -307,303 +314,6 @@ fn check_collisions(records: &[Record]) -> Result<(), DatasetError> {
         }
     }
     Ok(())
-}
-
-fn synth_records(
-    input: &Path,
-    files: &[String],
-    set: &BTreeSet<&str>,
-    claimed: &mut BTreeSet<String>,
-) -> Vec<Record> {
-    if !set.contains("synth.json") {
-        return Vec::new();
-    }
-    let mut out = Vec::new();
-    for f in files {
-        let c = components(f);
-        if c.len() == 3 && (c[2] == "rgb.png" || c[2] == "rgb.jpg") {
-            let dir = parent(f);
-            let sem = format!("{dir}/semantic.png");
-            out.push(Record {
-                dataset: "synth".into(),
-                scene_id: c[0].into(),
-                image_id: c[1].into(),
-                rgb: input.join(f),
-                gt_label: set.contains(sem.as_str()).then(|| input.join(&sem)),
-                gt_codec: set.contains(sem.as_str()).then(|| "synth".into()),
-            });
-            claimed.insert(f.clone());
-        }
-    }
-    out
-}
-
-fn realsee_records(
-    input: &Path,
-    files: &[String],
-    set: &BTreeSet<&str>,
-    claimed: &mut BTreeSet<String>,
-) -> Vec<Record> {
-    // scene dir -> viewpoint -> chosen panorama file
-    let mut scenes: BTreeMap<String, BTreeMap<String, String>> = BTreeMap::new();
-    for f in files {
-        let c = components(f);
-        let n = c.len();
-        if n >= 3 && c[n - 3] == "viewpoints" {
-            let name = c[n - 1];
-            if name.starts_with("panoImage_") && name.to_ascii_lowercase().ends_with(".jpg") {
-                let scene_dir = c[..n - 3].join("/");
-                let vp = c[n - 2].to_string();
-                let entry =
-                    scenes.entry(scene_dir).or_default().entry(vp).or_insert_with(|| f.clone());
-                // Prefer the documented 1600-wide file when several sizes are present.
-                if name == "panoImage_1600.jpg" {
-                    *entry = f.clone();
-                }
-            }
-        }
-    }
-    let mut out = Vec::new();
-    for (scene_dir, vps) in scenes {
-        let scene_id = if scene_dir.is_empty() {
-            input
-                .file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_else(|| "scene".into())
-        } else {
-            file_name(&scene_dir).to_string()
-        };
-        let subset = if scene_dir.contains("synthetic") || scene_id.starts_with("synthetic_") {
-            "realsee3d-synthetic"
-        } else {
-            "realsee3d-real"
-        };
-        // Native order from viewpoints.txt when present, then any others sorted.
-        let list_path = if scene_dir.is_empty() {
-            "viewpoints.txt".to_string()
-        } else {
-            format!("{scene_dir}/viewpoints.txt")
-        };
-        let mut order: Vec<String> = std::fs::read_to_string(input.join(&list_path))
-            .map(|t| {
-                t.lines().map(str::trim).filter(|l| !l.is_empty()).map(str::to_string).collect()
-            })
-            .unwrap_or_default();
-        order.retain(|v| vps.contains_key(v));
-        for v in vps.keys() {
-            if !order.contains(v) {
-                order.push(v.clone());
-            }
-        }
-        for vp in order {
-            let f = &vps[&vp];
-            let seg = format!("{}/segment.png", parent(f));
-            out.push(Record {
-                dataset: "realsee3d".into(),
-                scene_id: scene_id.clone(),
-                image_id: vp.clone(),
-                rgb: input.join(f),
-                gt_label: set.contains(seg.as_str()).then(|| input.join(&seg)),
-                gt_codec: set.contains(seg.as_str()).then(|| subset.into()),
-            });
-            claimed.insert(f.clone());
-        }
-    }
-    out
-}
-
-fn omniscenes_records(
-    input: &Path,
-    files: &[String],
-    claimed: &mut BTreeSet<String>,
-) -> Vec<Record> {
-    // (split, video) -> [(n, file)]
-    let mut videos: BTreeMap<(String, String), Vec<(u64, String)>> = BTreeMap::new();
-    for f in files {
-        let c = components(f);
-        let n = c.len();
-        if n >= 3 && c[n - 3].ends_with("_pano") {
-            let name = c[n - 1];
-            if let Some(num) = name
-                .strip_prefix("seq_")
-                .and_then(|s| s.strip_suffix(".jpg"))
-                .and_then(|s| s.parse().ok())
-            {
-                let split = c[n - 3].trim_end_matches("_pano").to_string();
-                videos.entry((split, c[n - 2].to_string())).or_default().push((num, f.clone()));
-            }
-        }
-    }
-    let mut name_count: BTreeMap<String, usize> = BTreeMap::new();
-    for (_, v) in videos.keys() {
-        *name_count.entry(v.clone()).or_default() += 1;
-    }
-    let mut out = Vec::new();
-    for ((split, video), mut frames) in videos {
-        frames.sort();
-        let scene_id =
-            if name_count[&video] > 1 { format!("{split}_{video}") } else { video.clone() };
-        for (num, f) in frames {
-            out.push(Record {
-                dataset: "omniscenes".into(),
-                scene_id: scene_id.clone(),
-                image_id: format!("seq_{num}"),
-                rgb: input.join(&f),
-                gt_label: None,
-                gt_codec: None,
-            });
-            claimed.insert(f);
-        }
-    }
-    out
-}
-
-fn stanford_records(
-    input: &Path,
-    files: &[String],
-    set: &BTreeSet<&str>,
-    claimed: &mut BTreeSet<String>,
-) -> Vec<Record> {
-    let mut out = Vec::new();
-    for f in files {
-        let c = components(f);
-        let n = c.len();
-        if n >= 4
-            && c[n - 4].starts_with("area_")
-            && c[n - 3] == "pano"
-            && c[n - 2] == "rgb"
-            && c[n - 1].ends_with("_rgb.png")
-        {
-            let area = c[n - 4];
-            let base = c[n - 1].trim_end_matches("rgb.png");
-            let root = c[..n - 3].join("/");
-            let sem = format!("{root}/pano/semantic/{base}semantic.png");
-            out.push(Record {
-                dataset: "stanford2d3d".into(),
-                scene_id: area.into(),
-                image_id: base.trim_end_matches('_').into(),
-                rgb: input.join(f),
-                gt_label: set.contains(sem.as_str()).then(|| input.join(&sem)),
-                gt_codec: set.contains(sem.as_str()).then(|| "stanford2d3d".into()),
-            });
-            claimed.insert(f.clone());
-        }
-    }
-    out
-}
-
-fn matterport_records(
-    input: &Path,
-    files: &[String],
-    set: &BTreeSet<&str>,
-    claimed: &mut BTreeSet<String>,
-) -> Vec<Record> {
-    let mut out = Vec::new();
-    for f in files {
-        let c = components(f);
-        let n = c.len();
-        if n >= 3 && c[n - 2] == "rgb" && c[n - 1].ends_with(".png") {
-            let scan = c[n - 3];
-            let is_scan_id = scan.len() == 11 && scan.chars().all(|ch| ch.is_ascii_alphanumeric());
-            let root = c[..n - 2].join("/");
-            let sem = format!("{root}/semantic/{}", c[n - 1]);
-            if is_scan_id && set.contains(sem.as_str()) {
-                out.push(Record {
-                    dataset: "matterport3d".into(),
-                    scene_id: scan.into(),
-                    image_id: stem(c[n - 1]).into(),
-                    rgb: input.join(f),
-                    gt_label: Some(input.join(&sem)),
-                    gt_codec: Some("mpcat40".into()),
-                });
-                claimed.insert(f.clone());
-            }
-        }
-    }
-    out
-}
-
-/// Directory names whose images are never panoramas to label.
-const EXCLUDED_DIRS: &[&str] = &[
-    "pretty",
-    "semantic",
-    "semantic_pretty",
-    "semantic_visualize",
-    "depth",
-    "normal",
-    "normals",
-    "hha",
-    "mask",
-    "masks",
-    "instance",
-    "labels",
-];
-
-fn excluded_reason(rel: &str) -> Option<String> {
-    let c = components(rel);
-    for d in &c[..c.len().saturating_sub(1)] {
-        let l = d.to_ascii_lowercase();
-        if EXCLUDED_DIRS.contains(&l.as_str()) || l.starts_with("depth") || l.contains("mask") {
-            return Some(format!("inside a `{d}` folder (not RGB panoramas)"));
-        }
-    }
-    let name = file_name(rel).to_ascii_lowercase();
-    let s = stem(&name);
-    if s.ends_with(".label")
-        || s.ends_with("_label")
-        || s.ends_with(".color")
-        || s.ends_with("_semantic")
-        || s.ends_with("_depth")
-        || s.ends_with("_mask")
-    {
-        return Some("named like a label, depth or mask image".into());
-    }
-    None
-}
-
-fn folder_records(
-    input: &Path,
-    files: &[String],
-    set: &BTreeSet<&str>,
-    skipped: &mut Vec<Skipped>,
-) -> Vec<Record> {
-    let mut out = Vec::new();
-    for f in files.iter().filter(|f| is_image(f)) {
-        if let Some(reason) = excluded_reason(f) {
-            skipped.push(Skipped { path: input.join(f), reason });
-            continue;
-        }
-        match image::image_dimensions(input.join(f)) {
-            Ok((w, h)) if w == 2 * h => {}
-            Ok((w, h)) => {
-                skipped.push(Skipped {
-                    path: input.join(f),
-                    reason: format!("{w}x{h} is not 2:1, so not a full equirectangular panorama"),
-                });
-                continue;
-            }
-            // Unreadable headers still become records: the item fails with a clear message
-            // (and can be fixed and rerun) instead of silently disappearing.
-            Err(_) => {}
-        }
-        let dir = parent(f);
-        let scene_id = if dir.is_empty() { "root".to_string() } else { dir.replace('/', "_") };
-        let name = file_name(f);
-        let label = format!(
-            "{}{}.label.png",
-            if dir.is_empty() { String::new() } else { format!("{dir}/") },
-            stem(name)
-        );
-        out.push(Record {
-            dataset: "folder".into(),
-            scene_id,
-            image_id: stem(name).into(),
-            rgb: input.join(f),
-            gt_label: set.contains(label.as_str()).then(|| input.join(&label)),
-            gt_codec: set.contains(label.as_str()).then(|| "folder".into()),
-        });
-    }
-    out
 }
 
 #[cfg(test)]

@@ -53,7 +53,7 @@ impl ClassSpace {
         let folder_table = |space: &mut ClassSpace| -> Result<(), EvalError> {
             if let Some(p) = gt_classes {
                 let text = std::fs::read_to_string(p)
-                    .map_err(|e| EvalError(format!("--gt-classes {}: {e}", p.display())))?;
+                    .map_err(|e| EvalError::Usage(format!("--gt-classes {}: {e}", p.display())))?;
                 space.folder = text
                     .lines()
                     .map(|l| {
@@ -86,21 +86,21 @@ impl ClassSpace {
             "matterport3d" => MATTERPORT.to_string(),
             "tof360" => TOF360.to_string(),
             path => std::fs::read_to_string(path).map_err(|e| {
-                EvalError(format!(
+                EvalError::Usage(format!(
                     "--dataset {path}: not a known class space (synth, stanford2d3d, matterport3d, tof360) nor a readable mapping file: {e}"
                 ))
             })?,
         };
-        let m: MappingFile =
-            toml::from_str(&text).map_err(|e| EvalError(format!("--dataset {dataset}: {e}")))?;
+        let m: MappingFile = toml::from_str(&text)
+            .map_err(|e| EvalError::Usage(format!("--dataset {dataset}: {e}")))?;
         if m.classes.len() > 254 {
-            return Err(EvalError(format!("--dataset {dataset}: more than 254 classes")));
+            return Err(EvalError::Usage(format!("--dataset {dataset}: more than 254 classes")));
         }
         let mut from_vocab = vec![None; vocab.len()];
         for (ci, c) in m.classes.iter().enumerate() {
             for name in m.map.get(c).into_iter().flatten() {
                 let vid = vocab.id(name).ok_or_else(|| {
-                    EvalError(format!(
+                    EvalError::Usage(format!(
                         "--dataset {dataset}: `{name}` (under {c}) is not in the vocabulary"
                     ))
                 })?;
@@ -118,7 +118,7 @@ impl ClassSpace {
         };
         if dataset == "stanford2d3d" {
             let labels: Vec<String> = serde_json::from_str(STANFORD_LABELS)
-                .map_err(|e| EvalError(format!("stanford2d3d label table: {e}")))?;
+                .map_err(|e| EvalError::Usage(format!("stanford2d3d label table: {e}")))?;
             space.stanford = labels.iter().map(|l| stanford_class(l, &space.classes)).collect();
         }
         if dataset == "matterport3d" {
@@ -143,19 +143,6 @@ impl ClassSpace {
 pub fn stanford_class(label: &str, classes: &[String]) -> Option<u8> {
     let class = label.split('_').next()?;
     classes.iter().position(|c| c == class).map(|i| i as u8)
-}
-
-fn resize_nearest(src: &[u8], sw: u32, sh: u32, w: u32, h: u32) -> Vec<u8> {
-    let mut out = Vec::with_capacity((w * h) as usize);
-    for y in 0..h {
-        // Nearest neighbour on pixel centres.
-        let sy = (((y as f64 + 0.5) * sh as f64 / h as f64) as u32).min(sh - 1);
-        for x in 0..w {
-            let sx = (((x as f64 + 0.5) * sw as f64 / w as f64) as u32).min(sw - 1);
-            out.push(src[(sy * sw + sx) as usize]);
-        }
-    }
-    out
 }
 
 /// Decodes a record's ground truth into `space` at `w × h` (nearest neighbour), 255 = void.
@@ -227,7 +214,7 @@ pub fn decode_gt(record: &Record, space: &ClassSpace, w: u32, h: u32) -> Result<
             return Err(format!("ground-truth encoding `{other}` is not supported for evaluation"));
         }
     };
-    Ok(if (sw, sh) == (w, h) { labels } else { resize_nearest(&labels, sw, sh, w, h) })
+    Ok(if (sw, sh) == (w, h) { labels } else { projection::resize_nearest(&labels, sw, sh, w, h) })
 }
 
 #[cfg(test)]

@@ -4,16 +4,19 @@
 pub mod gt;
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use serde::Serialize;
 
 use self::gt::{ClassSpace, decode_gt};
+use crate::artifacts::{self, ItemView};
+use crate::config::Config;
 use crate::datasets::{Record, discover};
-use crate::imageio::decode_gray;
-use crate::masks::rle;
-use crate::runner::{WorkDir, known_items};
+use crate::freshness::ItemStates;
+use crate::pipeline::{Mode, plan};
+use crate::stages::export::{LabelSource, label_source};
 use crate::vocab::Vocabulary;
+use crate::workdir::WorkDir;
 
 /// Options of `curate eval`.
 #[derive(Debug, Clone)]
@@ -26,8 +29,8 @@ pub struct EvalOptions {
     pub dataset: String,
     /// `all` or a subset of the mapping (`shared7`, `shared9`).
     pub classes: String,
-    /// `raw`, `matched`, `verified`, or `None` for the last present.
-    pub stage: Option<String>,
+    /// `raw`, `matched`, `verified`, or `None` for the map the configuration exports.
+    pub stage: Option<LabelSource>,
     /// Class table of a plain-folder ground truth.
     pub gt_classes: Option<PathBuf>,
     /// Vocabulary of the predictions.
@@ -81,29 +84,45 @@ pub struct EvalReport {
     pub per_class: BTreeMap<String, ClassScore>,
     /// Verifier statistics, when the verifier ran.
     pub verifier: Option<VerifierStats>,
+    /// Items with ground truth whose scored stage is not fresh under the work directory's
+    /// configuration (stale, failed or missing): left out of the figures.
+    pub not_fresh: usize,
 }
 
 /// Why evaluation cannot run.
 #[derive(Debug, thiserror::Error)]
-#[error("{0}")]
-pub struct EvalError(pub String);
-
-fn stage_file(item_dir: &Path, stage: &str) -> PathBuf {
-    match stage {
-        "raw" => item_dir.join("match/semantic_raw.png"),
-        "matched" => item_dir.join("match/semantic_matched.png"),
-        _ => item_dir.join("verify/semantic_verified.png"),
-    }
+pub enum EvalError {
+    /// The options do not fit the data (unknown class subset, no ground truth…).
+    #[error("{0}")]
+    Usage(String),
+    /// The ground-truth folder.
+    #[error("--gt: {0}")]
+    Datasets(#[from] crate::datasets::DatasetError),
+    /// The work directory's configuration.
+    #[error(transparent)]
+    Load(#[from] crate::stages::LoadError),
+    /// An artifact of a fresh stage cannot be read.
+    #[error(transparent)]
+    Artifact(#[from] crate::artifacts::ArtifactError),
+    /// A ground-truth file cannot be decoded.
+    #[error("{item}: ground truth: {detail}")]
+    Gt {
+        /// `dataset/scene/image`.
+        item: String,
+        /// Why.
+        detail: String,
+    },
 }
 
-/// Runs the evaluation.
-pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport, EvalError> {
+/// Runs the evaluation of the work directory `opts.out`, judged with `config` (its
+/// effective configuration): only items whose scored stage is fresh count.
+pub fn evaluate(opts: &EvalOptions, config: &Config) -> Result<EvalReport, EvalError> {
     let space = ClassSpace::load(&opts.dataset, &opts.vocab, opts.gt_classes.as_deref())?;
     let selected: Vec<usize> = if opts.classes == "all" {
         (0..space.classes.len()).collect()
     } else {
         let names = space.subsets.get(&opts.classes).ok_or_else(|| {
-            EvalError(format!(
+            EvalError::Usage(format!(
                 "--classes {}: {} has no such subset (known: all{})",
                 opts.classes,
                 space.name,
@@ -113,27 +132,36 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport, EvalError> {
         names.iter().filter_map(|n| space.classes.iter().position(|c| c == n)).collect()
     };
     let work = WorkDir::new(&opts.out);
-    let items = known_items(&work);
+    let stages = plan(config, &Mode::Evaluate, &work)?;
+    let items: Vec<ItemStates> = {
+        use rayon::prelude::*;
+        work.known_items()
+            .into_par_iter()
+            .map(|r| ItemStates::evaluate(&stages, &work, r))
+            .collect()
+    };
     if items.is_empty() {
-        return Err(EvalError(format!("{} has no processed items", opts.out.display())));
+        return Err(EvalError::Usage(format!("{} has no processed items", opts.out.display())));
     }
-    let disc = discover(&opts.gt, None).map_err(|e| EvalError(format!("--gt: {e}")))?;
+    let disc = discover(&opts.gt, None)?;
     let gt_by_key: BTreeMap<_, Record> =
         disc.records.into_iter().filter(|r| r.gt_label.is_some()).map(|r| (r.key(), r)).collect();
     if gt_by_key.is_empty() {
-        return Err(EvalError(format!("no ground-truth labels found under {}", opts.gt.display())));
+        return Err(EvalError::Usage(format!(
+            "no ground-truth labels found under {}",
+            opts.gt.display()
+        )));
     }
-    let stage = match &opts.stage {
-        Some(s) => s.clone(),
-        None => ["verified", "matched", "raw"]
-            .into_iter()
-            .find(|s| items.iter().any(|r| stage_file(&work.item_dir(&r.key()), s).exists()))
-            .unwrap_or("raw")
-            .to_string(),
+    let fresh = |i: &ItemStates, s: LabelSource| i.state_of(s.artifact().stage()).is_none();
+    let stage = match opts.stage {
+        Some(s) => s,
+        // The map this configuration exports, else the last one present.
+        None => std::iter::once(label_source(config))
+            .chain([LabelSource::Verified, LabelSource::Matched, LabelSource::Raw])
+            .find(|&s| items.iter().any(|i| fresh(i, s)))
+            .unwrap_or(LabelSource::Raw),
     };
-    if !["raw", "matched", "verified"].contains(&stage.as_str()) {
-        return Err(EvalError(format!("--stage {stage}: expected raw, matched or verified")));
-    }
+    let mut not_fresh = 0;
     let n = space.classes.len();
     // conf[g][p]: g dataset class, p dataset class or n (= unlabelled / unmapped).
     let mut conf = vec![vec![0u64; n + 1]; n];
@@ -148,19 +176,17 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport, EvalError> {
     };
     let mut verifier_seen = false;
     let is_selected: Vec<bool> = (0..n).map(|c| selected.contains(&c)).collect();
+    let (w, h) = (config.erp.width, config.erp.width / 2);
     for item in &items {
-        let key = item.key();
+        let key = item.record.key();
         let Some(gt_rec) = gt_by_key.get(&key) else { continue };
-        let dir = work.item_dir(&key);
-        let pred_path = stage_file(&dir, &stage);
-        if !pred_path.exists() {
+        if !fresh(item, stage) {
+            not_fresh += 1;
             continue;
         }
-        let cfg_w = image::image_dimensions(&pred_path)
-            .map_err(|e| EvalError(format!("{}: {e}", pred_path.display())))?;
-        let (w, h) = cfg_w;
-        let pred = decode_gray(&pred_path, w, h).map_err(|e| EvalError(e.to_string()))?;
-        let gt = decode_gt(gt_rec, &space, w, h).map_err(|e| EvalError(format!("{}: {e}", key)))?;
+        let pred = stage.artifact().read(item, w, h)?;
+        let gt = decode_gt(gt_rec, &space, w, h)
+            .map_err(|detail| EvalError::Gt { item: key.as_path(), detail })?;
         images += 1;
         for (&g, &p) in gt.iter().zip(pred.as_raw()) {
             if g == 255 || !is_selected[g as usize] {
@@ -173,30 +199,20 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport, EvalError> {
             };
             conf[g as usize][pc] += 1;
         }
-        // Verifier statistics: needs the verdicts and the matched masks.
-        let verdicts = dir.join("verify/verdicts.jsonl");
-        if let (Ok(text), Ok(masks)) =
-            (std::fs::read_to_string(&verdicts), std::fs::read(dir.join("sam3/masks.json")))
-        {
+        // Verifier statistics: the verdicts and the masks they are about, when the verifier
+        // is fresh for this item.
+        if item.state_of(artifacts::VERDICTS.stage()).is_none() {
             verifier_seen = true;
-            let masks: Vec<crate::stages::sam3::MaskRecord> =
-                serde_json::from_slice(&masks).unwrap_or_default();
+            let verdicts = artifacts::VERDICTS.read(item)?;
+            let masks = artifacts::MASKS.read(item)?;
             let by_id: BTreeMap<u32, &crate::stages::sam3::MaskRecord> =
                 masks.iter().map(|m| (m.id, m)).collect();
-            for line in text.lines().filter(|l| !l.trim().is_empty()) {
-                let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else { continue };
-                let (Some(id), Some(label)) = (v["mask"].as_u64(), v["label_id"].as_u64()) else {
-                    continue;
-                };
-                let removed = v["removed"].as_bool().unwrap_or(false);
-                let Some(m) = by_id.get(&(id as u32)) else { continue };
-                let Ok(bits) = rle::decode(
-                    &m.segmentation.counts,
-                    m.segmentation.size[0],
-                    m.segmentation.size[1],
-                ) else {
-                    continue;
-                };
+            for v in &verdicts {
+                let (id, label, removed) = (v.mask, v.label_id, v.removed);
+                let Some(m) = by_id.get(&id) else { continue };
+                let bits = m.decode().map_err(|detail| {
+                    EvalError::Usage(format!("{key}: masks.json mask {id}: {detail}"))
+                })?;
                 let mut hist = vec![0u64; n];
                 for (x, y) in bits.pixels() {
                     let g = gt[(y * w + x) as usize];
@@ -224,10 +240,15 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport, EvalError> {
         }
     }
     if images == 0 {
-        return Err(EvalError(format!(
-            "no item of {} has both ground truth under {} and a `{stage}` label map",
+        return Err(EvalError::Usage(format!(
+            "no item of {} has both ground truth under {} and a fresh `{stage}` label map{}",
             opts.out.display(),
-            opts.gt.display()
+            opts.gt.display(),
+            if not_fresh > 0 {
+                format!(" ({not_fresh} have a stale or unfinished one: run `curate run` first)")
+            } else {
+                String::new()
+            }
         )));
     }
     let mut per_class = BTreeMap::new();
@@ -254,12 +275,13 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport, EvalError> {
     Ok(EvalReport {
         dataset: space.name.clone(),
         classes: opts.classes.clone(),
-        stage,
+        stage: stage.name().to_string(),
         images,
         miou: mean(&ious),
         macc: mean(&accs),
         per_class,
         verifier: verifier_seen.then_some(verifier),
+        not_fresh,
     })
 }
 
@@ -295,6 +317,12 @@ pub fn table(r: &EvalReport) -> String {
     }
     if hidden > 0 {
         s.push_str(&format!("  ({hidden} classes without ground-truth pixels not shown; they do not enter the means)\n"));
+    }
+    if r.not_fresh > 0 {
+        s.push_str(&format!(
+            "  ({} item(s) with ground truth left out: their {} map is not fresh; run `curate run`)\n",
+            r.not_fresh, r.stage
+        ));
     }
     if let Some(v) = &r.verifier {
         let pct = |x: Option<f64>| x.map_or("-".into(), |x| format!("{:.1}%", 100.0 * x));

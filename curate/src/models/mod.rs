@@ -12,7 +12,7 @@ use std::sync::{Mutex, OnceLock};
 use ort::session::Session;
 use ort::value::ValueType;
 
-use crate::config::RuntimeConfig;
+use crate::config::{Provider, RuntimeConfig};
 
 /// Why a model cannot be used. All of these stop a run before any work.
 #[derive(Debug, thiserror::Error)]
@@ -421,28 +421,30 @@ pub fn load(cfg: &RuntimeConfig, what: &str, path: &Path, hint: &str) -> Result<
     let rt = runtime(cfg)?;
     let load_err =
         |detail: String| ModelError::Load { what: what.into(), path: path.to_path_buf(), detail };
-    let build = |providers: &[String]| -> Result<(Session, String), String> {
+    let build = |providers: &[Provider]| -> Result<(Session, String), String> {
         let mut b = Session::builder(&rt.env).map_err(|e| e.to_string())?;
         if cfg.intra_threads > 0 {
             b = b.with_intra_threads(cfg.intra_threads as usize).map_err(|e| e.to_string())?;
         }
         let mut eps = Vec::new();
         for p in providers {
-            match p.as_str() {
-                "cuda" => eps.push(ort::ep::CUDA::default().build().error_on_failure()),
-                "tensorrt" => eps.push(ort::ep::TensorRT::default().build().error_on_failure()),
-                _ => {}
+            match p {
+                Provider::Cuda => eps.push(ort::ep::CUDA::default().build().error_on_failure()),
+                Provider::TensorRt => {
+                    eps.push(ort::ep::TensorRT::default().build().error_on_failure())
+                }
+                Provider::Cpu => {}
             }
         }
         if !eps.is_empty() {
             b = b.with_execution_providers(eps).map_err(|e| e.to_string())?;
         }
         let session = b.commit_from_file(path).map_err(|e| e.to_string())?;
-        let used =
-            providers.iter().find(|p| p.as_str() != "cpu").cloned().unwrap_or_else(|| "cpu".into());
+        let used = providers.iter().find(|&&p| p != Provider::Cpu).unwrap_or(&Provider::Cpu);
+        let used = used.to_string();
         Ok((session, used))
     };
-    let wants_gpu = cfg.providers.iter().any(|p| p != "cpu");
+    let wants_gpu = cfg.providers.iter().any(|&p| p != Provider::Cpu);
     let (session, provider) = match build(&cfg.providers) {
         Ok(s) => s,
         Err(e) if wants_gpu => {
@@ -450,7 +452,7 @@ pub fn load(cfg: &RuntimeConfig, what: &str, path: &Path, hint: &str) -> Result<
                 "warning: {what}: execution providers {:?} unavailable ({e}); falling back to CPU",
                 cfg.providers
             );
-            build(&["cpu".to_string()]).map_err(load_err)?
+            build(&[Provider::Cpu]).map_err(load_err)?
         }
         Err(e) => return Err(load_err(e)),
     };
@@ -500,11 +502,17 @@ pub fn model_hash(path: &Path, cache_file: &Path) -> Result<String, crate::store
         }
         parts.push(h.hash);
     }
-    if changed {
-        let _ = crate::store::write_atomic(
-            cache_file,
-            &serde_json::to_vec_pretty(&cache).unwrap_or_default(),
-        );
+    // The cache only saves rehashing: a cache that cannot be written is not an error.
+    if changed && let Ok(bytes) = serde_json::to_vec_pretty(&cache) {
+        let _ = crate::store::write_atomic(cache_file, &bytes);
     }
-    Ok(if parts.len() == 1 { parts.remove(0) } else { crate::store::hash_json(&parts) })
+    Ok(if parts.len() == 1 {
+        parts.remove(0)
+    } else {
+        crate::store::hash_json(&parts).map_err(|e| crate::store::StoreError {
+            action: "hashing",
+            path: path.to_path_buf(),
+            source: std::io::Error::other(e),
+        })?
+    })
 }

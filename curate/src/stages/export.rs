@@ -4,20 +4,23 @@
 //! `manifest.jsonl` over every exported item.
 
 use std::collections::BTreeMap;
-use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::{ItemCtx, Stage, StageError, StageId, Stats};
-use crate::config::Config;
-use crate::imageio::{decode_gray, png_rgb};
+use super::matching::MatchRecord;
+use super::verify::VerifyRecord;
+use super::{ItemCtx, LoadError, StageError, StageId, StageRun, StageSpec, Stats, round6};
+use crate::artifacts;
+use crate::config::{Config, ErpConfig, ExportConfig, ExportFormat};
+use crate::imageio::png_rgb;
 use crate::masks::{BitMask, components};
 use crate::store::{StageRecord, StageStatus, StoreError, write_atomic};
 use crate::vocab::Vocabulary;
-use projection::Rgb8;
+use crate::workdir::WorkDir;
+use projection::{Rgb8, resize_nearest};
 
-/// Which label map an item's export came from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+/// Which label map an item's export came from (and which `eval --stage` scores).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum LabelSource {
     /// PanSt3R splatted (no SAM3).
@@ -26,6 +29,47 @@ pub enum LabelSource {
     Matched,
     /// After VLM verification.
     Verified,
+}
+
+impl LabelSource {
+    /// Every map, in pipeline order.
+    pub const ALL: [LabelSource; 3] =
+        [LabelSource::Raw, LabelSource::Matched, LabelSource::Verified];
+
+    /// Its name (`raw`, `matched`, `verified`).
+    pub fn name(self) -> &'static str {
+        match self {
+            LabelSource::Raw => "raw",
+            LabelSource::Matched => "matched",
+            LabelSource::Verified => "verified",
+        }
+    }
+
+    /// The artifact holding this map.
+    pub fn artifact(self) -> &'static crate::artifacts::Artifact<crate::artifacts::GrayPng> {
+        match self {
+            LabelSource::Raw => &artifacts::SEMANTIC_RAW,
+            LabelSource::Matched => &artifacts::SEMANTIC_MATCHED,
+            LabelSource::Verified => &artifacts::SEMANTIC_VERIFIED,
+        }
+    }
+}
+
+impl std::fmt::Display for LabelSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for LabelSource {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        LabelSource::ALL
+            .into_iter()
+            .find(|l| l.name() == s)
+            .ok_or_else(|| format!("`{s}`: expected raw, matched or verified"))
+    }
 }
 
 /// A deterministic, well-spread colour per class id (golden-angle hues).
@@ -48,7 +92,7 @@ pub fn class_color(id: usize) -> [u8; 3] {
 }
 
 /// `classes.json`: the vocabulary with ids and colours.
-pub fn classes_json(vocab: &Vocabulary) -> Vec<u8> {
+pub fn classes_json(vocab: &Vocabulary) -> Result<Vec<u8>, serde_json::Error> {
     #[derive(Serialize)]
     struct C<'a> {
         id: usize,
@@ -61,20 +105,92 @@ pub fn classes_json(vocab: &Vocabulary) -> Vec<u8> {
         .enumerate()
         .map(|(id, name)| C { id, name, color: class_color(id) })
         .collect();
-    super::to_json(&v)
+    let mut bytes = serde_json::to_vec_pretty(&v)?;
+    bytes.push(b'\n');
+    Ok(bytes)
 }
 
-/// Upsamples (nearest) a row-major map to `w × h`.
-fn nearest<T: Copy>(src: &[T], sw: u32, sh: u32, w: u32, h: u32) -> Vec<T> {
-    let mut out = Vec::with_capacity(w as usize * h as usize);
-    for y in 0..h {
-        let sy = ((y as u64 * sh as u64) / h as u64) as u32;
-        for x in 0..w {
-            let sx = ((x as u64 * sw as u64) / w as u64) as u32;
-            out.push(src[(sy * sw + sx) as usize]);
-        }
+/// How labels are brought to the source size with `export.original_size`: nearest
+/// neighbour on pixel centres ([`projection::resize_nearest`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+enum Upsample {
+    NearestCentres,
+}
+
+/// What decides the exported labels: the export keys, which map is exported, the working
+/// size, and how labels are upsampled (only when they are).
+#[derive(Debug, Clone, Serialize)]
+struct ExportParams {
+    export: ExportConfig,
+    source: LabelSource,
+    erp: ErpConfig,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    upsample: Option<Upsample>,
+}
+
+/// What `export` records per item; the manifest line is made from it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExportRecord {
+    /// The label file, relative to `--out` (`labels/<dataset>/<scene>/<image>.png`).
+    pub label: String,
+    /// Label width.
+    pub width: u32,
+    /// Label height.
+    pub height: u32,
+    /// Source panorama width on disk.
+    pub source_width: u32,
+    /// Source panorama height on disk.
+    pub source_height: u32,
+    /// Which map was exported.
+    pub label_source: LabelSource,
+    /// The encoding.
+    pub format: ExportFormat,
+    /// Fraction of labelled pixels.
+    pub labelled_fraction: f64,
+    /// Classes present.
+    pub classes: usize,
+    /// Instances (panoptic only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub instances: Option<usize>,
+}
+
+/// Which map `export` writes under this configuration.
+pub fn label_source(config: &Config) -> LabelSource {
+    if config.sam3.enabled && config.verify.enabled {
+        LabelSource::Verified
+    } else if config.sam3.enabled {
+        LabelSource::Matched
+    } else {
+        LabelSource::Raw
     }
-    out
+}
+
+/// The `export` stage's spec.
+pub fn spec(config: &Config) -> Result<StageSpec, LoadError> {
+    let source = label_source(config);
+    let e = &config.export;
+    let params = ExportParams {
+        export: e.clone(),
+        source,
+        erp: config.erp.clone(),
+        upsample: e.original_size.then_some(Upsample::NearestCentres),
+    };
+    let upstream = match source {
+        LabelSource::Verified => vec![StageId::Match, StageId::Verify],
+        _ => vec![StageId::Match],
+    };
+    Ok(StageSpec::new(StageId::Export, params, |p, _| {
+        let stage = ExportStage {
+            panoptic: p.export.format == ExportFormat::Panoptic,
+            color: p.export.color_preview,
+            original_size: p.export.original_size,
+            source: p.source,
+        };
+        Ok(Box::new(stage) as Box<dyn StageRun>)
+    })?
+    .with_source()
+    .with_upstream(upstream))
 }
 
 /// The `export` stage.
@@ -83,56 +199,9 @@ pub struct ExportStage {
     color: bool,
     original_size: bool,
     source: LabelSource,
-    params_json: serde_json::Value,
 }
 
-impl ExportStage {
-    /// From the config; `verify_runs` says whether a verified map will exist.
-    pub fn new(config: &Config, verify_runs: bool) -> Self {
-        let source = if verify_runs && config.sam3.enabled {
-            LabelSource::Verified
-        } else if config.sam3.enabled {
-            LabelSource::Matched
-        } else {
-            LabelSource::Raw
-        };
-        let e = &config.export;
-        let params_json = serde_json::json!({ "export": e, "source": source, "erp": config.erp });
-        Self {
-            panoptic: e.format == "panoptic",
-            color: e.color_preview,
-            original_size: e.original_size,
-            source,
-            params_json,
-        }
-    }
-
-    /// The label-map source this stage exports.
-    pub fn source(&self) -> LabelSource {
-        self.source
-    }
-}
-
-impl Stage for ExportStage {
-    fn id(&self) -> StageId {
-        StageId::Export
-    }
-
-    fn params(&self) -> serde_json::Value {
-        self.params_json.clone()
-    }
-
-    fn upstream(&self) -> Vec<StageId> {
-        match self.source {
-            LabelSource::Verified => vec![StageId::Match, StageId::Verify],
-            _ => vec![StageId::Match],
-        }
-    }
-
-    fn uses_source(&self) -> bool {
-        true
-    }
-
+impl StageRun for ExportStage {
     fn run(
         &self,
         item: &ItemCtx<'_>,
@@ -140,36 +209,27 @@ impl Stage for ExportStage {
     ) -> Result<Stats, StageError> {
         let erp = item.erp()?;
         let (w, h) = (erp.rgb.width(), erp.rgb.height());
-        let (sem_path, inst_path) = match self.source {
-            LabelSource::Raw => (item.artifact(StageId::Match, "semantic_raw.png"), None),
-            LabelSource::Matched => (
-                item.artifact(StageId::Match, "semantic_matched.png"),
-                Some(item.artifact(StageId::Match, "instances_matched.png")),
-            ),
-            LabelSource::Verified => (
-                item.artifact(StageId::Verify, "semantic_verified.png"),
-                Some(item.artifact(StageId::Verify, "instances_verified.png")),
-            ),
+        let (sem, inst) = match self.source {
+            LabelSource::Raw => (&artifacts::SEMANTIC_RAW, None),
+            LabelSource::Matched => {
+                (&artifacts::SEMANTIC_MATCHED, Some(&artifacts::INSTANCES_MATCHED))
+            }
+            LabelSource::Verified => {
+                (&artifacts::SEMANTIC_VERIFIED, Some(&artifacts::INSTANCES_VERIFIED))
+            }
         };
-        let sem = decode_gray(&sem_path, w, h)?;
+        let sem = sem.read(item, w, h)?;
         let mut labels = sem.as_raw().to_vec();
         let (mut ow, mut oh) = (w, h);
         if self.original_size {
             (ow, oh) = (erp.source_width, erp.source_height);
-            labels = nearest(&labels, w, h, ow, oh);
+            labels = resize_nearest(&labels, w, h, ow, oh);
         }
-        let key = item.key;
-        let base = format!("labels/{}/{}/{}", key.dataset, key.scene, key.image);
-        let label_rel = format!("{base}.png");
+        let label_rel = WorkDir::label_rel(item.key, "png");
         let mut instances = 0usize;
         if self.panoptic {
-            let inst: Vec<u16> = match &inst_path {
-                Some(p) => {
-                    let img = image::open(p)
-                        .map_err(|e| StageError::Item(format!("decoding {}: {e}", p.display())))?
-                        .into_luma16();
-                    img.into_raw()
-                }
+            let inst: Vec<u16> = match &inst {
+                Some(a) => a.read(item, w, h)?,
                 // The raw map has no SAM3 masks: each connected component of a class is an
                 // instance.
                 None => {
@@ -189,7 +249,7 @@ impl Stage for ExportStage {
                     ids
                 }
             };
-            let inst = if self.original_size { nearest(&inst, w, h, ow, oh) } else { inst };
+            let inst = if self.original_size { resize_nearest(&inst, w, h, ow, oh) } else { inst };
             // PanSt3R's training encoding: id = instance·256 + class, as RGB R + 256·G + 65536·B,
             // so R = class and G + 256·B = instance; 0 = void.
             let mut rgb = Rgb8::filled(ow, oh, [0; 3]);
@@ -203,11 +263,15 @@ impl Stage for ExportStage {
                 rgb.set_pixel(x, y, [c, (k & 0xFF) as u8, (k >> 8) as u8]);
             }
             instances = seen.len();
-            out.write_output(&item.root, &label_rel, &png_rgb(&label_rel, &rgb)?)?;
+            out.write_output(item.root(), &label_rel, &png_rgb(&label_rel, &rgb)?)?;
         } else {
             let img = projection::Gray8::from_raw(ow, oh, labels.clone())
-                .map_err(|e| StageError::Item(e.to_string()))?;
-            out.write_output(&item.root, &label_rel, &crate::imageio::png_gray(&label_rel, &img)?)?;
+                .map_err(|e| StageError::item_from("the label map", e))?;
+            out.write_output(
+                item.root(),
+                &label_rel,
+                &crate::imageio::png_gray(&label_rel, &img)?,
+            )?;
         }
         if self.color {
             let mut rgb = Rgb8::filled(ow, oh, [0; 3]);
@@ -216,29 +280,24 @@ impl Stage for ExportStage {
                     rgb.set_pixel(i as u32 % ow, i as u32 / ow, class_color(c as usize));
                 }
             }
-            let rel = format!("{base}.color.png");
-            out.write_output(&item.root, &rel, &png_rgb(&rel, &rgb)?)?;
+            let rel = WorkDir::label_rel(item.key, "color.png");
+            out.write_output(item.root(), &rel, &png_rgb(&rel, &rgb)?)?;
         }
         let labelled = labels.iter().filter(|&&c| c != 255).count();
         let classes: std::collections::BTreeSet<u8> =
             labels.iter().copied().filter(|&c| c != 255).collect();
-        let mut stats = Stats::new();
-        stats.insert("label".into(), label_rel.into());
-        stats.insert("width".into(), ow.into());
-        stats.insert("height".into(), oh.into());
-        stats.insert("source_width".into(), erp.source_width.into());
-        stats.insert("source_height".into(), erp.source_height.into());
-        stats.insert("label_source".into(), serde_json::to_value(self.source).unwrap_or_default());
-        stats.insert("format".into(), if self.panoptic { "panoptic" } else { "semantic" }.into());
-        stats.insert(
-            "labelled_fraction".into(),
-            serde_json::json!((labelled as f64 / labels.len().max(1) as f64 * 1e6).round() / 1e6),
-        );
-        stats.insert("classes".into(), classes.len().into());
-        if self.panoptic {
-            stats.insert("instances".into(), instances.into());
-        }
-        Ok(stats)
+        Stats::of(&ExportRecord {
+            label: label_rel,
+            width: ow,
+            height: oh,
+            source_width: erp.source_width,
+            source_height: erp.source_height,
+            label_source: self.source,
+            format: if self.panoptic { ExportFormat::Panoptic } else { ExportFormat::Semantic },
+            labelled_fraction: round6(labelled as f64 / labels.len().max(1) as f64),
+            classes: classes.len(),
+            instances: self.panoptic.then_some(instances),
+        })
     }
 }
 
@@ -259,47 +318,93 @@ pub struct ManifestLine {
     pub width: u32,
     /// Label size.
     pub height: u32,
-    /// "semantic" or "panoptic".
-    pub format: String,
-    /// "raw", "matched" or "verified".
-    pub label_source: String,
+    /// `semantic` or `panoptic`.
+    pub format: ExportFormat,
+    /// `raw`, `matched` or `verified`.
+    pub label_source: LabelSource,
     /// Counts of the item's stages (masks kept and removed, labelled fraction…).
     pub stats: BTreeMap<String, serde_json::Value>,
     /// Fingerprint of every stage that produced the labels.
     pub fingerprints: BTreeMap<String, String>,
 }
 
-/// The manifest line of one item from its export, match and verify records.
+/// Why the manifest could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum ManifestError {
+    /// A stage record of an item does not read as its stage's typed record.
+    #[error("{item}: the {stage} record cannot be read ({source}); rerun with `--from {stage}`")]
+    Record {
+        /// `dataset/scene/image`.
+        item: String,
+        /// The stage.
+        stage: StageId,
+        /// Why.
+        #[source]
+        source: serde_json::Error,
+    },
+    /// Writing failed.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// Serialising failed.
+    #[error("serialising the manifest: {0}")]
+    Serialise(#[source] serde_json::Error),
+}
+
+/// The manifest line of one item from its export, match and verify records; `None` when
+/// its export is not done.
 fn manifest_line(
-    root: &Path,
+    work: &WorkDir,
     record: &crate::datasets::Record,
     fps: &BTreeMap<String, String>,
-) -> Option<ManifestLine> {
-    let dir = root.join("work").join(record.key().rel_dir());
-    let exp = StageRecord::read(&dir.join("export")).ok().flatten()?;
+) -> Result<Option<ManifestLine>, ManifestError> {
+    let dir = work.item_dir(&record.key());
+    let item = record.key().as_path();
+    let Some(exp) = StageRecord::read(&dir.join(StageId::Export.name())).ok().flatten() else {
+        return Ok(None);
+    };
     if exp.status != StageStatus::Done {
-        return None;
+        return Ok(None);
     }
+    let typed = |stage: StageId| {
+        let item = item.clone();
+        move |source| ManifestError::Record { item, stage, source }
+    };
+    let exp_out: ExportRecord = exp.output().map_err(typed(StageId::Export))?;
     let mut stats: BTreeMap<String, serde_json::Value> = BTreeMap::new();
-    for (name, keys) in [
-        ("match", &["labelled_masks", "unlabelled_masks"][..]),
-        ("verify", &["kept", "removed", "unparsed", "failed"][..]),
-    ] {
-        let Ok(Some(r)) = StageRecord::read(&dir.join(name)) else { continue };
-        for k in keys {
-            if let Some(v) = r.stats.get(*k) {
-                stats.insert(format!("{name}.{k}"), v.clone());
+    // Counts of the stages that made these labels (a stale record of a stage this
+    // configuration does not run is not theirs).
+    let made_by = |stage: StageId| fps.contains_key(stage.name());
+    if made_by(StageId::Match)
+        && let Ok(Some(r)) = StageRecord::read(&dir.join(StageId::Match.name()))
+    {
+        let m: MatchRecord = r.output().map_err(typed(StageId::Match))?;
+        for (k, v) in
+            [("labelled_masks", m.labelled_masks), ("unlabelled_masks", m.unlabelled_masks)]
+        {
+            if let Some(v) = v {
+                stats.insert(format!("match.{k}"), v.into());
             }
         }
     }
-    for k in ["labelled_fraction", "classes", "instances"] {
-        if let Some(v) = exp.stats.get(k) {
-            stats.insert(k.into(), v.clone());
+    if made_by(StageId::Verify)
+        && let Ok(Some(r)) = StageRecord::read(&dir.join(StageId::Verify.name()))
+    {
+        let v: VerifyRecord = r.output().map_err(typed(StageId::Verify))?;
+        for (k, n) in [
+            ("kept", v.kept),
+            ("removed", v.removed),
+            ("unparsed", v.unparsed),
+            ("failed", v.failed),
+        ] {
+            stats.insert(format!("verify.{k}"), n.into());
         }
     }
-    let get = |k: &str| exp.stats.get(k).cloned().unwrap_or_default();
-    let label = get("label").as_str().unwrap_or_default().trim_start_matches("labels/").to_string();
-    Some(ManifestLine {
+    stats.insert("labelled_fraction".into(), exp_out.labelled_fraction.into());
+    stats.insert("classes".into(), exp_out.classes.into());
+    if let Some(n) = exp_out.instances {
+        stats.insert("instances".into(), n.into());
+    }
+    Ok(Some(ManifestLine {
         dataset: record.dataset.clone(),
         scene_id: record.scene_id.clone(),
         image_id: record.image_id.clone(),
@@ -308,36 +413,37 @@ fn manifest_line(
             .unwrap_or_else(|_| record.rgb.clone())
             .display()
             .to_string(),
-        label,
-        width: get("width").as_u64().unwrap_or(0) as u32,
-        height: get("height").as_u64().unwrap_or(0) as u32,
-        format: get("format").as_str().unwrap_or_default().into(),
-        label_source: get("label_source").as_str().unwrap_or_default().into(),
+        label: exp_out.label.trim_start_matches("labels/").to_string(),
+        width: exp_out.width,
+        height: exp_out.height,
+        format: exp_out.format,
+        label_source: exp_out.label_source,
         stats,
         fingerprints: fps.clone(),
-    })
+    }))
 }
 
 /// Writes `labels/classes.json` and `labels/manifest.jsonl` for `items` (records with the
 /// fingerprints of their fresh stages), sorted by dataset, scene and image.
 pub fn write_manifest(
-    root: &Path,
+    work: &WorkDir,
     vocab: &Vocabulary,
     items: &[(crate::datasets::Record, BTreeMap<String, String>)],
-) -> Result<usize, StoreError> {
-    let labels = root.join("labels");
-    write_atomic(&labels.join("classes.json"), &classes_json(vocab))?;
+) -> Result<usize, ManifestError> {
     use rayon::prelude::*;
-    let mut lines: Vec<ManifestLine> =
-        items.par_iter().filter_map(|(record, fps)| manifest_line(root, record, fps)).collect();
+    let classes = classes_json(vocab).map_err(ManifestError::Serialise)?;
+    write_atomic(&work.classes_file(), &classes)?;
+    let lines: Result<Vec<Option<ManifestLine>>, ManifestError> =
+        items.par_iter().map(|(record, fps)| manifest_line(work, record, fps)).collect();
+    let mut lines: Vec<ManifestLine> = lines?.into_iter().flatten().collect();
     lines.sort_by(|a, b| {
         (&a.dataset, &a.scene_id, &a.image_id).cmp(&(&b.dataset, &b.scene_id, &b.image_id))
     });
     let mut text = String::new();
     for l in &lines {
-        text.push_str(&serde_json::to_string(l).unwrap_or_default());
+        text.push_str(&serde_json::to_string(l).map_err(ManifestError::Serialise)?);
         text.push('\n');
     }
-    write_atomic(&labels.join("manifest.jsonl"), text.as_bytes())?;
+    write_atomic(&work.manifest_file(), text.as_bytes())?;
     Ok(lines.len())
 }

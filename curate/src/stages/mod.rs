@@ -1,15 +1,23 @@
-//! The pipeline stages. Each stage is one module with one entry point from its inputs to
-//! its artifacts; the runner decides whether it runs and where its files go.
+//! The pipeline stages. Each stage is one module with a [`StageSpec`] (what it is: id,
+//! upstream stages, typed parameters, model files, workers) that loads a [`StageRun`] (the
+//! one entry point from its inputs to its artifacts). The runner, not the stage, decides
+//! whether it runs and where its files go; `status` and the triage of a run only ever see
+//! specs, so a stage without its models cannot be asked to run.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use serde::Serialize;
+use serde::de::DeserializeOwned;
 
+use crate::artifacts::ArtifactError;
+use crate::config::Config;
 use crate::datasets::{ItemKey, Record};
 use crate::imageio::{ImageError, LoadedErp, load_erp};
-use crate::store::{StageWriter, StoreError};
+use crate::models::ModelError;
+use crate::store::{StageWriter, StoreError, hash_canonical};
+use crate::workdir::WorkDir;
 
 pub mod export;
 pub mod matching;
@@ -73,17 +81,42 @@ impl std::fmt::Display for StageId {
     }
 }
 
+impl std::str::FromStr for StageId {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        StageId::parse(s).ok_or_else(|| {
+            format!(
+                "unknown stage `{s}`; stages: {}",
+                StageId::ALL.iter().map(|s| s.name()).collect::<Vec<_>>().join(", ")
+            )
+        })
+    }
+}
+
 /// Why a stage did not produce its artifacts for an item.
 #[derive(Debug, thiserror::Error)]
 pub enum StageError {
     /// A problem with this item only (corrupt image, bad artifact): the item fails, the
     /// run goes on.
-    #[error("{0}")]
-    Item(String),
+    #[error("{what}")]
+    Item {
+        /// What went wrong, naming the file where there is one.
+        what: String,
+        /// The underlying error, if any.
+        #[source]
+        source: Option<Box<dyn std::error::Error + Send + Sync>>,
+    },
     /// A problem no later item can escape (disk full, model crashed, server gone): the run
     /// stops, keeping everything already finished.
-    #[error("{0}")]
-    Fatal(String),
+    #[error("{what}")]
+    Fatal {
+        /// What went wrong.
+        what: String,
+        /// The underlying error, if any.
+        #[source]
+        source: Option<Box<dyn std::error::Error + Send + Sync>>,
+    },
     /// The stage wrote its artifacts but some of its work failed (verifier requests): the
     /// artifacts are kept for the audit, the stage counts as failed, a rerun redoes it.
     #[error("{message}")]
@@ -95,21 +128,75 @@ pub enum StageError {
     },
 }
 
+impl StageError {
+    /// An item failure with a message only.
+    pub fn item(what: impl Into<String>) -> Self {
+        StageError::Item { what: what.into(), source: None }
+    }
+
+    /// An item failure caused by `source`.
+    pub fn item_from(
+        what: impl Into<String>,
+        source: impl std::error::Error + Send + Sync + 'static,
+    ) -> Self {
+        StageError::Item { what: what.into(), source: Some(Box::new(source)) }
+    }
+
+    /// A fatal error with a message only.
+    pub fn fatal(what: impl Into<String>) -> Self {
+        StageError::Fatal { what: what.into(), source: None }
+    }
+
+    /// A fatal error caused by `source`.
+    pub fn fatal_from(
+        what: impl Into<String>,
+        source: impl std::error::Error + Send + Sync + 'static,
+    ) -> Self {
+        StageError::Fatal { what: what.into(), source: Some(Box::new(source)) }
+    }
+
+    /// The message with its causes, `a: b: c`, as stage records and run summaries keep it.
+    pub fn chain(&self) -> String {
+        error_chain(self)
+    }
+}
+
+/// `err` and its sources joined by `: `, each source's text once.
+pub fn error_chain(err: &dyn std::error::Error) -> String {
+    let mut msg = err.to_string();
+    let mut src = err.source();
+    while let Some(s) = src {
+        let t = s.to_string();
+        if !msg.ends_with(&t) {
+            msg.push_str(": ");
+            msg.push_str(&t);
+        }
+        src = s.source();
+    }
+    msg
+}
+
 impl From<ImageError> for StageError {
     fn from(e: ImageError) -> Self {
-        StageError::Item(e.to_string())
+        StageError::Item { what: e.to_string(), source: None }
     }
 }
 
 impl From<StoreError> for StageError {
     fn from(e: StoreError) -> Self {
         if e.is_disk_full() {
-            StageError::Fatal(format!(
-                "{e}. The disk is full: free space and rerun; finished items are kept"
-            ))
+            let what =
+                format!("{e}. The disk is full: free space and rerun; finished items are kept");
+            StageError::Fatal { what, source: None }
         } else {
-            StageError::Item(e.to_string())
+            StageError::Item { what: e.to_string(), source: None }
         }
+    }
+}
+
+impl From<ArtifactError> for StageError {
+    fn from(e: ArtifactError) -> Self {
+        StageError::Item { what: e.to_string(), source: None }
     }
 }
 
@@ -121,8 +208,11 @@ pub struct ItemCtx<'a> {
     pub key: &'a ItemKey,
     /// `work/<dataset>/<scene>/<image>`.
     pub dir: PathBuf,
-    /// `--out`.
-    pub root: PathBuf,
+    /// The work directory.
+    pub work: &'a WorkDir,
+    /// Fingerprints of the item's stages that are fresh right now (its upstream stages, for
+    /// a stage that runs).
+    pub done: &'a BTreeMap<StageId, String>,
     erp_width: u32,
     erp: &'a OnceLock<Result<LoadedErp, String>>,
 }
@@ -132,12 +222,12 @@ impl<'a> ItemCtx<'a> {
     pub fn new(
         record: &'a Record,
         key: &'a ItemKey,
-        dir: PathBuf,
-        root: PathBuf,
+        work: &'a WorkDir,
+        done: &'a BTreeMap<StageId, String>,
         erp_width: u32,
         erp: &'a OnceLock<Result<LoadedErp, String>>,
     ) -> Self {
-        Self { record, key, dir, root, erp_width, erp }
+        Self { record, key, dir: work.item_dir(key), work, done, erp_width, erp }
     }
 
     /// The panorama at the working size, decoded once per item and run.
@@ -148,64 +238,254 @@ impl<'a> ItemCtx<'a> {
                 load_erp(&self.record.rgb, erp).map_err(|e| e.to_string())
             })
             .as_ref()
-            .map_err(|e| StageError::Item(e.clone()))
+            .map_err(|e| StageError::item(e.clone()))
     }
 
-    /// The directory of another stage of this item.
-    pub fn stage_dir(&self, stage: StageId) -> PathBuf {
-        self.dir.join(stage.name())
-    }
-
-    /// A file of another stage's artifacts.
-    pub fn artifact(&self, stage: StageId, rel: &str) -> PathBuf {
-        self.stage_dir(stage).join(rel)
+    /// `--out`.
+    pub fn root(&self) -> &Path {
+        self.work.root()
     }
 }
 
-/// Counts a stage reports for one item (go into `stage.json` and the run summary).
-pub type Stats = BTreeMap<String, serde_json::Value>;
-
-/// A pipeline stage.
-pub trait Stage: Send + Sync {
-    /// Which stage this is.
-    fn id(&self) -> StageId;
-
-    /// The stage's own parameters; their fingerprint decides freshness.
-    fn params(&self) -> serde_json::Value;
-
-    /// Upstream stages whose results this stage reads.
-    fn upstream(&self) -> Vec<StageId>;
-
-    /// Whether the source image is an input (its hash joins the fingerprint).
-    fn uses_source(&self) -> bool {
-        false
+impl crate::artifacts::ItemView for ItemCtx<'_> {
+    fn item_dir(&self) -> &Path {
+        &self.dir
     }
 
-    /// Content hashes of model files or other external inputs, by name.
-    fn external_inputs(&self) -> BTreeMap<String, String> {
-        BTreeMap::new()
+    fn item_name(&self) -> String {
+        self.key.as_path()
     }
+
+    fn state_of(&self, stage: StageId) -> Option<String> {
+        if self.done.contains_key(&stage) { None } else { Some("not done".into()) }
+    }
+}
+
+/// The counts and facts a stage reports for one item: a typed record of the stage,
+/// serialised into `stage.json` (`stats`) and summed into the run summary.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Stats(BTreeMap<String, serde_json::Value>);
+
+impl Stats {
+    /// The stats of a typed record (a struct, so its fields become the keys).
+    pub fn of<T: Serialize>(record: &T) -> Result<Self, StageError> {
+        match serde_json::to_value(record) {
+            Ok(serde_json::Value::Object(map)) => Ok(Self(map.into_iter().collect())),
+            Ok(other) => Err(StageError::fatal(format!(
+                "a stage record must serialise to a JSON object, not {other}"
+            ))),
+            Err(e) => Err(StageError::fatal_from("serialising a stage record", e)),
+        }
+    }
+
+    /// The numeric fields (summed over items in the run summary).
+    pub fn numbers(&self) -> impl Iterator<Item = (&str, f64)> + '_ {
+        self.0.iter().filter_map(|(k, v)| v.as_f64().map(|x| (k.as_str(), x)))
+    }
+
+    /// The map as written to `stage.json`.
+    pub fn into_map(self) -> BTreeMap<String, serde_json::Value> {
+        self.0
+    }
+}
+
+/// Reads a stage record's `stats` back as the stage's typed record.
+pub fn read_stats<T: DeserializeOwned>(
+    stats: &BTreeMap<String, serde_json::Value>,
+) -> Result<T, serde_json::Error> {
+    let map: serde_json::Map<String, serde_json::Value> =
+        stats.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    serde_json::from_value(serde_json::Value::Object(map))
+}
+
+/// How many workers a stage gets in the pipelined runner.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Workers {
+    /// One: a model stage owns one session and runs one item at a time.
+    One,
+    /// `--jobs` (every core by default): CPU stages.
+    Jobs,
+    /// A fixed number (the verifier holds several items' requests in flight).
+    Fixed(usize),
+}
+
+impl Workers {
+    /// The count for a run with `jobs` item threads.
+    pub fn count(self, jobs: usize) -> usize {
+        match self {
+            Workers::One => 1,
+            Workers::Jobs => jobs.max(1),
+            Workers::Fixed(n) => n.max(1),
+        }
+    }
+}
+
+/// A model file whose content hash joins a stage's fingerprint.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ModelFile {
+    /// The config key naming it (`sam3.encoder`).
+    pub key: &'static str,
+    /// The file; empty when the key is unset (an optional file).
+    pub path: PathBuf,
+}
+
+/// Why a stage could not be loaded (nothing has run).
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    /// A configuration problem (exit 1).
+    #[error("{0}")]
+    Config(String),
+    /// A model problem: a graph that does not fit the contract is a configuration mistake
+    /// (exit 1), a missing file or runtime is fatal (exit 2).
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// Something the stage needs is not there (a server down): exit 2.
+    #[error("{0}")]
+    Unavailable(String),
+}
+
+impl LoadError {
+    /// The exit code of a command that stops on this error.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            LoadError::Config(_) | LoadError::Model(ModelError::Contract { .. }) => 1,
+            LoadError::Model(_) | LoadError::Unavailable(_) => 2,
+        }
+    }
+}
+
+/// What a stage's loader sees: the whole configuration (for settings that do not change
+/// its output, such as execution providers or server addresses) and the work directory.
+pub struct LoadCtx<'a> {
+    /// The effective configuration.
+    pub config: &'a Config,
+    /// The work directory.
+    pub work: &'a WorkDir,
+}
+
+/// A loaded stage: models in memory, servers connected.
+pub trait StageRun: Send + Sync {
+    /// Computes the artifacts of one item into `out`.
+    fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Stats, StageError>;
 
     /// A progress line for the stage's bar (verify: requests in flight, verdict counts).
     fn progress_message(&self) -> Option<String> {
         None
     }
-
-    /// Computes the artifacts of one item into `out`.
-    fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Stats, StageError>;
 }
 
-/// Reads and parses a JSON artifact of an upstream stage.
-pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, StageError> {
+type Loader = dyn Fn(&LoadCtx<'_>) -> Result<Box<dyn StageRun>, LoadError> + Send + Sync;
+
+/// What a stage is, without its models: enough for fingerprints, `status` and the triage.
+pub struct StageSpec {
+    id: StageId,
+    upstream: Vec<StageId>,
+    uses_source: bool,
+    params_fp: String,
+    models: Vec<ModelFile>,
+    workers: Workers,
+    loader: Box<Loader>,
+}
+
+impl StageSpec {
+    /// A spec with typed parameters `params` (their canonical JSON fingerprint decides
+    /// freshness) and the loader that builds the run from the same parameters.
+    pub fn new<P, F>(id: StageId, params: P, load: F) -> Result<Self, LoadError>
+    where
+        P: Serialize + Send + Sync + 'static,
+        F: Fn(&P, &LoadCtx<'_>) -> Result<Box<dyn StageRun>, LoadError> + Send + Sync + 'static,
+    {
+        let params_fp = hash_canonical(&params).map_err(|e| {
+            LoadError::Config(format!("stage {id}: its parameters do not serialise: {e}"))
+        })?;
+        Ok(Self {
+            id,
+            upstream: Vec::new(),
+            uses_source: false,
+            params_fp,
+            models: Vec::new(),
+            workers: Workers::Jobs,
+            loader: Box::new(move |ctx| load(&params, ctx)),
+        })
+    }
+
+    /// Upstream stages whose results this stage reads.
+    pub fn with_upstream(mut self, upstream: Vec<StageId>) -> Self {
+        self.upstream = upstream;
+        self
+    }
+
+    /// The source image is an input (its hash joins the fingerprint).
+    pub fn with_source(mut self) -> Self {
+        self.uses_source = true;
+        self
+    }
+
+    /// Model files whose hashes join the fingerprint.
+    pub fn with_models(mut self, models: Vec<ModelFile>) -> Self {
+        self.models = models;
+        self
+    }
+
+    /// Workers in the pipelined runner.
+    pub fn with_workers(mut self, workers: Workers) -> Self {
+        self.workers = workers;
+        self
+    }
+
+    /// Which stage this is.
+    pub fn id(&self) -> StageId {
+        self.id
+    }
+
+    /// Upstream stages.
+    pub fn upstream(&self) -> &[StageId] {
+        &self.upstream
+    }
+
+    /// Whether the source image is an input.
+    pub fn uses_source(&self) -> bool {
+        self.uses_source
+    }
+
+    /// Fingerprint of the parameters.
+    pub fn params_fp(&self) -> &str {
+        &self.params_fp
+    }
+
+    /// Model files.
+    pub fn models(&self) -> &[ModelFile] {
+        &self.models
+    }
+
+    /// Workers.
+    pub fn workers(&self) -> Workers {
+        self.workers
+    }
+
+    /// Loads the stage's models (or connects its server) and returns the run.
+    pub fn load(&self, ctx: &LoadCtx<'_>) -> Result<Box<dyn StageRun>, LoadError> {
+        (self.loader)(ctx)
+    }
+}
+
+/// Reads and parses a JSON file.
+pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, StageError> {
     let bytes = std::fs::read(path)
-        .map_err(|e| StageError::Item(format!("reading {}: {e}", path.display())))?;
+        .map_err(|e| StageError::item_from(format!("reading {}", path.display()), e))?;
     serde_json::from_slice(&bytes)
-        .map_err(|e| StageError::Item(format!("parsing {}: {e}", path.display())))
+        .map_err(|e| StageError::item_from(format!("parsing {}", path.display()), e))
 }
 
 /// Serializes a JSON artifact (pretty, stable key order, trailing newline).
-pub fn to_json<T: Serialize>(value: &T) -> Vec<u8> {
-    let mut v = serde_json::to_vec_pretty(value).unwrap_or_default();
+pub fn to_json<T: Serialize>(value: &T) -> Result<Vec<u8>, StageError> {
+    let mut v = serde_json::to_vec_pretty(value)
+        .map_err(|e| StageError::fatal_from("serialising a JSON artifact", e))?;
     v.push(b'\n');
-    v
+    Ok(v)
+}
+
+/// Rounds to 6 decimals: scores and fractions in artifacts stay short and stable.
+pub fn round6(v: f64) -> f64 {
+    (v * 1e6).round() / 1e6
 }

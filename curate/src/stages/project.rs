@@ -2,8 +2,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{ItemCtx, Stage, StageError, StageId, Stats, to_json};
-use crate::config::Config;
+use super::{ItemCtx, LoadError, StageError, StageId, StageRun, StageSpec, Stats, to_json};
+use crate::artifacts;
+use crate::config::{Config, ErpConfig, ProjectionConfig};
 use crate::imageio::png_rgb;
 use crate::store::StageWriter;
 use projection::{CropGrid, CropSampler, Erp, PinholeCrop};
@@ -83,27 +84,47 @@ fn round12(v: f64) -> f64 {
     if r == 0.0 { 0.0 } else { r }
 }
 
-/// File name of crop `index`.
-pub fn crop_name(index: usize) -> String {
-    format!("crops/{index:02}.png")
+/// What decides the crops: the working size and the grid.
+#[derive(Debug, Clone, Serialize)]
+struct ProjectParams {
+    erp: ErpConfig,
+    projection: ProjectionConfig,
+}
+
+/// What `project` records per item (`stage.json` `stats`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ProjectRecord {
+    /// Crops written.
+    pub crops: usize,
+    /// Source panorama width on disk.
+    pub source_width: u32,
+    /// Source panorama height on disk.
+    pub source_height: u32,
+}
+
+/// The `project` stage's spec.
+pub fn spec(config: &Config) -> Result<StageSpec, LoadError> {
+    let params = ProjectParams { erp: config.erp.clone(), projection: config.projection.clone() };
+    Ok(StageSpec::new(StageId::Project, params, |p, _| {
+        let stage = ProjectStage::new(&p.erp, &p.projection).map_err(LoadError::Config)?;
+        Ok(Box::new(stage) as Box<dyn StageRun>)
+    })?
+    .with_source())
 }
 
 /// The `project` stage, holding the grid and its precomputed sampling maps.
 pub struct ProjectStage {
     grid: CropGrid,
     sampler: CropSampler,
-    params: serde_json::Value,
 }
 
 impl ProjectStage {
-    /// Builds the grid and maps from the config (once per run).
-    pub fn new(config: &Config) -> Result<Self, String> {
-        let grid =
-            CropGrid::new(config.projection.grid_spec()).map_err(|e| format!("projection: {e}"))?;
-        let erp = Erp::new(config.erp.width).map_err(|e| format!("erp.width: {e}"))?;
+    /// Builds the grid and maps (once per run).
+    pub fn new(erp: &ErpConfig, projection: &ProjectionConfig) -> Result<Self, String> {
+        let grid = CropGrid::new(projection.grid_spec()).map_err(|e| format!("projection: {e}"))?;
+        let erp = Erp::new(erp.width).map_err(|e| format!("erp.width: {e}"))?;
         let sampler = CropSampler::new(&grid, erp);
-        let params = serde_json::json!({ "erp": config.erp, "projection": config.projection });
-        Ok(Self { grid, sampler, params })
+        Ok(Self { grid, sampler })
     }
 
     /// The crop grid.
@@ -121,36 +142,22 @@ impl ProjectStage {
     }
 }
 
-impl Stage for ProjectStage {
-    fn id(&self) -> StageId {
-        StageId::Project
-    }
-
-    fn params(&self) -> serde_json::Value {
-        self.params.clone()
-    }
-
-    fn upstream(&self) -> Vec<StageId> {
-        Vec::new()
-    }
-
-    fn uses_source(&self) -> bool {
-        true
-    }
-
+impl StageRun for ProjectStage {
     fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Stats, StageError> {
         let erp = item.erp()?;
-        let crops = self.sampler.sample(&erp.rgb).map_err(|e| StageError::Item(e.to_string()))?;
+        let crops = self
+            .sampler
+            .sample(&erp.rgb)
+            .map_err(|e| StageError::item_from("sampling crops", e))?;
         for (i, crop) in crops.iter().enumerate() {
-            let name = crop_name(i);
-            let bytes = png_rgb(&name, crop)?;
-            out.write(&name, &bytes)?;
+            let a = artifacts::crop(i);
+            out.write(a.rel(), &png_rgb(a.rel(), crop)?)?;
         }
-        out.write("cameras.json", &to_json(&self.cameras()))?;
-        let mut stats = Stats::new();
-        stats.insert("crops".into(), crops.len().into());
-        stats.insert("source_width".into(), erp.source_width.into());
-        stats.insert("source_height".into(), erp.source_height.into());
-        Ok(stats)
+        out.write(artifacts::CAMERAS.rel(), &to_json(&self.cameras())?)?;
+        Stats::of(&ProjectRecord {
+            crops: crops.len(),
+            source_width: erp.source_width,
+            source_height: erp.source_height,
+        })
     }
 }

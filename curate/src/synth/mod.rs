@@ -41,6 +41,20 @@ pub enum SynthError {
     /// Encoding failed.
     #[error(transparent)]
     Image(#[from] crate::imageio::ImageError),
+    /// Serialising a JSON file failed.
+    #[error("serialising {what}: {source}")]
+    Json {
+        /// Which file.
+        what: &'static str,
+        /// Why.
+        source: serde_json::Error,
+    },
+}
+
+fn json_bytes<T: serde::Serialize>(what: &'static str, v: &T) -> Result<Vec<u8>, SynthError> {
+    let mut b = serde_json::to_vec_pretty(v).map_err(|source| SynthError::Json { what, source })?;
+    b.push(b'\n');
+    Ok(b)
 }
 
 #[derive(Serialize)]
@@ -144,12 +158,12 @@ pub fn write_dataset(out: &Path, opts: &SynthOptions) -> Result<usize, SynthErro
                 &png_gray16("instance", opts.width, opts.width / 2, &r.instance)?,
             )?;
             let cam_json = serde_json::json!({"position": cam, "room": scene.room, "frame": "x right, y up, z forward; room floor at y = 0"});
-            write_atomic(&dir.join("camera.json"), &crate::stages::to_json(&cam_json))?;
+            write_atomic(&dir.join("camera.json"), &json_bytes("camera.json", &cam_json)?)?;
             ms.panoramas.push(ManifestPano { id: pano_id, camera: *cam });
             count += 1;
         }
         manifest.scenes.push(ms);
     }
-    write_atomic(&out.join("synth.json"), &crate::stages::to_json(&manifest))?;
+    write_atomic(&out.join("synth.json"), &json_bytes("synth.json", &manifest)?)?;
     Ok(count)
 }

@@ -10,12 +10,11 @@ use serde::{Deserialize, Serialize};
 
 pub use self::core::MaskMatch;
 use self::core::{SplatRegion, assign, compose, merge_regions};
-use super::panst3r::{Regions, region_names};
-use super::project::Cameras;
-use super::sam3::read_masks;
-use super::{ItemCtx, Stage, StageError, StageId, Stats, read_json, to_json};
-use crate::config::Config;
-use crate::imageio::{decode_gray, png_gray, png_gray16};
+use super::sam3::decode_masks;
+use super::{ItemCtx, LoadError, StageError, StageId, StageRun, StageSpec, Stats, round6, to_json};
+use crate::artifacts;
+use crate::config::{Affinity, Config, ErpConfig, MatchConfig, ProjectionConfig, Regions};
+use crate::imageio::{png_gray, png_gray16};
 use crate::masks::BitMask;
 use crate::store::StageWriter;
 use crate::vocab::Vocabulary;
@@ -24,8 +23,8 @@ use projection::{CropGrid, Erp, Gray8, SplatMap};
 /// `matches.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Matches {
-    /// "merged" or "per-crop".
-    pub affinity: String,
+    /// `merged` or `per-crop`.
+    pub affinity: Affinity,
     /// τ.
     pub iou_threshold: f64,
     /// The regions masks were matched against.
@@ -79,17 +78,66 @@ pub struct SecondBest {
     pub iou: f64,
 }
 
-/// Reads `matches.json` of an item.
-pub fn read_matches(item: &ItemCtx<'_>) -> Result<Matches, StageError> {
-    read_json(&item.artifact(StageId::Match, "matches.json"))
-}
-
-fn round6(v: f64) -> f64 {
-    (v * 1e6).round() / 1e6
-}
-
 /// Component regions of every crop: the component-id maps, and each id's class.
 pub type Components<'a> = (&'a [Vec<u16>], &'a [BTreeMap<u32, u32>]);
+
+/// What decides the matching: its own keys, whether SAM3 masks exist, the grid and the
+/// working size (the footprints come from them).
+#[derive(Debug, Clone, Serialize)]
+struct MatchParams {
+    #[serde(rename = "match")]
+    matching: MatchConfig,
+    use_sam3: bool,
+    grid: ProjectionConfig,
+    erp: ErpConfig,
+}
+
+/// What `match` records per item (the mask counts only when SAM3 ran).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MatchRecord {
+    /// Fraction of ERP pixels the raw splatted map labels.
+    pub raw_labelled_fraction: f64,
+    /// SAM3 masks.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub masks: Option<usize>,
+    /// Masks that got a label.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub labelled_masks: Option<usize>,
+    /// Masks without a valid match.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unlabelled_masks: Option<usize>,
+    /// Crop regions splatted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub regions: Option<usize>,
+    /// Regions after merging across crops.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub merged_regions: Option<usize>,
+    /// Fraction of ERP pixels the matched map labels.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub matched_labelled_fraction: Option<f64>,
+}
+
+/// The `match` stage's spec.
+pub fn spec(config: &Config, vocab: &Vocabulary) -> Result<StageSpec, LoadError> {
+    let params = MatchParams {
+        matching: config.matching.clone(),
+        use_sam3: config.sam3.enabled,
+        grid: config.projection.clone(),
+        erp: config.erp.clone(),
+    };
+    let upstream = if config.sam3.enabled {
+        vec![StageId::Project, StageId::Sam3, StageId::Panst3r]
+    } else {
+        vec![StageId::Project, StageId::Panst3r]
+    };
+    let vocab = vocab.clone();
+    Ok(StageSpec::new(StageId::Match, params, move |p, _| {
+        let stage = MatchStage::build(&p.matching, p.use_sam3, &p.grid, &p.erp, vocab.clone())
+            .map_err(LoadError::Config)?;
+        Ok(Box::new(stage) as Box<dyn StageRun>)
+    })?
+    .with_upstream(upstream))
+}
 
 /// The `match` stage, holding the crop footprints (computed once per run).
 pub struct MatchStage {
@@ -100,15 +148,23 @@ pub struct MatchStage {
     splat: Arc<SplatMap>,
     footprints: Vec<BitMask>,
     vocab: Vocabulary,
-    params_json: serde_json::Value,
 }
 
 impl MatchStage {
     /// Builds the footprints of the configured grid.
     pub fn new(config: &Config, vocab: Vocabulary) -> Result<Self, String> {
-        let grid =
-            CropGrid::new(config.projection.grid_spec()).map_err(|e| format!("projection: {e}"))?;
-        let erp = Erp::new(config.erp.width).map_err(|e| format!("erp.width: {e}"))?;
+        Self::build(&config.matching, config.sam3.enabled, &config.projection, &config.erp, vocab)
+    }
+
+    fn build(
+        m: &MatchConfig,
+        use_sam3: bool,
+        grid: &ProjectionConfig,
+        erp: &ErpConfig,
+        vocab: Vocabulary,
+    ) -> Result<Self, String> {
+        let grid = CropGrid::new(grid.grid_spec()).map_err(|e| format!("projection: {e}"))?;
+        let erp = Erp::new(erp.width).map_err(|e| format!("erp.width: {e}"))?;
         let splat = SplatMap::new(&grid, erp);
         let footprints = (0..splat.len())
             .map(|k| {
@@ -119,17 +175,14 @@ impl MatchStage {
                 m
             })
             .collect();
-        let m = &config.matching;
-        let params_json = serde_json::json!({ "match": m, "use_sam3": config.sam3.enabled, "grid": config.projection, "erp": config.erp });
         Ok(Self {
             tau: m.iou_threshold,
-            merged: m.affinity == "merged",
+            merged: m.affinity == Affinity::Merged,
             merge_overlap: m.merge_overlap,
-            use_sam3: config.sam3.enabled,
+            use_sam3,
             splat: Arc::new(splat),
             footprints,
             vocab,
-            params_json,
         })
     }
 
@@ -261,76 +314,56 @@ impl MatchStage {
     }
 }
 
-impl Stage for MatchStage {
-    fn id(&self) -> StageId {
-        StageId::Match
-    }
-
-    fn params(&self) -> serde_json::Value {
-        self.params_json.clone()
-    }
-
-    fn upstream(&self) -> Vec<StageId> {
-        if self.use_sam3 {
-            vec![StageId::Project, StageId::Sam3, StageId::Panst3r]
-        } else {
-            vec![StageId::Project, StageId::Panst3r]
-        }
-    }
-
+impl StageRun for MatchStage {
     fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Stats, StageError> {
-        let cams: Cameras = read_json(&item.artifact(StageId::Project, "cameras.json"))?;
+        let cams = artifacts::CAMERAS.read(item)?;
         if cams.crops.len() != self.splat.len() {
-            return Err(StageError::Item(format!(
+            return Err(StageError::item(format!(
                 "cameras.json has {} crops but the configured grid has {}; rerun `project`",
                 cams.crops.len(),
                 self.splat.len()
             )));
         }
-        let regions: Regions = read_json(&item.artifact(StageId::Panst3r, "regions.json"))?;
+        let regions = artifacts::REGIONS.read(item)?;
+        let components_mode = regions.mode == Regions::Components;
         let mut crops = Vec::with_capacity(cams.crops.len());
         let mut ids = Vec::new();
         for c in &cams.crops {
-            let (name, ids_name) = region_names(c.index as usize);
-            crops.push(decode_gray(&item.artifact(StageId::Panst3r, &name), c.width, c.height)?);
-            if regions.mode == "components" {
-                let path = item.artifact(StageId::Panst3r, &ids_name);
-                let img = image::open(&path)
-                    .map_err(|e| StageError::Item(format!("decoding {}: {e}", path.display())))?
-                    .into_luma16();
-                ids.push(img.into_raw());
+            let index = c.index as usize;
+            crops.push(artifacts::region_map(index).read(item, c.width, c.height)?);
+            if components_mode {
+                ids.push(artifacts::region_ids(index).read(item, c.width, c.height)?);
             }
         }
         let erp = self.splat.erp();
         let (w, h) = (erp.width(), erp.height());
-        let raw = self.raw_map(&crops).map_err(StageError::Item)?;
-        out.write("semantic_raw.png", &png_gray("semantic_raw.png", &raw)?)?;
-        let mut stats = Stats::new();
+        let raw = self.raw_map(&crops).map_err(StageError::item)?;
+        let raw_rel = artifacts::SEMANTIC_RAW.rel();
+        out.write(raw_rel, &png_gray(raw_rel, &raw)?)?;
         let raw_labelled = raw.as_raw().iter().filter(|&&v| v != 255).count();
-        stats.insert(
-            "raw_labelled_fraction".into(),
-            serde_json::json!(round6(raw_labelled as f64 / erp.len() as f64)),
-        );
+        let mut record = MatchRecord {
+            raw_labelled_fraction: round6(raw_labelled as f64 / erp.len() as f64),
+            masks: None,
+            labelled_masks: None,
+            unlabelled_masks: None,
+            regions: None,
+            merged_regions: None,
+            matched_labelled_fraction: None,
+        };
         if !self.use_sam3 {
-            return Ok(stats);
+            return Stats::of(&record);
         }
         let classes_of: Vec<BTreeMap<u32, u32>> = regions
             .crops
             .iter()
             .map(|c| c.regions.iter().map(|r| (r.region, r.class_id)).collect())
             .collect();
-        let components =
-            (regions.mode == "components").then_some((ids.as_slice(), classes_of.as_slice()));
+        let components = components_mode.then_some((ids.as_slice(), classes_of.as_slice()));
         let splats = self.splat_regions(&crops, components);
-        let records = read_masks(item)?;
-        let masks: Vec<BitMask> = records
-            .iter()
-            .map(|r| {
-                r.decode().map_err(|e| StageError::Item(format!("masks.json mask {}: {e}", r.id)))
-            })
-            .collect::<Result<_, _>>()?;
+        let records = artifacts::MASKS.read(item)?;
+        let masks = decode_masks(&records)?;
         if masks.iter().any(|m| m.width() != w || m.height() != h) {
-            return Err(StageError::Item(format!(
+            return Err(StageError::item(format!(
                 "masks.json masks are not {w}x{h}; rerun `sam3`"
             )));
         }
@@ -339,12 +372,15 @@ impl Stage for MatchStage {
         let labels: Vec<Option<u32>> = matched.iter().map(|m| m.label).collect();
         let refs: Vec<&BitMask> = masks.iter().collect();
         let (class_map, inst_map) = compose(&refs, &labels, w, h);
-        let sem = Gray8::from_raw(w, h, class_map).map_err(|e| StageError::Item(e.to_string()))?;
-        out.write("semantic_matched.png", &png_gray("semantic_matched.png", &sem)?)?;
-        out.write("instances_matched.png", &png_gray16("instances_matched.png", w, h, &inst_map)?)?;
+        let sem = Gray8::from_raw(w, h, class_map)
+            .map_err(|e| StageError::item_from("the matched label map", e))?;
+        let (sem_rel, inst_rel) =
+            (artifacts::SEMANTIC_MATCHED.rel(), artifacts::INSTANCES_MATCHED.rel());
+        out.write(sem_rel, &png_gray(sem_rel, &sem)?)?;
+        out.write(inst_rel, &png_gray16(inst_rel, w, h, &inst_map)?)?;
         let labelled = matched.iter().filter(|m| m.label.is_some()).count();
         let result = Matches {
-            affinity: if self.merged { "merged".into() } else { "per-crop".into() },
+            affinity: if self.merged { Affinity::Merged } else { Affinity::PerCrop },
             iou_threshold: self.tau,
             regions: infos,
             masks: matched
@@ -365,17 +401,14 @@ impl Stage for MatchStage {
                 })
                 .collect(),
         };
-        out.write("matches.json", &to_json(&result))?;
+        out.write(artifacts::MATCHES.rel(), &to_json(&result)?)?;
         let covered = sem.as_raw().iter().filter(|&&v| v != 255).count();
-        stats.insert("masks".into(), masks.len().into());
-        stats.insert("labelled_masks".into(), labelled.into());
-        stats.insert("unlabelled_masks".into(), (masks.len() - labelled).into());
-        stats.insert("regions".into(), splats.len().into());
-        stats.insert("merged_regions".into(), result.regions.len().into());
-        stats.insert(
-            "matched_labelled_fraction".into(),
-            serde_json::json!(round6(covered as f64 / erp.len() as f64)),
-        );
-        Ok(stats)
+        record.masks = Some(masks.len());
+        record.labelled_masks = Some(labelled);
+        record.unlabelled_masks = Some(masks.len() - labelled);
+        record.regions = Some(splats.len());
+        record.merged_regions = Some(result.regions.len());
+        record.matched_labelled_fraction = Some(round6(covered as f64 / erp.len() as f64));
+        Stats::of(&record)
     }
 }

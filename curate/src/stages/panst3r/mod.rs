@@ -9,10 +9,13 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 use self::postprocess::{PanopticParams, panoptic_v2};
-use super::project::{Cameras, crop_name};
-use super::{ItemCtx, Stage, StageError, StageId, Stats, read_json, to_json};
-use crate::config::Config;
-use crate::imageio::{decode_rgb_sized, png_gray, png_gray16};
+use super::{
+    ItemCtx, LoadError, ModelFile, StageError, StageId, StageRun, StageSpec, Stats, Workers,
+    round6, to_json,
+};
+use crate::artifacts;
+use crate::config::{Config, Regions as RegionMode};
+use crate::imageio::{png_gray, png_gray16};
 use crate::masks::{BitMask, components};
 use crate::models::{Expect, Input, Model, ModelError};
 use crate::store::StageWriter;
@@ -107,8 +110,8 @@ impl Panst3rModel {
 /// `regions.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Regions {
-    /// "class" or "components".
-    pub mode: String,
+    /// `class` or `components`.
+    pub mode: RegionMode,
     /// Per crop, in crop order.
     pub crops: Vec<CropRegions>,
     /// Per query.
@@ -161,91 +164,93 @@ pub struct QueryRecord {
     pub area: u64,
 }
 
-/// File names of crop `i`'s label map and (components mode) component-id map.
-pub fn region_names(i: usize) -> (String, String) {
-    (format!("regions/{i:02}.png"), format!("regions/{i:02}.ids.png"))
+/// What decides the crop labels: the post-processing parameters, the region mode and the
+/// vocabulary (the graph and the class embeddings join the fingerprint by content hash).
+#[derive(Debug, Clone, Serialize)]
+struct Panst3rParams {
+    score_thresh: f64,
+    mask_threshold: f64,
+    overlap_threshold: f64,
+    iterations: u32,
+    regions: RegionMode,
+    vocabulary: Vec<String>,
 }
 
-/// The `panst3r` stage.
+/// What `panst3r` records per item.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Panst3rRecord {
+    /// Regions over all crops.
+    pub regions: usize,
+    /// Fraction of crop pixels with a label.
+    pub labelled_fraction: f64,
+    /// Time in the graph.
+    pub model_ms: u64,
+    /// Time in the panoptic post-processing.
+    pub postprocess_ms: u64,
+}
+
+/// The `panst3r` stage's spec.
+pub fn spec(config: &Config, vocab: &Vocabulary) -> Result<StageSpec, LoadError> {
+    let q = &config.panst3r;
+    let params = Panst3rParams {
+        score_thresh: q.score_thresh,
+        mask_threshold: q.mask_threshold,
+        overlap_threshold: q.overlap_threshold,
+        iterations: q.iterations,
+        regions: q.regions,
+        vocabulary: vocab.names().to_vec(),
+    };
+    let models = vec![
+        ModelFile { key: "panst3r.model", path: q.model.clone() },
+        ModelFile { key: "panst3r.class_embeddings", path: q.class_embeddings.clone() },
+    ];
+    let vocab = vocab.clone();
+    Ok(StageSpec::new(StageId::Panst3r, params, move |p, ctx| {
+        let stage = Panst3rStage {
+            params: PanopticParams {
+                score_thresh: p.score_thresh as f32,
+                mask_threshold: p.mask_threshold as f32,
+                overlap_threshold: p.overlap_threshold as f32,
+                iterations: p.iterations,
+            },
+            mode: p.regions,
+            model: Panst3rModel::load(ctx.config, &vocab)?,
+            vocab: vocab.clone(),
+        };
+        Ok(Box::new(stage) as Box<dyn StageRun>)
+    })?
+    .with_upstream(vec![StageId::Project])
+    .with_models(models)
+    .with_workers(Workers::One))
+}
+
+/// The `panst3r` stage, with its graph loaded.
 pub struct Panst3rStage {
     params: PanopticParams,
-    components: bool,
+    mode: RegionMode,
     vocab: Vocabulary,
-    params_json: serde_json::Value,
-    model: Option<Panst3rModel>,
-    hashes: BTreeMap<String, String>,
+    model: Panst3rModel,
 }
 
-impl Panst3rStage {
-    /// Builds the stage; `model` is `None` when only fingerprints are needed.
-    pub fn new(
-        config: &Config,
-        vocab: Vocabulary,
-        model: Option<Panst3rModel>,
-        hashes: BTreeMap<String, String>,
-    ) -> Self {
-        let q = &config.panst3r;
-        let params = PanopticParams {
-            score_thresh: q.score_thresh as f32,
-            mask_threshold: q.mask_threshold as f32,
-            overlap_threshold: q.overlap_threshold as f32,
-            iterations: q.iterations,
-        };
-        let params_json = serde_json::json!({
-            "score_thresh": q.score_thresh, "mask_threshold": q.mask_threshold,
-            "overlap_threshold": q.overlap_threshold, "iterations": q.iterations, "regions": q.regions,
-            "vocabulary": vocab.names(),
-        });
-        Self { params, components: q.regions == "components", vocab, params_json, model, hashes }
-    }
-}
-
-fn round6(v: f64) -> f64 {
-    (v * 1e6).round() / 1e6
-}
-
-impl Stage for Panst3rStage {
-    fn id(&self) -> StageId {
-        StageId::Panst3r
-    }
-
-    fn params(&self) -> serde_json::Value {
-        self.params_json.clone()
-    }
-
-    fn upstream(&self) -> Vec<StageId> {
-        vec![StageId::Project]
-    }
-
-    fn external_inputs(&self) -> BTreeMap<String, String> {
-        self.hashes.clone()
-    }
-
+impl StageRun for Panst3rStage {
     fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Stats, StageError> {
-        let m = self
-            .model
-            .as_ref()
-            .ok_or_else(|| StageError::Fatal("panst3r model not loaded".into()))?;
-        let cams: Cameras = read_json(&item.artifact(StageId::Project, "cameras.json"))?;
+        let m = &self.model;
+        let cams = artifacts::CAMERAS.read(item)?;
         let views = cams.crops.len();
         let (cw, ch) = cams
             .crops
             .first()
             .map(|c| (c.width, c.height))
-            .ok_or_else(|| StageError::Item("cameras.json lists no crops".into()))?;
+            .ok_or_else(|| StageError::item("cameras.json lists no crops"))?;
         if cams.crops.iter().any(|c| (c.width, c.height) != (cw, ch)) {
-            return Err(StageError::Item(
-                "crops of different sizes cannot go through PanSt3R in one call".into(),
+            return Err(StageError::item(
+                "crops of different sizes cannot go through PanSt3R in one call",
             ));
         }
         let plane = (cw * ch) as usize;
         let mut images = vec![0f32; views * 3 * plane];
         for (v, cam) in cams.crops.iter().enumerate() {
-            let crop = decode_rgb_sized(
-                &item.artifact(StageId::Project, &crop_name(cam.index as usize)),
-                cw,
-                ch,
-            )?;
+            let crop = artifacts::crop(cam.index as usize).read(item, cw, ch)?;
             for (i, px) in crop.as_raw().chunks_exact(3).enumerate() {
                 for c in 0..3 {
                     images[(v * 3 + c) * plane + i] = (px[c] as f32 / 255.0 - 0.5) / 0.5;
@@ -258,7 +263,10 @@ impl Stage for Panst3rStage {
         if let Some((rows, cols, data)) = &m.class_emb {
             inputs.push(("class_emb", Input::F32(vec![*rows as i64, *cols as i64], data.clone())));
         }
-        let outputs = m.model.run(inputs).map_err(|e| StageError::Fatal(e.to_string()))?;
+        let outputs = m
+            .model
+            .run(inputs)
+            .map_err(|e| StageError::fatal_from("PanSt3R inference failed", e))?;
         let model_ms = t.elapsed().as_secs_f64() * 1e3;
         let pick = |name: &str| {
             m.model
@@ -266,12 +274,12 @@ impl Stage for Panst3rStage {
                 .iter()
                 .position(|t| t.name == name)
                 .map(|i| &outputs[i])
-                .ok_or_else(|| StageError::Fatal(format!("PanSt3R output {name} missing")))
+                .ok_or_else(|| StageError::fatal(format!("PanSt3R output {name} missing")))
         };
         let (ls, logits) = pick("pred_logits")?;
         let (ms, masks) = pick("pred_masks")?;
         let bad = |what: String| {
-            StageError::Fatal(format!(
+            StageError::fatal(format!(
                 "PanSt3R returned {what}; the graph does not fit the contract"
             ))
         };
@@ -296,10 +304,13 @@ impl Stage for Panst3rStage {
         let mut crops = Vec::with_capacity(views);
         let mut labelled = 0u64;
         for (v, labels) in pan.labels.iter().enumerate() {
-            let (name, ids_name) = region_names(cams.crops[v].index as usize);
+            let (map, ids_map) = (
+                artifacts::region_map(cams.crops[v].index as usize),
+                artifacts::region_ids(cams.crops[v].index as usize),
+            );
             let img = Gray8::from_raw(cw, ch, labels.clone())
-                .map_err(|e| StageError::Item(e.to_string()))?;
-            out.write(&name, &png_gray(&name, &img)?)?;
+                .map_err(|e| StageError::item_from("a crop label map", e))?;
+            out.write(map.rel(), &png_gray(map.rel(), &img)?)?;
             let mut per_class: BTreeMap<u8, u64> = BTreeMap::new();
             for &l in labels {
                 *per_class.entry(l).or_default() += 1;
@@ -314,7 +325,7 @@ impl Stage for Panst3rStage {
                     .fold(0.0, f64::max)
             };
             let mut regions = Vec::new();
-            if self.components {
+            if self.mode == RegionMode::Components {
                 let mut ids = vec![0u16; labels.len()];
                 let mut next = 1u32;
                 for &cls in per_class.keys() {
@@ -335,7 +346,7 @@ impl Stage for Panst3rStage {
                     }
                     next += sizes.len() as u32;
                 }
-                out.write(&ids_name, &png_gray16(&ids_name, cw, ch, &ids)?)?;
+                out.write(ids_map.rel(), &png_gray16(ids_map.rel(), cw, ch, &ids)?)?;
             } else {
                 for (&cls, &n) in per_class.iter() {
                     regions.push(RegionRecord {
@@ -365,20 +376,13 @@ impl Stage for Panst3rStage {
             })
             .collect();
         let n_regions: usize = crops.iter().map(|c| c.regions.len()).sum();
-        let record = Regions {
-            mode: if self.components { "components".into() } else { "class".into() },
-            crops,
-            queries,
-        };
-        out.write("regions.json", &to_json(&record))?;
-        let mut stats = Stats::new();
-        stats.insert("regions".into(), n_regions.into());
-        stats.insert(
-            "labelled_fraction".into(),
-            serde_json::json!(round6(labelled as f64 / (views * plane) as f64)),
-        );
-        stats.insert("model_ms".into(), (model_ms.round() as u64).into());
-        stats.insert("postprocess_ms".into(), (post_ms.round() as u64).into());
-        Ok(stats)
+        let record = Regions { mode: self.mode, crops, queries };
+        out.write(artifacts::REGIONS.rel(), &to_json(&record)?)?;
+        Stats::of(&Panst3rRecord {
+            regions: n_regions,
+            labelled_fraction: round6(labelled as f64 / (views * plane) as f64),
+            model_ms: model_ms.round() as u64,
+            postprocess_ms: post_ms.round() as u64,
+        })
     }
 }

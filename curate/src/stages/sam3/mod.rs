@@ -3,13 +3,15 @@
 
 pub mod amg;
 
-use std::collections::BTreeMap;
-
 use serde::{Deserialize, Serialize};
 
 use self::amg::{AmgParams, GeneratedMask, Prediction, Predictor, generate};
-use super::{ItemCtx, Stage, StageError, StageId, Stats, to_json};
-use crate::config::Config;
+use super::{
+    ItemCtx, LoadError, ModelFile, StageError, StageId, StageRun, StageSpec, Stats, Workers,
+    round6, to_json,
+};
+use crate::artifacts;
+use crate::config::{Config, Sam3Generator, Seam};
 use crate::masks::{BitMask, rle};
 use crate::models::preprocess::resize_normalize_chw;
 use crate::models::{Expect, Input, Model, ModelError};
@@ -230,13 +232,12 @@ impl MaskRecord {
     }
 }
 
-/// Reads `masks.json` of an item.
-pub fn read_masks(item: &ItemCtx<'_>) -> Result<Vec<MaskRecord>, StageError> {
-    super::read_json(&item.artifact(StageId::Sam3, "masks.json"))
-}
-
-fn round6(v: f64) -> f64 {
-    (v * 1e6).round() / 1e6
+/// Decodes every mask of `masks.json`.
+pub fn decode_masks(records: &[MaskRecord]) -> Result<Vec<BitMask>, StageError> {
+    records
+        .iter()
+        .map(|r| r.decode().map_err(|e| StageError::item(format!("masks.json mask {}: {e}", r.id))))
+        .collect()
 }
 
 /// A generated mask with its origin.
@@ -320,24 +321,41 @@ pub fn roll_left(img: &Rgb8, shift: u32) -> Rgb8 {
     out
 }
 
-/// The `sam3` stage.
-pub struct Sam3Stage {
-    params: AmgParams,
-    seam: bool,
-    params_json: serde_json::Value,
-    models: Option<Sam3Models>,
-    hashes: BTreeMap<String, String>,
+/// What decides the masks: the working width and the generator's parameters (the graphs
+/// join the fingerprint by content hash).
+#[derive(Debug, Clone, Serialize)]
+struct Sam3Params {
+    erp_width: u32,
+    sam3: Sam3ParamsBody,
 }
 
-impl Sam3Stage {
-    /// Builds the stage; `models` is `None` when only fingerprints are needed (`status`).
-    pub fn new(
-        config: &Config,
-        models: Option<Sam3Models>,
-        hashes: BTreeMap<String, String>,
-    ) -> Self {
-        let s = &config.sam3;
-        let params = AmgParams {
+#[derive(Debug, Clone, Serialize)]
+struct Sam3ParamsBody {
+    enabled: bool,
+    #[serde(flatten)]
+    generator: Sam3Generator,
+}
+
+/// What `sam3` records per item.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Sam3Record {
+    /// Masks written.
+    pub masks: usize,
+    /// Of those, masks crossing the seam.
+    pub seam_masks: usize,
+    /// Masks the direct pass found before the seam merge.
+    pub direct_pass_masks: usize,
+    /// Time in the vision encoder.
+    pub encoder_ms: u64,
+    /// Time in the decoder.
+    pub decoder_ms: u64,
+    /// Time in the generator's own work.
+    pub postprocess_ms: u64,
+}
+
+impl From<&Sam3Generator> for AmgParams {
+    fn from(s: &Sam3Generator) -> Self {
+        AmgParams {
             points_x: s.points_per_side,
             points_y: if s.points_per_side_y == 0 {
                 s.points_per_side
@@ -356,50 +374,51 @@ impl Sam3Stage {
             crop_points_downscale: s.crop_n_points_downscale_factor,
             min_region_area: s.min_mask_region_area,
             object_score_thresh: s.object_score_thresh as f32,
-        };
-        let mut sam = serde_json::to_value(s).unwrap_or_default();
-        if let Some(o) = sam.as_object_mut() {
-            // Model paths are not parameters: their content hashes are inputs.
-            o.remove("encoder");
-            o.remove("decoder");
         }
-        let params_json = serde_json::json!({ "erp_width": config.erp.width, "sam3": sam });
-        Self { params, seam: s.seam == "roll", params_json, models, hashes }
     }
 }
 
-impl Stage for Sam3Stage {
-    fn id(&self) -> StageId {
-        StageId::Sam3
-    }
+/// The `sam3` stage's spec.
+pub fn spec(config: &Config) -> Result<StageSpec, LoadError> {
+    let s = &config.sam3;
+    let params = Sam3Params {
+        erp_width: config.erp.width,
+        sam3: Sam3ParamsBody { enabled: s.enabled, generator: s.generator.clone() },
+    };
+    let models = vec![
+        ModelFile { key: "sam3.encoder", path: s.encoder.clone() },
+        ModelFile { key: "sam3.decoder", path: s.decoder.clone() },
+    ];
+    Ok(StageSpec::new(StageId::Sam3, params, |p, ctx| {
+        let g = &p.sam3.generator;
+        let stage = Sam3Stage {
+            params: AmgParams::from(g),
+            seam: g.seam == Seam::Roll,
+            models: Sam3Models::load(ctx.config)?,
+        };
+        Ok(Box::new(stage) as Box<dyn StageRun>)
+    })?
+    .with_source()
+    .with_models(models)
+    .with_workers(Workers::One))
+}
 
-    fn params(&self) -> serde_json::Value {
-        self.params_json.clone()
-    }
+/// The `sam3` stage, with its graphs loaded.
+pub struct Sam3Stage {
+    params: AmgParams,
+    seam: bool,
+    models: Sam3Models,
+}
 
-    fn upstream(&self) -> Vec<StageId> {
-        Vec::new()
-    }
-
-    fn uses_source(&self) -> bool {
-        true
-    }
-
-    fn external_inputs(&self) -> BTreeMap<String, String> {
-        self.hashes.clone()
-    }
-
+impl StageRun for Sam3Stage {
     fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Stats, StageError> {
-        let models = self
-            .models
-            .as_ref()
-            .ok_or_else(|| StageError::Fatal("sam3 models not loaded".into()))?;
+        let models = &self.models;
         let erp = &item.erp()?.rgb;
         let (w, h) = (erp.width(), erp.height());
         let mut predictor =
             OrtPredictor { models, embeddings: Vec::new(), encoder_ms: 0.0, decoder_ms: 0.0 };
         let t = std::time::Instant::now();
-        let fatal = |e: String| StageError::Fatal(format!("SAM3 inference failed: {e}"));
+        let fatal = |e: String| StageError::fatal(format!("SAM3 inference failed: {e}"));
         let direct = generate(&mut predictor, erp, &self.params).map_err(fatal)?;
         let n_direct = direct.len();
         let merged = if self.seam {
@@ -457,19 +476,17 @@ impl Stage for Sam3Stage {
                 r
             })
             .collect();
-        out.write("masks.json", &to_json(&records))?;
-        let mut stats = Stats::new();
-        stats.insert("masks".into(), records.len().into());
-        stats.insert("seam_masks".into(), records.iter().filter(|r| r.seam).count().into());
-        stats.insert("direct_pass_masks".into(), n_direct.into());
-        stats.insert("encoder_ms".into(), (predictor.encoder_ms.round() as u64).into());
-        stats.insert("decoder_ms".into(), (predictor.decoder_ms.round() as u64).into());
-        stats.insert(
-            "postprocess_ms".into(),
-            ((total_ms - predictor.encoder_ms - predictor.decoder_ms).max(0.0).round() as u64)
-                .into(),
-        );
-        Ok(stats)
+        out.write(artifacts::MASKS.rel(), &to_json(&records)?)?;
+        Stats::of(&Sam3Record {
+            masks: records.len(),
+            seam_masks: records.iter().filter(|r| r.seam).count(),
+            direct_pass_masks: n_direct,
+            encoder_ms: predictor.encoder_ms.round() as u64,
+            decoder_ms: predictor.decoder_ms.round() as u64,
+            postprocess_ms: (total_ms - predictor.encoder_ms - predictor.decoder_ms)
+                .max(0.0)
+                .round() as u64,
+        })
     }
 }
 

@@ -9,10 +9,12 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use serde::{Deserialize, Serialize};
 
-use super::matching::read_matches;
-use super::sam3::read_masks;
-use super::{ItemCtx, Stage, StageError, StageId, Stats, to_json};
-use crate::config::Config;
+use super::sam3::decode_masks;
+use super::{
+    ItemCtx, LoadError, StageError, StageId, StageRun, StageSpec, Stats, Workers, to_json,
+};
+use crate::artifacts;
+use crate::config::{Config, ImageFormat, Unparsed};
 use crate::imageio::{jpeg_rgb, png_gray, png_gray16, png_rgb};
 use crate::masks::BitMask;
 use crate::store::{StageWriter, hash_bytes, hash_json, write_atomic};
@@ -56,10 +58,9 @@ pub struct VerdictRecord {
     pub error: Option<String>,
 }
 
-/// What the cache keeps per question.
+/// A verifier's answer to one question, as the cache keeps it and `verdicts.jsonl` shows it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-struct CacheEntry {
-    key: String,
+struct Answer {
     verdict: Verdict,
     reply: String,
     reasoning: Option<String>,
@@ -67,6 +68,60 @@ struct CacheEntry {
     latency_ms: u64,
     attempts: u32,
     followup: bool,
+}
+
+impl From<&vlm::Outcome> for Answer {
+    fn from(o: &vlm::Outcome) -> Self {
+        Self {
+            verdict: o.verdict,
+            reply: o.reply.clone(),
+            reasoning: o.reasoning.clone(),
+            finish_reason: o.finish_reason.clone(),
+            latency_ms: o.latency_ms,
+            attempts: o.attempts,
+            followup: o.followup,
+        }
+    }
+}
+
+/// What the cache keeps per question.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct CacheEntry {
+    key: String,
+    #[serde(flatten)]
+    answer: Answer,
+}
+
+/// `summary.json`: the item's verdict counts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct VerifySummary {
+    /// Requests that failed (the masks are kept; a rerun asks again).
+    pub failed: u64,
+    /// Masks kept.
+    pub kept: u64,
+    /// Masks removed.
+    pub removed: u64,
+    /// Replies without a verdict.
+    pub unparsed: u64,
+}
+
+/// What `verify` records per item.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct VerifyRecord {
+    /// Labelled masks.
+    pub labelled: u64,
+    /// Kept.
+    pub kept: u64,
+    /// Removed.
+    pub removed: u64,
+    /// Unparsed.
+    pub unparsed: u64,
+    /// Failed requests.
+    pub failed: u64,
+    /// Answers taken from the cache.
+    pub cached: u64,
+    /// Questions sent.
+    pub asked: u64,
 }
 
 const CACHE_FILE: &str = "verify-cache.jsonl";
@@ -79,6 +134,20 @@ pub struct Counters {
     unparsed: AtomicU64,
     failed: AtomicU64,
     cached: AtomicU64,
+}
+
+impl Counters {
+    fn count(&self, verdict: Verdict, cached: bool) {
+        match verdict {
+            Verdict::Correct => self.correct.fetch_add(1, Ordering::Relaxed),
+            Verdict::Incorrect => self.incorrect.fetch_add(1, Ordering::Relaxed),
+            Verdict::Unparsed => self.unparsed.fetch_add(1, Ordering::Relaxed),
+            Verdict::Failed => self.failed.fetch_add(1, Ordering::Relaxed),
+        };
+        if cached {
+            self.cached.fetch_add(1, Ordering::Relaxed);
+        }
+    }
 }
 
 /// The verifier client and the runtime it runs on.
@@ -125,73 +194,64 @@ fn sampling(config: &Config) -> Sampling {
     Sampling { temperature: v.temperature, top_p: v.top_p, max_tokens: v.max_tokens, seed: v.seed }
 }
 
-/// The `verify` stage.
-pub struct VerifyStage {
-    verifier: Option<Verifier>,
+/// What decides a verdict: the question, the model, the sampling, the crops and the policy
+/// for unparsed replies (the server's address and the client's limits do not).
+#[derive(Debug, Clone, Serialize)]
+struct VerifyParams {
     prompt: String,
     model: String,
-    sampling_key: String,
-    remove_unparsed: bool,
+    sampling: String,
     max_side: u32,
     margin: f64,
-    png: bool,
-    params_json: serde_json::Value,
+    image_format: ImageFormat,
+    unparsed: Unparsed,
+}
+
+/// The `verify` stage's spec.
+pub fn spec(config: &Config) -> Result<StageSpec, LoadError> {
+    let v = &config.verify;
+    let prompt = if v.prompt.is_empty() { vlm::PAPER_PROMPT.to_string() } else { v.prompt.clone() };
+    let s = sampling(config);
+    let sampling = hash_json(&(s.temperature, s.top_p, s.max_tokens, s.seed))
+        .map_err(|e| LoadError::Config(format!("verify sampling parameters: {e}")))?;
+    let params = VerifyParams {
+        prompt,
+        model: v.model.clone(),
+        sampling,
+        max_side: v.max_side,
+        margin: v.margin,
+        image_format: v.image_format,
+        unparsed: v.unparsed,
+    };
+    let workers = (v.concurrency as usize / 8).clamp(2, 32);
+    Ok(StageSpec::new(StageId::Verify, params, |p, ctx| {
+        let verifier = Verifier::connect(ctx.config).map_err(LoadError::Unavailable)?;
+        Ok(Box::new(VerifyStage { p: p.clone(), verifier, counters: Arc::default() })
+            as Box<dyn StageRun>)
+    })?
+    .with_source()
+    .with_upstream(vec![StageId::Sam3, StageId::Match])
+    .with_workers(Workers::Fixed(workers)))
+}
+
+/// The `verify` stage, connected to its server.
+pub struct VerifyStage {
+    p: VerifyParams,
+    verifier: Verifier,
     counters: Arc<Counters>,
 }
 
 impl VerifyStage {
-    /// Builds the stage; `verifier` is `None` when only fingerprints are needed.
-    pub fn new(config: &Config, verifier: Option<Verifier>) -> Self {
-        let v = &config.verify;
-        let prompt =
-            if v.prompt.is_empty() { vlm::PAPER_PROMPT.to_string() } else { v.prompt.clone() };
-        let s = sampling(config);
-        let sampling_key = hash_json(&(s.temperature, s.top_p, s.max_tokens, s.seed));
-        // What changes a verdict: the question, the model, the sampling, the crops.
-        let params_json = serde_json::json!({
-            "prompt": prompt, "model": v.model, "sampling": sampling_key, "max_side": v.max_side,
-            "margin": v.margin, "image_format": v.image_format, "unparsed": v.unparsed,
-        });
-        Self {
-            verifier,
-            prompt,
-            model: v.model.clone(),
-            sampling_key,
-            remove_unparsed: v.unparsed == "remove",
-            max_side: v.max_side,
-            margin: v.margin,
-            png: v.image_format == "png",
-            params_json,
-            counters: Arc::new(Counters::default()),
-        }
-    }
-
     /// The question about `label`.
     pub fn question(&self, label: &str) -> String {
-        self.prompt.replace("{lbl}", label)
+        self.p.prompt.replace("{lbl}", label)
     }
 }
 
-impl Stage for VerifyStage {
-    fn id(&self) -> StageId {
-        StageId::Verify
-    }
-
-    fn params(&self) -> serde_json::Value {
-        self.params_json.clone()
-    }
-
-    fn upstream(&self) -> Vec<StageId> {
-        vec![StageId::Sam3, StageId::Match]
-    }
-
-    fn uses_source(&self) -> bool {
-        true
-    }
-
+impl StageRun for VerifyStage {
     fn progress_message(&self) -> Option<String> {
         let c = &self.counters;
-        let in_flight = self.verifier.as_ref().map_or(0, |v| v.client.in_flight());
+        let in_flight = self.verifier.client.in_flight();
         Some(format!(
             "in flight {in_flight}, correct {}, incorrect {}, unparsed {}, failed {}, cached {}",
             c.correct.load(Ordering::Relaxed),
@@ -203,20 +263,12 @@ impl Stage for VerifyStage {
     }
 
     fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Stats, StageError> {
-        let verifier = self
-            .verifier
-            .as_ref()
-            .ok_or_else(|| StageError::Fatal("verifier not connected".into()))?;
+        let verifier = &self.verifier;
         let erp = &item.erp()?.rgb;
         let (w, h) = (erp.width(), erp.height());
-        let matches = read_matches(item)?;
-        let records = read_masks(item)?;
-        let masks: Vec<BitMask> = records
-            .iter()
-            .map(|r| {
-                r.decode().map_err(|e| StageError::Item(format!("masks.json mask {}: {e}", r.id)))
-            })
-            .collect::<Result<_, _>>()?;
+        let matches = artifacts::MATCHES.read(item)?;
+        let records = artifacts::MASKS.read(item)?;
+        let masks = decode_masks(&records)?;
         // The item's verdict cache survives reruns of the stage.
         let cache_path = item.dir.join(CACHE_FILE);
         let mut cache: BTreeMap<String, CacheEntry> = std::fs::read_to_string(&cache_path)
@@ -225,28 +277,30 @@ impl Stage for VerifyStage {
             .filter_map(|l| serde_json::from_str::<CacheEntry>(l).ok())
             .map(|e| (e.key.clone(), e))
             .collect();
+        let png = self.p.image_format == ImageFormat::Png;
         // Render every labelled mask's crop (CPU), then ask what the cache does not know.
         let mut jobs = Vec::new();
         for (k, m) in matches.masks.iter().enumerate() {
             let (Some(label_id), Some(label)) = (m.label, m.class.clone()) else { continue };
-            let img = crop::render(erp, &masks[k], self.margin, self.max_side);
-            let (bytes, ext) = if self.png {
+            let img = crop::render(erp, &masks[k], self.p.margin, self.p.max_side);
+            let (bytes, ext) = if png {
                 (png_rgb("crop", &img)?, "png")
             } else {
                 (jpeg_rgb("crop", &img, 92)?, "jpg")
             };
-            let crop_rel = format!("verify/crops/{}.{ext}", m.mask);
-            out.write(&format!("crops/{}.{ext}", m.mask), &bytes)?;
+            let crop = artifacts::verify_crop(m.mask, ext);
+            out.write(crop.rel(), &bytes)?;
             let key = hash_json(&(
                 hash_bytes(&bytes),
                 &label,
                 self.question(&label),
-                &self.model,
-                &self.sampling_key,
-            ));
-            jobs.push((Job { index: k, label, label_id, key, crop_rel }, bytes));
+                &self.p.model,
+                &self.p.sampling,
+            ))
+            .map_err(|e| StageError::fatal_from("hashing a verdict cache key", e))?;
+            jobs.push((Job { index: k, label, label_id, key, crop_rel: crop.item_rel() }, bytes));
         }
-        let mime = if self.png { "image/png" } else { "image/jpeg" };
+        let mime = if png { "image/png" } else { "image/jpeg" };
         let mut handles = Vec::new();
         for (job, bytes) in &jobs {
             if cache.contains_key(&job.key) {
@@ -269,123 +323,97 @@ impl Stage for VerifyStage {
                     asked.insert(index, o);
                 }
                 Ok(Err(e)) => {
-                    fatal.get_or_insert(e.to_string());
+                    fatal.get_or_insert(StageError::fatal_from("the verifier stopped", e));
                 }
                 Err(e) => {
-                    fatal.get_or_insert(format!("verifier task failed: {e}"));
+                    fatal.get_or_insert(StageError::fatal_from("a verifier task failed", e));
                 }
             }
         }
-        if let Some(e) = fatal {
-            // Whatever was answered is kept in the cache for the rerun.
-            self.save_cache(&cache_path, &mut cache, &jobs, &asked)?;
-            return Err(StageError::Fatal(e));
-        }
+        // Whatever was answered is kept in the cache, also for the rerun after a fatal error.
         self.save_cache(&cache_path, &mut cache, &jobs, &asked)?;
+        if let Some(e) = fatal {
+            return Err(e);
+        }
         let mut lines = String::new();
         let mut keep: Vec<Option<u32>> = vec![None; masks.len()];
-        let (mut kept, mut removed, mut unparsed, mut failed, mut cached, mut sent) =
-            (0u64, 0u64, 0u64, 0u64, 0u64, 0u64);
+        let mut counts = VerifyRecord {
+            labelled: jobs.len() as u64,
+            kept: 0,
+            removed: 0,
+            unparsed: 0,
+            failed: 0,
+            cached: 0,
+            asked: 0,
+        };
         for (job, _) in &jobs {
-            let from_cache = !asked.contains_key(&job.index);
-            let rec = match asked.get(&job.index) {
-                Some(o) => VerdictRecord {
-                    mask: records[job.index].id,
-                    label: job.label.clone(),
-                    label_id: job.label_id,
-                    verdict: o.verdict,
-                    removed: false,
-                    reply: o.reply.clone(),
-                    reasoning: o.reasoning.clone(),
-                    finish_reason: o.finish_reason.clone(),
-                    model: self.model.clone(),
-                    latency_ms: o.latency_ms,
-                    attempts: o.attempts,
-                    followup: o.followup,
-                    cached: false,
-                    crop: job.crop_rel.clone(),
-                    error: o.error.clone(),
-                },
-                None => {
-                    let e = &cache[&job.key];
-                    VerdictRecord {
-                        mask: records[job.index].id,
-                        label: job.label.clone(),
-                        label_id: job.label_id,
-                        verdict: e.verdict,
-                        removed: false,
-                        reply: e.reply.clone(),
-                        reasoning: e.reasoning.clone(),
-                        finish_reason: e.finish_reason.clone(),
-                        model: self.model.clone(),
-                        latency_ms: e.latency_ms,
-                        attempts: e.attempts,
-                        followup: e.followup,
-                        cached: true,
-                        crop: job.crop_rel.clone(),
-                        error: None,
-                    }
-                }
+            let (answer, error, cached) = match asked.get(&job.index) {
+                Some(o) => (Answer::from(o), o.error.clone(), false),
+                None => (cache[&job.key].answer.clone(), None, true),
             };
-            let drop = match rec.verdict {
+            let drop = match answer.verdict {
                 Verdict::Incorrect => true,
-                Verdict::Unparsed => self.remove_unparsed,
+                Verdict::Unparsed => self.p.unparsed == Unparsed::Remove,
                 Verdict::Correct | Verdict::Failed => false,
             };
-            let c = &self.counters;
-            match rec.verdict {
-                Verdict::Correct => c.correct.fetch_add(1, Ordering::Relaxed),
-                Verdict::Incorrect => c.incorrect.fetch_add(1, Ordering::Relaxed),
-                Verdict::Unparsed => c.unparsed.fetch_add(1, Ordering::Relaxed),
-                Verdict::Failed => c.failed.fetch_add(1, Ordering::Relaxed),
-            };
-            if from_cache {
-                c.cached.fetch_add(1, Ordering::Relaxed);
-                cached += 1;
+            self.counters.count(answer.verdict, cached);
+            if cached {
+                counts.cached += 1;
             } else {
-                sent += 1;
+                counts.asked += 1;
             }
-            unparsed += u64::from(rec.verdict == Verdict::Unparsed);
-            failed += u64::from(rec.verdict == Verdict::Failed);
+            counts.unparsed += u64::from(answer.verdict == Verdict::Unparsed);
+            counts.failed += u64::from(answer.verdict == Verdict::Failed);
             if drop {
-                removed += 1;
+                counts.removed += 1;
             } else {
-                kept += 1;
+                counts.kept += 1;
                 keep[job.index] = Some(job.label_id);
             }
-            let rec = VerdictRecord { removed: drop, ..rec };
-            lines.push_str(&serde_json::to_string(&rec).unwrap_or_default());
+            let rec = VerdictRecord {
+                mask: records[job.index].id,
+                label: job.label.clone(),
+                label_id: job.label_id,
+                verdict: answer.verdict,
+                removed: drop,
+                reply: answer.reply,
+                reasoning: answer.reasoning,
+                finish_reason: answer.finish_reason,
+                model: self.p.model.clone(),
+                latency_ms: answer.latency_ms,
+                attempts: answer.attempts,
+                followup: answer.followup,
+                cached,
+                crop: job.crop_rel.clone(),
+                error,
+            };
+            let line = serde_json::to_string(&rec)
+                .map_err(|e| StageError::fatal_from("serialising a verdict", e))?;
+            lines.push_str(&line);
             lines.push('\n');
         }
-        out.write("verdicts.jsonl", lines.as_bytes())?;
+        out.write(artifacts::VERDICTS.rel(), lines.as_bytes())?;
         let refs: Vec<&BitMask> = masks.iter().collect();
         let (class_map, inst_map) = super::matching::core::compose(&refs, &keep, w, h);
         let sem = projection::Gray8::from_raw(w, h, class_map)
-            .map_err(|e| StageError::Item(e.to_string()))?;
-        out.write("semantic_verified.png", &png_gray("semantic_verified.png", &sem)?)?;
-        out.write(
-            "instances_verified.png",
-            &png_gray16("instances_verified.png", w, h, &inst_map)?,
-        )?;
-        let summary = serde_json::json!({"kept": kept, "removed": removed, "unparsed": unparsed, "failed": failed});
-        out.write("summary.json", &to_json(&summary))?;
-        let mut stats = Stats::new();
-        for (k, v) in [
-            ("labelled", jobs.len() as u64),
-            ("kept", kept),
-            ("removed", removed),
-            ("unparsed", unparsed),
-            ("failed", failed),
-            ("cached", cached),
-            ("asked", sent),
-        ] {
-            stats.insert(k.into(), v.into());
-        }
+            .map_err(|e| StageError::item_from("the verified label map", e))?;
+        let (sem_rel, inst_rel) =
+            (artifacts::SEMANTIC_VERIFIED.rel(), artifacts::INSTANCES_VERIFIED.rel());
+        out.write(sem_rel, &png_gray(sem_rel, &sem)?)?;
+        out.write(inst_rel, &png_gray16(inst_rel, w, h, &inst_map)?)?;
+        let summary = VerifySummary {
+            failed: counts.failed,
+            kept: counts.kept,
+            removed: counts.removed,
+            unparsed: counts.unparsed,
+        };
+        out.write(artifacts::VERIFY_SUMMARY.rel(), &to_json(&summary)?)?;
+        let (failed, labelled) = (counts.failed, counts.labelled);
+        let stats = Stats::of(&counts)?;
         if failed > 0 {
             return Err(StageError::Incomplete {
                 message: format!(
-                    "{failed} of {} verifier requests failed (see verify/verdicts.jsonl); rerun to retry only those",
-                    jobs.len()
+                    "{failed} of {labelled} verifier requests failed (see verify/verdicts.jsonl); rerun to retry only those"
                 ),
                 stats,
             });
@@ -410,16 +438,7 @@ impl VerifyStage {
             {
                 cache.insert(
                     job.key.clone(),
-                    CacheEntry {
-                        key: job.key.clone(),
-                        verdict: o.verdict,
-                        reply: o.reply.clone(),
-                        reasoning: o.reasoning.clone(),
-                        finish_reason: o.finish_reason.clone(),
-                        latency_ms: o.latency_ms,
-                        attempts: o.attempts,
-                        followup: o.followup,
-                    },
+                    CacheEntry { key: job.key.clone(), answer: Answer::from(o) },
                 );
                 changed = true;
             }
@@ -427,7 +446,9 @@ impl VerifyStage {
         if changed {
             let mut text = String::new();
             for e in cache.values() {
-                text.push_str(&serde_json::to_string(e).unwrap_or_default());
+                let line = serde_json::to_string(e)
+                    .map_err(|e| StageError::fatal_from("serialising the verdict cache", e))?;
+                text.push_str(&line);
                 text.push('\n');
             }
             write_atomic(path, text.as_bytes())?;

@@ -1,0 +1,151 @@
+//! Command implementations: each turns validated arguments into work and an exit code.
+
+mod explain;
+mod run;
+mod status;
+
+use crate::args::{ArgsError, RunRequest, load_config, work_config};
+use crate::cli::{Cli, Command};
+use crate::runner::Selection;
+use crate::stages::LoadError;
+use crate::workdir::WorkDir;
+
+/// An error that ends a command, with its exit code.
+#[derive(Debug, thiserror::Error)]
+pub enum AppError {
+    /// Arguments or configuration: nothing ran (exit 1).
+    #[error(transparent)]
+    Args(#[from] ArgsError),
+    /// The input folder (exit 1).
+    #[error(transparent)]
+    Datasets(#[from] crate::datasets::DatasetError),
+    /// A stage could not be loaded: a graph that does not fit is exit 1, a missing model or
+    /// server exit 2.
+    #[error(transparent)]
+    Load(#[from] LoadError),
+    /// `eval` (exit 1).
+    #[error(transparent)]
+    Eval(#[from] crate::eval::EvalError),
+    /// `audit` (exit 1).
+    #[error(transparent)]
+    Audit(#[from] crate::audit::AuditError),
+    /// Another usage problem, said in words (exit 1).
+    #[error("{0}")]
+    Usage(String),
+    /// A fatal runtime error (exit 2).
+    #[error("{what}")]
+    Fatal {
+        /// What failed.
+        what: String,
+        /// Why.
+        #[source]
+        source: Option<Box<dyn std::error::Error + Send + Sync>>,
+    },
+}
+
+impl AppError {
+    /// The process exit code.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            AppError::Load(e) => e.exit_code(),
+            AppError::Fatal { .. } => 2,
+            _ => 1,
+        }
+    }
+
+    fn fatal(
+        what: impl Into<String>,
+        source: impl std::error::Error + Send + Sync + 'static,
+    ) -> Self {
+        AppError::Fatal { what: what.into(), source: Some(Box::new(source)) }
+    }
+}
+
+impl From<crate::config::ConfigError> for AppError {
+    fn from(e: crate::config::ConfigError) -> Self {
+        AppError::Args(ArgsError::Config(e))
+    }
+}
+
+/// Prints a line to stdout; false when stdout is closed (`curate … | head -1`), so a
+/// command can stop quietly.
+pub(crate) fn out(line: std::fmt::Arguments<'_>) -> bool {
+    use std::io::Write;
+    let mut stdout = std::io::stdout().lock();
+    stdout.write_fmt(line).and_then(|()| stdout.write_all(b"\n")).is_ok()
+}
+
+/// Prints pretty JSON to stdout.
+pub(crate) fn print_json<T: serde::Serialize>(value: &T) -> Result<(), AppError> {
+    let text = serde_json::to_string_pretty(value)
+        .map_err(|e| AppError::fatal("serialising the output", e))?;
+    out(format_args!("{text}"));
+    Ok(())
+}
+
+/// Runs a parsed command line; returns the exit code.
+pub fn main(cli: Cli) -> Result<u8, AppError> {
+    let env = |k: &str| std::env::var(k).ok();
+    match cli.command {
+        Command::Run { args, from, only } => {
+            let selection = Selection { from, only, force: args.force };
+            run::run(RunRequest::new(&args, selection, env)?)
+        }
+        Command::Stage { stage, args } => {
+            let selection = Selection { from: None, only: Some(stage), force: args.force };
+            run::run(RunRequest::new(&args, selection, env)?)
+        }
+        Command::Project { config, json, .. } => {
+            explain::explain(&load_config(&config, &[])?, json)
+        }
+        Command::Status { out, config, items, json } => status::status(&out, &config, items, json),
+        Command::Datasets { input, dataset, json } => {
+            explain::datasets(&input, dataset.as_deref(), json)
+        }
+        Command::Audit { out: dir, html, config, json } => {
+            let cfg = work_config(&WorkDir::new(&dir), &config)?;
+            if json {
+                print_json(&crate::audit::collect(&dir, &cfg, None)?)?;
+            } else {
+                let (page, report) = crate::audit::write(&dir, &cfg, html.as_deref())?;
+                eprintln!(
+                    "wrote {} ({} removed, {} unparsed, {} failed of {} verified masks)",
+                    page.display(),
+                    report.removed,
+                    report.unparsed,
+                    report.failed,
+                    report.kept + report.removed + report.failed
+                );
+            }
+            Ok(0)
+        }
+        Command::Eval { out: dir, gt, dataset, classes, stage, gt_classes, config, json } => {
+            let cfg = work_config(&WorkDir::new(&dir), &config)?;
+            let vocab =
+                crate::vocab::Vocabulary::load(&cfg.vocabulary.classes).map_err(AppError::Usage)?;
+            let opts = crate::eval::EvalOptions {
+                out: dir,
+                gt,
+                dataset,
+                classes,
+                stage,
+                gt_classes,
+                vocab,
+            };
+            let report = crate::eval::evaluate(&opts, &cfg)?;
+            if json {
+                print_json(&report)?;
+            } else {
+                out(format_args!("{}", crate::eval::table(&report).trim_end()));
+            }
+            Ok(0)
+        }
+        Command::Synth { out, scenes, panos, width, seed, format } => {
+            let opts = crate::synth::SynthOptions { scenes, panos, width, seed, format };
+            let n = crate::synth::write_dataset(&out, &opts)
+                .map_err(|e| AppError::fatal(format!("writing {}", out.display()), e))?;
+            eprintln!("wrote {n} panoramas ({scenes} scenes) to {}", out.display());
+            Ok(0)
+        }
+    }
+}

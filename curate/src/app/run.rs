@@ -1,0 +1,223 @@
+//! `curate run` and `curate stage`: select the items, take the shard's lock, triage, load
+//! what has work, run, write the labels' manifest and the run record, report.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use super::AppError;
+use crate::args::RunRequest;
+use crate::datasets::{Record, discover};
+use crate::freshness::ItemStates;
+use crate::pipeline::{Mode, plan};
+use crate::runner::{AbortFlag, RunCtx, Triage, shard_of};
+use crate::stages::StageId;
+use crate::summary::RunSummary;
+use crate::workdir::{WorkDir, read_item};
+
+/// Selects records by filter, shard and limit, in discovery order.
+fn select(records: Vec<Record>, req: &RunRequest) -> Vec<Record> {
+    let shard = req.shard;
+    let mut out: Vec<Record> = records
+        .into_iter()
+        .filter(|r| req.filter.as_ref().is_none_or(|f| f.is_match(r.key().as_path())))
+        .filter(|r| shard.count <= 1 || shard_of(r, shard.count) == shard.index)
+        .collect();
+    if let Some(n) = req.limit {
+        out.truncate(n);
+    }
+    out
+}
+
+/// What the triage found: the records with work (by index) and those already done.
+struct Sorted {
+    todo: Vec<usize>,
+    done: Vec<usize>,
+    needed: BTreeSet<StageId>,
+}
+
+fn sort(triage: &[Triage]) -> Sorted {
+    let needed = triage.iter().flat_map(|t| t.work.iter().copied()).collect();
+    let (todo, done) = (0..triage.len()).partition(|&i| !triage[i].work.is_empty());
+    Sorted { todo, done, needed }
+}
+
+pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
+    if let (Some(origin), false) = (req.shard_origin, req.quiet) {
+        eprintln!("shard {} (from {origin})", req.shard);
+    }
+    let disc = discover(&req.input, req.dataset.as_deref())?;
+    let records = select(disc.records, &req);
+    if records.is_empty() {
+        if req.shard.count > 1 && req.filter.is_none() && req.limit.is_none() {
+            // More array tasks than items: an empty shard is not an error.
+            if !req.quiet {
+                eprintln!(
+                    "shard {} of {} has no items; nothing to do",
+                    req.shard,
+                    req.input.display()
+                );
+            }
+            return Ok(0);
+        }
+        return Err(AppError::Usage(format!(
+            "no items left under {} after --filter/--shard/--limit",
+            req.input.display()
+        )));
+    }
+    let work = WorkDir::new(&req.out);
+    // One process per shard: a second one on the same shard is refused before any work.
+    let _lock = crate::lock::acquire(&req.out, req.shard.index, req.shard.count)
+        .map_err(AppError::Usage)?;
+    let config = &req.config;
+    // Fingerprints first; models are loaded below for the stages that have work.
+    let stages = plan(config, &Mode::Evaluate, &work)?;
+    if let Some(only) = req.selection.only
+        && !stages.iter().any(|s| s.id() == only)
+    {
+        return Err(AppError::Usage(format!("stage `{only}` is disabled by the configuration")));
+    }
+    let mut ctx = RunCtx {
+        config,
+        work: work.clone(),
+        stages,
+        selection: req.selection,
+        progress: req.progress,
+        jobs: req.jobs,
+    };
+    let started_ms = crate::timefmt::now_unix_ms();
+    let mut triage = crate::runner::triage(&ctx, &records);
+    let sorted = sort(&triage);
+    if !sorted.needed.is_empty() {
+        // Every model (and the VLM server) a stage with work needs, checked before any work.
+        ctx.stages = plan(config, &Mode::Load(sorted.needed.clone()), &work)?;
+    }
+    let todo_records: Vec<Record> = sorted.todo.iter().map(|&i| records[i].clone()).collect();
+    let mut summary = RunSummary {
+        tool_version: crate::store::TOOL_VERSION.into(),
+        started: crate::timefmt::iso_utc(started_ms),
+        input: req.input.clone(),
+        args: std::env::args().collect(),
+        config: config.to_toml()?,
+        items: records.len(),
+        shard: [req.shard.index, req.shard.count],
+        stages: ctx.selected(),
+        ..Default::default()
+    };
+    if !req.quiet {
+        let names: Vec<&str> = summary.stages.iter().map(|s| s.name()).collect();
+        eprintln!(
+            "curate {}: {} item(s), stages: {}",
+            crate::store::TOOL_VERSION,
+            records.len(),
+            names.join(" → ")
+        );
+        if !sorted.done.is_empty() {
+            eprintln!(
+                "{} item(s) already done, {} to process",
+                sorted.done.len(),
+                sorted.todo.len()
+            );
+        }
+    }
+    let abort = AbortFlag::default();
+    let ran = crate::runner::run(&ctx, &todo_records, &mut summary, &abort);
+    summary.already_done = sorted.done.len();
+    let mut fresh: Vec<Option<BTreeMap<StageId, String>>> = vec![None; records.len()];
+    for (&i, f) in sorted.todo.iter().zip(ran) {
+        fresh[i] = f;
+    }
+    for &i in &sorted.done {
+        for id in ctx.selected() {
+            summary.totals.entry(id).or_default().skipped += 1;
+        }
+        fresh[i] = Some(std::mem::take(&mut triage[i].fresh));
+    }
+    if summary.stages.contains(&StageId::Export) {
+        finalize_labels(&ctx, &mut summary, &records, &fresh)?;
+    }
+    let name = summary.record_name(started_ms);
+    let record = work
+        .write_run_record(&name, &summary, &summary.config)
+        .map_err(|e| AppError::fatal("writing the run record", e))?;
+    if !req.quiet {
+        print_summary(&summary, &record);
+    }
+    Ok(summary.exit_code())
+}
+
+/// Rewrites `labels/classes.json` and `labels/manifest.jsonl` over every item of the work
+/// directory whose export is fresh under this configuration (not only this run's items, so
+/// filtered and sharded runs add up). This run's items are not evaluated again: `fresh`
+/// holds what the run found (per record, `None` where it cannot tell).
+fn finalize_labels(
+    ctx: &RunCtx<'_>,
+    summary: &mut RunSummary,
+    records: &[Record],
+    fresh: &[Option<BTreeMap<StageId, String>>],
+) -> Result<(), AppError> {
+    use rayon::prelude::*;
+    let vocab =
+        crate::vocab::Vocabulary::load(&ctx.config.vocabulary.classes).map_err(AppError::Usage)?;
+    let mine: HashMap<PathBuf, (&Record, &BTreeMap<StageId, String>)> = records
+        .iter()
+        .zip(fresh)
+        .filter_map(|(r, f)| f.as_ref().map(|f| (ctx.work.item_dir(&r.key()), (r, f))))
+        .collect();
+    let items: Vec<(Record, BTreeMap<String, String>)> = ctx
+        .work
+        .item_dirs()
+        .par_iter()
+        .filter_map(|dir| {
+            let (record, fps) = match mine.get(dir) {
+                Some((r, f)) => ((*r).clone(), (*f).clone()),
+                None => {
+                    let states = ItemStates::evaluate(&ctx.stages, &ctx.work, read_item(dir)?);
+                    let fps = states.fresh();
+                    (states.record, fps)
+                }
+            };
+            fps.contains_key(&StageId::Export).then(|| {
+                (record, fps.into_iter().map(|(id, fp)| (id.name().to_string(), fp)).collect())
+            })
+        })
+        .collect();
+    let written = crate::lock::with_manifest_lock(ctx.work.root(), || {
+        crate::stages::export::write_manifest(&ctx.work, &vocab, &items)
+    })
+    .map_err(AppError::Usage)?;
+    let n = written.map_err(|e| {
+        let fatal = AppError::fatal("writing labels/manifest.jsonl", e);
+        summary.fatal.get_or_insert_with(|| crate::stages::error_chain(&fatal));
+        fatal
+    })?;
+    let export = summary.totals.entry(StageId::Export).or_default();
+    export.stats.insert("manifest_lines".into(), n as f64);
+    Ok(())
+}
+
+fn print_summary(summary: &RunSummary, record: &Path) {
+    let mut err = std::io::stderr().lock();
+    for (stage, t) in &summary.totals {
+        let _ = writeln!(
+            err,
+            "  {:<8} ran {:>5}  fresh {:>5}  failed {:>4}  blocked {:>4}{}",
+            stage.name(),
+            t.ran,
+            t.skipped,
+            t.failed,
+            t.blocked,
+            if t.aborted > 0 { format!("  not reached {}", t.aborted) } else { String::new() }
+        );
+    }
+    if !summary.failures.is_empty() {
+        let _ = writeln!(err, "{} item(s) failed:", summary.failures.len());
+        for f in &summary.failures {
+            let _ = writeln!(err, "  {} [{}]: {}", f.item, f.stage, f.error);
+        }
+    }
+    if let Some(fatal) = &summary.fatal {
+        let _ = writeln!(err, "stopped: {fatal}");
+    }
+    let _ = writeln!(err, "run record: {}", record.display());
+}

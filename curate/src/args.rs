@@ -1,0 +1,188 @@
+//! Validated arguments: what clap parsed, checked and resolved (configuration loaded,
+//! globs compiled, shard taken from the command line or the scheduler's environment)
+//! before any command does work. The commands in [`crate::app`] see only these.
+
+use std::path::PathBuf;
+use std::str::FromStr;
+
+use crate::cli::{ConfigArgs, RunArgs};
+use crate::config::Config;
+use crate::progress::ProgressMode;
+use crate::runner::Selection;
+use crate::workdir::WorkDir;
+
+/// A shard `I/N` of the input: the items whose stable hash falls in bucket `I` of `N`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    /// Which bucket, `0 ≤ index < count`.
+    pub index: u32,
+    /// How many.
+    pub count: u32,
+}
+
+impl Shard {
+    /// The whole input.
+    pub const ALL: Shard = Shard { index: 0, count: 1 };
+}
+
+impl FromStr for Shard {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("expected I/N with 0 ≤ I < N, got `{s}`");
+        let (i, n) = s.split_once('/').ok_or_else(bad)?;
+        let index: u32 = i.trim().parse().map_err(|_| bad())?;
+        let count: u32 = n.trim().parse().map_err(|_| bad())?;
+        if count == 0 || index >= count {
+            return Err(bad());
+        }
+        Ok(Shard { index, count })
+    }
+}
+
+impl std::fmt::Display for Shard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.index, self.count)
+    }
+}
+
+/// Why arguments were refused (exit 1; nothing ran).
+#[derive(Debug, thiserror::Error)]
+pub enum ArgsError {
+    /// The configuration.
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+    /// `--filter`.
+    #[error("--filter `{glob}`: {source}")]
+    Filter {
+        /// The glob.
+        glob: String,
+        /// Why.
+        #[source]
+        source: globset::Error,
+    },
+    /// The shard from the environment.
+    #[error("{0}")]
+    Shard(String),
+}
+
+/// Loads the configuration of `args`, with `extra` `--set` values after the user's.
+pub fn load_config(args: &ConfigArgs, extra: &[String]) -> Result<Config, ArgsError> {
+    let mut sets = args.sets.clone();
+    sets.extend_from_slice(extra);
+    Ok(Config::load(args.config.as_deref(), &sets)?)
+}
+
+/// The configuration `status` (and `audit`, `eval`) judge a work directory with: the one
+/// given on the command line, else the effective config of its latest run, else the
+/// defaults.
+pub fn work_config(work: &WorkDir, args: &ConfigArgs) -> Result<Config, ArgsError> {
+    if args.config.is_some() || !args.sets.is_empty() {
+        return load_config(args, &[]);
+    }
+    let path = work.config_file();
+    if let Ok(text) = std::fs::read_to_string(&path) {
+        return Ok(Config::from_saved(&text, &path.display().to_string())?);
+    }
+    if let Some(last) = work.latest_run::<crate::summary::RunSummary>() {
+        return Ok(Config::from_saved(&last.config, "the latest run record")?);
+    }
+    Ok(Config::default())
+}
+
+/// `run` and `stage`, validated.
+#[derive(Debug)]
+pub struct RunRequest {
+    /// `--input`.
+    pub input: PathBuf,
+    /// `--out`.
+    pub out: PathBuf,
+    /// The effective configuration.
+    pub config: Config,
+    /// `--from`, `--only`, `--force`.
+    pub selection: Selection,
+    /// The shard, and where it came from when not `--shard`.
+    pub shard: Shard,
+    /// Where the shard came from, when it was the environment's.
+    pub shard_origin: Option<&'static str>,
+    /// `--filter`, compiled.
+    pub filter: Option<globset::GlobMatcher>,
+    /// `--limit`.
+    pub limit: Option<usize>,
+    /// `--dataset`.
+    pub dataset: Option<String>,
+    /// Item threads (`--jobs`, else `runtime.jobs`, else the CPUs).
+    pub jobs: usize,
+    /// Progress display.
+    pub progress: ProgressMode,
+    /// `--quiet`.
+    pub quiet: bool,
+}
+
+impl RunRequest {
+    /// Validates `args`; `env` reads the scheduler's variables (Slurm, Kubernetes).
+    pub fn new(
+        args: &RunArgs,
+        selection: Selection,
+        env: impl Fn(&str) -> Option<String>,
+    ) -> Result<Self, ArgsError> {
+        let extra: Vec<String> =
+            if args.no_sam3 { vec!["sam3.enabled=false".into()] } else { vec![] };
+        let config = load_config(&args.config, &extra)?;
+        let (shard, shard_origin) = match args.shard {
+            Some(s) => (s, None),
+            None => match crate::lock::shard_from_env(env).map_err(ArgsError::Shard)? {
+                Some((index, count, from)) => (Shard { index, count }, Some(from)),
+                None => (Shard::ALL, None),
+            },
+        };
+        let filter = match &args.filter {
+            Some(g) => Some(
+                globset::Glob::new(g)
+                    .map_err(|source| ArgsError::Filter { glob: g.clone(), source })?
+                    .compile_matcher(),
+            ),
+            None => None,
+        };
+        let jobs = match args.jobs.map(|j| j as usize).unwrap_or(config.runtime.jobs as usize) {
+            0 => std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+            n => n,
+        };
+        let progress = if args.quiet {
+            ProgressMode::Quiet
+        } else if args.log {
+            ProgressMode::Log
+        } else {
+            ProgressMode::Auto
+        };
+        Ok(Self {
+            input: args.input.clone(),
+            out: args.out.clone(),
+            config,
+            selection,
+            shard,
+            shard_origin,
+            filter,
+            limit: args.limit,
+            dataset: args.dataset.clone(),
+            jobs,
+            progress,
+            quiet: args.quiet,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shards_parse_and_refuse_what_cannot_be_a_shard() {
+        assert_eq!("2/5".parse::<Shard>(), Ok(Shard { index: 2, count: 5 }));
+        assert_eq!(" 0 / 1 ".parse::<Shard>(), Ok(Shard::ALL));
+        for bad in ["5/5", "1/0", "x/3", "3", "-1/4"] {
+            let err = bad.parse::<Shard>().unwrap_err();
+            assert!(err.contains(bad), "{bad}: {err}");
+        }
+    }
+}

@@ -1,0 +1,554 @@
+//! The TOML configuration: canonical keys (SPEC section 12), `--set` overrides, validation
+//! with errors that name the offending key.
+
+mod load;
+mod modes;
+mod validate;
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+pub use modes::{Affinity, ExportFormat, ImageFormat, Provider, Regions, Seam, Unparsed};
+
+/// A configuration problem, always naming the key or file involved.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The config file could not be read.
+    #[error("reading config {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML.
+    #[error("config {origin} is not valid TOML: {message}")]
+    Syntax {
+        /// File name or `--set`.
+        origin: String,
+        /// Parser message.
+        message: String,
+    },
+    /// A key that does not exist.
+    #[error("unknown config key `{key}` ({origin}); known keys in [{table}]: {known}")]
+    UnknownKey {
+        /// Dotted key.
+        key: String,
+        /// File or `--set`.
+        origin: String,
+        /// Table of the key.
+        table: String,
+        /// Keys that table accepts.
+        known: String,
+    },
+    /// A value of the wrong type.
+    #[error("config key `{key}` ({origin}): {message}")]
+    Type {
+        /// Dotted key.
+        key: String,
+        /// File or `--set`.
+        origin: String,
+        /// What was expected.
+        message: String,
+    },
+    /// A value outside its range.
+    #[error("config key `{key}` = {value}: {message}")]
+    Range {
+        /// Dotted key.
+        key: String,
+        /// The value given.
+        value: String,
+        /// The valid range.
+        message: String,
+    },
+    /// A `--set` argument without `=`.
+    #[error("--set expects key=value, got `{arg}`")]
+    SetSyntax {
+        /// The argument.
+        arg: String,
+    },
+}
+
+/// `[erp]`: the working panorama size.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ErpConfig {
+    /// Working width; height = width / 2.
+    pub width: u32,
+}
+
+impl Default for ErpConfig {
+    fn default() -> Self {
+        Self { width: 1024 }
+    }
+}
+
+/// `[projection]`: the crop grid.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ProjectionConfig {
+    /// Azimuth views.
+    pub views: u32,
+    /// Rows per view.
+    pub rows: u32,
+    /// Crop width.
+    pub crop_width: u32,
+    /// Crop height.
+    pub crop_height: u32,
+    /// Horizontal overlap between views, px.
+    pub overlap_h: u32,
+    /// Vertical overlap between rows, px.
+    pub overlap_v: u32,
+    /// Explicit horizontal field of view in degrees (overrides the focal derivation).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fov_deg: Option<f64>,
+}
+
+impl Default for ProjectionConfig {
+    fn default() -> Self {
+        Self {
+            views: 5,
+            rows: 3,
+            crop_width: 256,
+            crop_height: 192,
+            overlap_h: 85,
+            overlap_v: 64,
+            fov_deg: None,
+        }
+    }
+}
+
+impl ProjectionConfig {
+    /// The grid parameters in the geometry crate's terms (radians inside).
+    pub fn grid_spec(&self) -> projection::GridSpec {
+        projection::GridSpec {
+            views: self.views,
+            rows: self.rows,
+            crop_width: self.crop_width,
+            crop_height: self.crop_height,
+            overlap_h: self.overlap_h,
+            overlap_v: self.overlap_v,
+            hfov: self.fov_deg.map(f64::to_radians),
+        }
+    }
+}
+
+/// `[sam3]`: the automatic mask generator on the SAM3 tracker graphs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Sam3Config {
+    /// Run SAM3 at all; `false` (or `--no-sam3`) exports the raw splatted PanSt3R map.
+    pub enabled: bool,
+    /// `vision_encoder.onnx`.
+    pub encoder: PathBuf,
+    /// `prompt_encoder_mask_decoder.onnx`.
+    pub decoder: PathBuf,
+    /// The generator's parameters (the same `[sam3]` table; they decide the masks, while
+    /// the model files join the fingerprint by content hash).
+    #[serde(flatten)]
+    pub generator: Sam3Generator,
+}
+
+impl Default for Sam3Config {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            encoder: PathBuf::from("models/sam3/vision_encoder.onnx"),
+            decoder: PathBuf::from("models/sam3/prompt_encoder_mask_decoder.onnx"),
+            generator: Sam3Generator::default(),
+        }
+    }
+}
+
+/// The keys of `[sam3]` that decide the masks.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Sam3Generator {
+    /// Grid points along x.
+    pub points_per_side: u32,
+    /// Grid points along y; 0 = same as x (a 2:1 grid such as 32×16 is allowed).
+    pub points_per_side_y: u32,
+    /// Prompts per decoder call.
+    pub points_per_batch: u32,
+    /// Keep masks whose predicted IoU is strictly above this.
+    pub pred_iou_thresh: f64,
+    /// Keep masks whose stability score is at least this.
+    pub stability_score_thresh: f64,
+    /// Logit offset of the stability score.
+    pub stability_score_offset: f64,
+    /// Mask logit threshold.
+    pub mask_threshold: f64,
+    /// Box NMS IoU threshold.
+    pub box_nms_thresh: f64,
+    /// Extra crop layers of the generator (0 = whole image only).
+    pub crop_n_layers: u32,
+    /// NMS threshold across crop layers.
+    pub crop_nms_thresh: f64,
+    /// Overlap ratio of crop-layer windows.
+    pub crop_overlap_ratio: f64,
+    /// Point-grid downscale per crop layer.
+    pub crop_n_points_downscale_factor: u32,
+    /// Remove islands and fill holes smaller than this (pixels at the ERP working size).
+    pub min_mask_region_area: u32,
+    /// Drop masks whose object-score logit is at or below this.
+    pub object_score_thresh: f64,
+    /// Panorama seam handling: `roll` runs a second pass rolled by W/2 and merges, `none` does not.
+    pub seam: Seam,
+}
+
+impl Default for Sam3Generator {
+    fn default() -> Self {
+        Self {
+            points_per_side: 32,
+            points_per_side_y: 0,
+            points_per_batch: 64,
+            pred_iou_thresh: 0.8,
+            stability_score_thresh: 0.95,
+            stability_score_offset: 1.0,
+            mask_threshold: 0.0,
+            box_nms_thresh: 0.7,
+            crop_n_layers: 0,
+            crop_nms_thresh: 0.7,
+            crop_overlap_ratio: 512.0 / 1500.0,
+            crop_n_points_downscale_factor: 1,
+            min_mask_region_area: 0,
+            object_score_thresh: 0.0,
+            seam: Seam::Roll,
+        }
+    }
+}
+
+/// `[panst3r]`: coarse semantic labels on the crops.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Panst3rConfig {
+    /// The exported graph.
+    pub model: PathBuf,
+    /// `.npy` [C,768] SigLIP text embeddings; empty when baked into the graph.
+    pub class_embeddings: PathBuf,
+    /// Keep queries whose best class probability is above this.
+    pub score_thresh: f64,
+    /// `class` (one region per class per crop, the paper) or `components`.
+    pub regions: Regions,
+    /// Pixel assignment threshold of the panoptic inference.
+    pub mask_threshold: f64,
+    /// A query survives if its assigned area is at least this fraction of its area.
+    pub overlap_threshold: f64,
+    /// Iterations of the panoptic inference.
+    pub iterations: u32,
+}
+
+impl Default for Panst3rConfig {
+    fn default() -> Self {
+        Self {
+            model: PathBuf::from("models/panst3r/panst3r.onnx"),
+            class_embeddings: PathBuf::new(),
+            score_thresh: 0.1,
+            regions: Regions::Class,
+            mask_threshold: 0.25,
+            overlap_threshold: 0.5,
+            iterations: 2,
+        }
+    }
+}
+
+/// `[match]`: shape–label matching.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MatchConfig {
+    /// τ: a match is valid when IoU is strictly greater.
+    pub iou_threshold: f64,
+    /// `merged` or `per-crop`.
+    pub affinity: Affinity,
+    /// Merge same-class regions of different crops at this agreement in the shared footprint.
+    pub merge_overlap: f64,
+}
+
+impl Default for MatchConfig {
+    fn default() -> Self {
+        Self { iou_threshold: 0.7, affinity: Affinity::Merged, merge_overlap: 0.5 }
+    }
+}
+
+/// `[verify]`: the VLM verifier.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VerifyConfig {
+    /// Run the verifier.
+    pub enabled: bool,
+    /// OpenAI-compatible base URL(s), e.g. `http://127.0.0.1:8000/v1`.
+    pub base_url: UrlList,
+    /// Model name sent with each request.
+    pub model: String,
+    /// Environment variable holding the API key (never the key itself).
+    pub api_key_env: String,
+    /// Requests in flight.
+    pub concurrency: u32,
+    /// Longest side of the crop sent.
+    pub max_side: u32,
+    /// Margin around the mask's box, as a fraction of the box side.
+    pub margin: f64,
+    /// Sampling temperature.
+    pub temperature: f64,
+    /// Nucleus sampling.
+    pub top_p: f64,
+    /// Completion token cap.
+    pub max_tokens: u32,
+    /// Sampling seed.
+    pub seed: u64,
+    /// Request timeout, seconds.
+    pub timeout_s: f64,
+    /// Connect timeout, seconds.
+    pub connect_timeout_s: f64,
+    /// Retries after the first attempt.
+    pub retries: u32,
+    /// Policy for unparsed replies: `keep` or `remove`.
+    pub unparsed: Unparsed,
+    /// Prompt template; `{lbl}` is replaced by the class name. Empty = the paper's prompt.
+    pub prompt: String,
+    /// Image encoding of the crop: `jpeg` or `png`.
+    pub image_format: ImageFormat,
+    /// Consecutive failed requests that open the circuit breaker.
+    pub breaker_threshold: u32,
+    /// How long an open breaker waits for the server to recover, seconds.
+    pub breaker_wait_s: f64,
+    /// First retry delay, seconds (doubles per retry, jittered).
+    pub backoff_base_s: f64,
+    /// Longest retry delay, seconds (`Retry-After` is honoured up to the larger of this and 60 s).
+    pub backoff_max_s: f64,
+    /// With several endpoints: how long one that failed three times in a row is left out
+    /// before it gets requests again, seconds.
+    pub endpoint_cooldown_s: f64,
+}
+
+impl Default for VerifyConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            base_url: UrlList(vec!["http://127.0.0.1:8000/v1".into()]),
+            model: "Qwen/Qwen3-VL-8B-Instruct".into(),
+            api_key_env: "CURATE_VLM_API_KEY".into(),
+            concurrency: 32,
+            max_side: 512,
+            margin: 0.25,
+            temperature: 0.0,
+            top_p: 1.0,
+            max_tokens: 512,
+            seed: 0,
+            timeout_s: 180.0,
+            connect_timeout_s: 5.0,
+            retries: 3,
+            unparsed: Unparsed::Keep,
+            prompt: String::new(),
+            image_format: ImageFormat::Jpeg,
+            breaker_threshold: 16,
+            breaker_wait_s: 60.0,
+            backoff_base_s: 0.5,
+            backoff_max_s: 8.0,
+            endpoint_cooldown_s: 30.0,
+        }
+    }
+}
+
+/// One URL or a list of URLs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(from = "OneOrMany", into = "OneOrMany")]
+pub struct UrlList(pub Vec<String>);
+
+#[derive(Serialize, Deserialize)]
+#[serde(untagged)]
+enum OneOrMany {
+    One(String),
+    Many(Vec<String>),
+}
+
+impl From<OneOrMany> for UrlList {
+    fn from(v: OneOrMany) -> Self {
+        match v {
+            OneOrMany::One(s) => Self(vec![s]),
+            OneOrMany::Many(v) => Self(v),
+        }
+    }
+}
+
+impl From<UrlList> for OneOrMany {
+    fn from(v: UrlList) -> Self {
+        if v.0.len() == 1 {
+            Self::One(v.0.into_iter().next().unwrap_or_default())
+        } else {
+            Self::Many(v.0)
+        }
+    }
+}
+
+/// `[runtime]`: ONNX Runtime.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RuntimeConfig {
+    /// Path to `libonnxruntime`; empty = `ORT_DYLIB_PATH`, then discovery.
+    pub onnxruntime: PathBuf,
+    /// Execution providers in order of preference.
+    pub providers: Vec<Provider>,
+    /// Intra-op threads per session; 0 = ONNX Runtime's default.
+    pub intra_threads: u32,
+    /// Images processed in parallel; 0 = number of CPUs.
+    pub jobs: u32,
+}
+
+impl Default for RuntimeConfig {
+    fn default() -> Self {
+        Self {
+            onnxruntime: PathBuf::new(),
+            providers: vec![Provider::Cpu],
+            intra_threads: 0,
+            jobs: 0,
+        }
+    }
+}
+
+/// `[export]`: training labels.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExportConfig {
+    /// `semantic` or `panoptic`.
+    pub format: ExportFormat,
+    /// Also write `<image>.color.png` previews.
+    pub color_preview: bool,
+    /// Upsample labels (nearest) to the source resolution.
+    pub original_size: bool,
+}
+
+impl Default for ExportConfig {
+    fn default() -> Self {
+        Self { format: ExportFormat::Semantic, color_preview: false, original_size: false }
+    }
+}
+
+/// `[vocabulary]`: the class list.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VocabularyConfig {
+    /// A text file with one class name per line; empty = the built-in ScanNet++ top-100.
+    pub classes: PathBuf,
+}
+
+impl Default for VocabularyConfig {
+    fn default() -> Self {
+        Self { classes: PathBuf::new() }
+    }
+}
+
+/// The whole configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// `[erp]`
+    pub erp: ErpConfig,
+    /// `[projection]`
+    pub projection: ProjectionConfig,
+    /// `[sam3]`
+    pub sam3: Sam3Config,
+    /// `[panst3r]`
+    pub panst3r: Panst3rConfig,
+    /// `[match]`
+    #[serde(rename = "match")]
+    pub matching: MatchConfig,
+    /// `[verify]`
+    pub verify: VerifyConfig,
+    /// `[runtime]`
+    pub runtime: RuntimeConfig,
+    /// `[export]`
+    pub export: ExportConfig,
+    /// `[vocabulary]`
+    pub vocabulary: VocabularyConfig,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    fn write(dir: &Path, text: &str) -> PathBuf {
+        let p = dir.join("c.toml");
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    #[test]
+    fn defaults_are_the_papers() {
+        let c = Config::load(None, &[]).unwrap();
+        assert_eq!(c.projection.views, 5);
+        assert_eq!(c.projection.overlap_h, 85);
+        assert_eq!(c.matching.iou_threshold, 0.7);
+        assert_eq!(c.verify.concurrency, 32);
+    }
+
+    #[test]
+    fn unknown_keys_name_the_key_and_the_alternatives() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = write(dir.path(), "[projection]\nveiws = 4\n");
+        let err = Config::load(Some(&p), &[]).unwrap_err().to_string();
+        assert!(err.contains("projection.veiws") && err.contains("views"), "{err}");
+        let err = Config::load(None, &["matc.iou_threshold=0.5".into()]).unwrap_err().to_string();
+        assert!(err.contains("matc.iou_threshold"), "{err}");
+    }
+
+    #[test]
+    fn wrong_types_name_the_key() {
+        let err =
+            Config::load(None, &["projection.views=\"five\"".into()]).unwrap_err().to_string();
+        assert!(err.contains("projection.views") && err.contains("five"), "{err}");
+    }
+
+    #[test]
+    fn out_of_range_values_name_the_key() {
+        let err = Config::load(None, &["match.iou_threshold=1.5".into()]).unwrap_err().to_string();
+        assert!(err.contains("match.iou_threshold"), "{err}");
+        let err = Config::load(None, &["projection.overlap_h=250".into()]).unwrap_err().to_string();
+        assert!(err.contains("projection"), "{err}");
+    }
+
+    #[test]
+    fn set_reads_toml_values_and_bare_strings() {
+        let c = Config::load(
+            None,
+            &[
+                "verify.model=Qwen/Qwen3-VL-8B-Instruct".into(),
+                "match.iou_threshold=0.6".into(),
+                "projection.fov_deg=90".into(),
+                "verify.base_url=[\"http://a/v1\", \"http://b/v1\"]".into(),
+            ],
+        )
+        .unwrap();
+        assert_eq!(c.verify.model, "Qwen/Qwen3-VL-8B-Instruct");
+        assert_eq!(c.matching.iou_threshold, 0.6);
+        assert_eq!(c.projection.fov_deg, Some(90.0));
+        assert_eq!(c.verify.base_url.0.len(), 2);
+    }
+
+    #[test]
+    fn file_paths_resolve_against_the_config_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = write(dir.path(), "[sam3]\nencoder = \"m/enc.onnx\"\n");
+        let c = Config::load(Some(&p), &[]).unwrap();
+        assert_eq!(c.sam3.encoder, std::fs::canonicalize(dir.path()).unwrap().join("m/enc.onnx"));
+    }
+
+    #[test]
+    fn effective_config_round_trips() {
+        let c = Config::load(None, &["projection.fov_deg=95.5".into()]).unwrap();
+        let text = c.to_toml().unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let p = write(dir.path(), &text);
+        let back = Config::load(Some(&p), &[]).unwrap();
+        // Relative paths are re-anchored at the file; everything else is unchanged.
+        assert_eq!(back.projection, c.projection);
+        assert_eq!(back.matching, c.matching);
+        assert_eq!(back.verify, c.verify);
+        assert_eq!(
+            back.sam3.encoder,
+            std::fs::canonicalize(dir.path()).unwrap().join(&c.sam3.encoder)
+        );
+    }
+}

@@ -1,0 +1,145 @@
+//! The configuration's modes: closed sets of words (`sam3.seam = "roll"`), as enums that
+//! read and write the same words, and refuse others naming every allowed one.
+
+/// Defines a mode enum serialised as one of fixed words.
+macro_rules! mode {
+    ($(#[$meta:meta])* $name:ident { $($(#[$vmeta:meta])* $variant:ident = $word:literal),+ $(,)? }) => {
+        $(#[$meta])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+        pub enum $name {
+            $($(#[$vmeta])* $variant),+
+        }
+
+        impl $name {
+            /// Every mode, in the order the docs list them.
+            pub const ALL: &'static [$name] = &[$($name::$variant),+];
+
+            /// The word in configs and on disk.
+            pub fn as_str(self) -> &'static str {
+                match self {
+                    $($name::$variant => $word),+
+                }
+            }
+        }
+
+        impl std::fmt::Display for $name {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(self.as_str())
+            }
+        }
+
+        impl std::str::FromStr for $name {
+            type Err = String;
+
+            fn from_str(s: &str) -> Result<Self, String> {
+                $name::ALL.iter().copied().find(|m| m.as_str() == s).ok_or_else(|| {
+                    format!(
+                        "must be one of {}",
+                        $name::ALL.iter().map(|m| format!("{:?}", m.as_str())).collect::<Vec<_>>().join(", ")
+                    )
+                })
+            }
+        }
+
+        impl serde::Serialize for $name {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                s.serialize_str(self.as_str())
+            }
+        }
+
+        impl<'de> serde::Deserialize<'de> for $name {
+            fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+                let s = String::deserialize(d)?;
+                s.parse().map_err(serde::de::Error::custom)
+            }
+        }
+    };
+}
+
+mode! {
+    /// `sam3.seam`: how the panorama's left/right border is handled.
+    Seam {
+        /// A second pass on the panorama rolled by half its width, merged with the first.
+        Roll = "roll",
+        /// No seam handling.
+        None = "none",
+    }
+}
+
+mode! {
+    /// `panst3r.regions`: what one crop region is.
+    Regions {
+        /// One region per class present in the crop (the paper).
+        Class = "class",
+        /// One region per 8-connected component of each class.
+        Components = "components",
+    }
+}
+
+mode! {
+    /// `match.affinity`: what SAM3 masks are matched against.
+    Affinity {
+        /// Regions merged across crops (the paper).
+        Merged = "merged",
+        /// Each crop region inside its own footprint, unmerged.
+        PerCrop = "per-crop",
+    }
+}
+
+mode! {
+    /// `verify.unparsed`: what happens to a mask whose reply has no verdict.
+    Unparsed {
+        /// Keep the mask (flagged in the audit).
+        Keep = "keep",
+        /// Drop it.
+        Remove = "remove",
+    }
+}
+
+mode! {
+    /// `verify.image_format`: how the crop is encoded in the request.
+    ImageFormat {
+        /// JPEG, quality 92.
+        Jpeg = "jpeg",
+        /// PNG (lossless; larger).
+        Png = "png",
+    }
+}
+
+mode! {
+    /// `runtime.providers`: ONNX Runtime execution providers.
+    Provider {
+        /// The CPU provider.
+        Cpu = "cpu",
+        /// CUDA.
+        Cuda = "cuda",
+        /// TensorRT.
+        TensorRt = "tensorrt",
+    }
+}
+
+mode! {
+    /// `export.format`: the label encoding.
+    ExportFormat {
+        /// uint8 class ids, 255 = ignore.
+        Semantic = "semantic",
+        /// RGB, id = instance·256 + class (PanSt3R's training encoding).
+        Panoptic = "panoptic",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn modes_read_and_write_their_words_and_name_the_alternatives() {
+        assert_eq!("per-crop".parse::<Affinity>(), Ok(Affinity::PerCrop));
+        assert_eq!(Affinity::PerCrop.to_string(), "per-crop");
+        assert_eq!(serde_json::to_string(&Seam::Roll).unwrap(), "\"roll\"");
+        let err = "rol".parse::<Seam>().unwrap_err();
+        assert_eq!(err, "must be one of \"roll\", \"none\"");
+        let back: Provider = serde_json::from_str("\"tensorrt\"").unwrap();
+        assert_eq!(back, Provider::TensorRt);
+    }
+}

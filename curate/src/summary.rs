@@ -1,0 +1,159 @@
+//! The run record: what a run did, per stage and per failed item, with its resource use;
+//! written to `runs/<timestamp>-shard-I-of-N-<pid>.json` (SPEC section 8).
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use crate::stages::StageId;
+
+/// What happened to one stage of one item.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StageOutcome {
+    /// Fresh: nothing to do.
+    Skipped,
+    /// Ran and finished.
+    Ran,
+    /// Not run: an upstream stage is not done.
+    Blocked,
+    /// Ran and failed.
+    Failed,
+    /// Not reached: the run stopped on a fatal error.
+    Aborted,
+}
+
+/// A failed item in the run summary.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Failure {
+    /// `dataset/scene/image`.
+    pub item: String,
+    /// The stage.
+    pub stage: StageId,
+    /// The source image.
+    pub source: PathBuf,
+    /// Why.
+    pub error: String,
+}
+
+/// Per-stage totals of a run.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct StageTotals {
+    /// Items that ran.
+    pub ran: usize,
+    /// Items already fresh.
+    pub skipped: usize,
+    /// Items that failed.
+    pub failed: usize,
+    /// Items blocked by an upstream stage.
+    pub blocked: usize,
+    /// Items not reached after a fatal error.
+    pub aborted: usize,
+    /// Milliseconds spent running this stage, summed over items.
+    pub busy_ms: u64,
+    /// Worker threads the stage had.
+    #[serde(default)]
+    pub workers: usize,
+    /// Milliseconds its workers spent on items (fresh checks included).
+    #[serde(default)]
+    pub worker_busy_ms: u64,
+    /// Milliseconds its workers waited for input after their first item: for a model stage,
+    /// the time the model sat idle waiting for the stages before it.
+    #[serde(default)]
+    pub worker_wait_ms: u64,
+    /// Stage-specific counts, summed over items that ran.
+    pub stats: BTreeMap<String, f64>,
+}
+
+/// The result of a run, also written to `runs/<timestamp>.json`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RunSummary {
+    /// `curate` version.
+    pub tool_version: String,
+    /// Start, ISO 8601.
+    pub started: String,
+    /// Wall-clock seconds.
+    pub elapsed_s: f64,
+    /// `--input`.
+    pub input: PathBuf,
+    /// The command line.
+    pub args: Vec<String>,
+    /// The effective configuration, as TOML.
+    pub config: String,
+    /// Items considered (after filter, shard and limit).
+    pub items: usize,
+    /// Shard `[index, count]`.
+    pub shard: [u32; 2],
+    /// The stages this run selected (all enabled ones, or the one of `--only`), in order.
+    pub stages: Vec<StageId>,
+    /// Totals per stage.
+    pub totals: BTreeMap<StageId, StageTotals>,
+    /// Failed items.
+    pub failures: Vec<Failure>,
+    /// The fatal error that stopped the run, if any.
+    pub fatal: Option<String>,
+    /// CPU time of the process (user + system), milliseconds.
+    #[serde(default)]
+    pub process_cpu_ms: u64,
+    /// Peak resident memory of the process, KiB.
+    #[serde(default)]
+    pub peak_rss_kib: u64,
+    /// Items that were already done (every selected stage fresh) and never entered the
+    /// pipeline; they count as `skipped` in `totals`.
+    #[serde(default)]
+    pub already_done: usize,
+    /// CPU time spent inside model calls on the calling threads, milliseconds (see
+    /// `models::model_thread_cpu_ms`).
+    #[serde(default)]
+    pub model_thread_cpu_ms: u64,
+}
+
+/// CPU milliseconds (user + system) and peak resident KiB of this process (Linux `/proc`).
+pub fn process_usage() -> (u64, u64) {
+    let ticks = 100.0; // USER_HZ on Linux
+    let cpu = std::fs::read_to_string("/proc/self/stat")
+        .ok()
+        .and_then(|s| {
+            let rest = s[s.rfind(')')? + 2..].to_string();
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            let (u, k): (f64, f64) = (f.get(11)?.parse().ok()?, f.get(12)?.parse().ok()?);
+            Some(((u + k) / ticks * 1000.0) as u64)
+        })
+        .unwrap_or(0);
+    let rss = std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse().ok())
+        })
+        .unwrap_or(0);
+    (cpu, rss)
+}
+
+impl RunSummary {
+    /// Exit code: 0 all done, 2 fatal, 3 some items failed.
+    pub fn exit_code(&self) -> u8 {
+        if self.fatal.is_some() {
+            2
+        } else if !self.failures.is_empty() {
+            3
+        } else {
+            0
+        }
+    }
+}
+
+impl RunSummary {
+    /// The run record's file name.
+    pub fn record_name(&self, started_ms: u64) -> String {
+        format!(
+            "{}-shard-{}-of-{}-{}.json",
+            crate::timefmt::compact_utc(started_ms),
+            self.shard[0],
+            self.shard[1],
+            std::process::id()
+        )
+    }
+}
