@@ -117,6 +117,8 @@ pub struct RunRequest {
     pub progress: ProgressMode,
     /// `--quiet`.
     pub quiet: bool,
+    /// `--verify-artifacts`: hashes, not only sizes.
+    pub check: crate::freshness::Check,
 }
 
 impl RunRequest {
@@ -168,6 +170,11 @@ impl RunRequest {
             jobs,
             progress,
             quiet: args.quiet,
+            check: if args.verify_artifacts {
+                crate::freshness::Check::Hashes
+            } else {
+                crate::freshness::Check::Sizes
+            },
         })
     }
 }

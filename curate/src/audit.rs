@@ -239,7 +239,7 @@ pub fn collect(out: &Path, config: &Config, assets: Option<&Path>) -> Result<Rep
                 if pano.is_none() {
                     pano = projection::Erp::new(config.erp.width)
                         .ok()
-                        .and_then(|erp| crate::imageio::load_erp(&record.rgb, erp).ok())
+                        .and_then(|erp| crate::imageio::load_erp(&record.rgb, erp, 0).ok())
                         .map(|l| l.rgb)
                         .or_else(|| decode_rgb(&record.rgb).ok());
                 }

@@ -42,6 +42,10 @@ pub struct RunArgs {
     /// Rerun even stages that are fresh.
     #[arg(long)]
     pub force: bool,
+    /// Check finished stages' artifacts against their recorded content hashes, not only
+    /// their sizes (reads every artifact); damaged ones are rebuilt.
+    #[arg(long)]
+    pub verify_artifacts: bool,
     /// Process only shard I of N (stable hash of dataset/scene/image), e.g. `--shard 0/3`.
     #[arg(long, value_name = "I/N")]
     pub shard: Option<Shard>,
@@ -110,6 +114,9 @@ pub enum Command {
         /// Also list every item with the state of each stage.
         #[arg(long)]
         items: bool,
+        /// Check artifacts against their recorded content hashes, not only their sizes.
+        #[arg(long)]
+        deep: bool,
         /// Machine-readable output.
         #[arg(long)]
         json: bool,

@@ -29,6 +29,18 @@ pub enum Why {
     Stale,
     /// It failed with these inputs; the error on record.
     Failed(String),
+    /// It is done with these inputs, but an artifact is missing or damaged (what, in words).
+    Damaged(String),
+}
+
+/// How closely a finished stage's files are checked.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum Check {
+    /// Every artifact exists with its recorded size (always: a few `stat` calls).
+    #[default]
+    Sizes,
+    /// Also its recorded content hash (`run --verify-artifacts`, `status --deep`).
+    Hashes,
 }
 
 /// The decision for one stage of one item.
@@ -70,15 +82,18 @@ impl Decision {
             Decision::Fresh(_) => State::Done,
             Decision::Run { why: Why::Missing, .. } => State::Missing,
             Decision::Run { why: Why::Stale, .. } => State::Stale,
+            Decision::Run { why: Why::Damaged(_), .. } => State::Damaged,
             Decision::Run { why: Why::Failed(_), .. } | Decision::Failed(_) => State::Failed,
             Decision::Blocked(_) => State::Blocked,
         }
     }
 
-    /// The error of a failed stage.
+    /// The error of a failed stage, or what is damaged.
     pub fn error(&self) -> Option<&str> {
         match self {
-            Decision::Run { why: Why::Failed(e), .. } | Decision::Failed(e) => Some(e),
+            Decision::Run { why: Why::Failed(e) | Why::Damaged(e), .. } | Decision::Failed(e) => {
+                Some(e)
+            }
             _ => None,
         }
     }
@@ -87,6 +102,7 @@ impl Decision {
     pub fn describe(&self) -> String {
         match self {
             Decision::Blocked(up) => format!("blocked by `{up}`"),
+            Decision::Run { why: Why::Damaged(e), .. } => format!("damaged ({e})"),
             d => match d.error() {
                 Some(e) => format!("failed ({e})"),
                 None => d.state().name().to_string(),
@@ -109,12 +125,14 @@ pub enum State {
     Missing,
     /// Upstream not fresh.
     Blocked,
+    /// Done, but an artifact is missing or damaged: reruns.
+    Damaged,
 }
 
 impl State {
     /// Every state, in `status` column order.
-    pub const ALL: [State; 5] =
-        [State::Done, State::Stale, State::Failed, State::Missing, State::Blocked];
+    pub const ALL: [State; 6] =
+        [State::Done, State::Stale, State::Failed, State::Missing, State::Blocked, State::Damaged];
 
     /// The column name.
     pub fn name(self) -> &'static str {
@@ -124,18 +142,22 @@ impl State {
             State::Failed => "failed",
             State::Missing => "missing",
             State::Blocked => "blocked",
+            State::Damaged => "damaged",
         }
     }
 }
 
-/// Decides stage `stage` of the item at `item_dir`. `done` holds the fingerprints of the
-/// item's stages already found fresh (its upstream stages come first in pipeline order);
-/// `source` gives the source image's hash, asked only when the stage uses it.
+/// Decides stage `stage` of the item at `item_dir` of `work`. `done` holds the
+/// fingerprints of the item's stages already found fresh (its upstream stages come first in
+/// pipeline order); `source` gives the source image's hash, asked only when the stage uses
+/// it; `check` says how closely a finished stage's files are checked.
 pub fn decide(
     stage: &Planned,
+    work: &WorkDir,
     item_dir: &Path,
     source: &mut dyn FnMut() -> Result<String, String>,
     done: &BTreeMap<StageId, String>,
+    check: Check,
 ) -> Decision {
     let spec = &stage.spec;
     let mut map = BTreeMap::new();
@@ -156,10 +178,20 @@ pub fn decide(
     }
     let fingerprint = stage_fingerprint(spec.id().name(), spec.params_fp(), &map);
     let inputs = Inputs { map, fingerprint };
-    let record = StageRecord::read(&item_dir.join(spec.id().name())).ok().flatten();
+    let stage_dir = item_dir.join(spec.id().name());
+    let record = StageRecord::read(&stage_dir).ok().flatten();
     match record {
         None => Decision::Run { inputs, why: Why::Missing },
-        Some(r) if r.is_fresh(&inputs.fingerprint) => Decision::Fresh(inputs),
+        Some(r) if r.is_fresh(&inputs.fingerprint) => {
+            let damaged = r
+                .damaged
+                .clone()
+                .or_else(|| r.check_files(&stage_dir, work.root(), check == Check::Hashes));
+            match damaged {
+                None => Decision::Fresh(inputs),
+                Some(what) => Decision::Run { inputs, why: Why::Damaged(what) },
+            }
+        }
         Some(r) if r.status == StageStatus::Failed && r.fingerprint == inputs.fingerprint => {
             let why = Why::Failed(r.error.unwrap_or_else(|| "failed".into()));
             Decision::Run { inputs, why }
@@ -170,7 +202,12 @@ pub fn decide(
 
 /// Decides every stage of one item in pipeline order, without writing anything (for
 /// `status`, the triage, and readers such as `audit` and `eval`).
-pub fn evaluate(stages: &[Planned], work: &WorkDir, record: &Record) -> Vec<(StageId, Decision)> {
+pub fn evaluate(
+    stages: &[Planned],
+    work: &WorkDir,
+    record: &Record,
+    check: Check,
+) -> Vec<(StageId, Decision)> {
     let dir = work.item_dir(&record.key());
     let mut cached: Option<Result<String, String>> = None;
     let mut source = || {
@@ -181,7 +218,7 @@ pub fn evaluate(stages: &[Planned], work: &WorkDir, record: &Record) -> Vec<(Sta
     let mut done = BTreeMap::new();
     let mut out = Vec::with_capacity(stages.len());
     for stage in stages {
-        let d = decide(stage, &dir, &mut source, &done);
+        let d = decide(stage, work, &dir, &mut source, &done, check);
         if let Decision::Fresh(i) = &d {
             done.insert(stage.spec.id(), i.fingerprint.clone());
         }
@@ -203,9 +240,14 @@ pub struct ItemStates {
 }
 
 impl ItemStates {
-    /// Evaluates `record` in `work`.
+    /// Evaluates `record` in `work` (artifact sizes checked).
     pub fn evaluate(stages: &[Planned], work: &WorkDir, record: Record) -> Self {
-        let decisions = evaluate(stages, work, &record);
+        Self::evaluate_with(stages, work, record, Check::Sizes)
+    }
+
+    /// Evaluates `record` in `work`, checking files as `check` says.
+    pub fn evaluate_with(stages: &[Planned], work: &WorkDir, record: Record, check: Check) -> Self {
+        let decisions = evaluate(stages, work, &record, check);
         Self { dir: work.item_dir(&record.key()), record, decisions }
     }
 

@@ -30,6 +30,21 @@ pub enum ImageError {
         /// Height found.
         height: u32,
     },
+    /// Too small to be a panorama worth labelling (upscaling it would invent the labels).
+    #[error(
+        "{path} is {width}x{height}, below the minimum panorama width {min} (input.min_width); \
+         use the full-resolution panorama, or lower input.min_width"
+    )]
+    TooSmall {
+        /// The file.
+        path: PathBuf,
+        /// Width found.
+        width: u32,
+        /// Height found.
+        height: u32,
+        /// The minimum.
+        min: u32,
+    },
     /// An artifact did not have the size it must have.
     #[error("{path} is {width}x{height}, expected {expected_width}x{expected_height}")]
     WrongSize {
@@ -81,8 +96,10 @@ fn check_jpeg_complete(bytes: &[u8]) -> Result<(), String> {
     }
 }
 
-/// Decodes any JPEG/PNG (8/16-bit, grey, RGB, RGBA) into 8-bit RGB.
+/// Decodes any JPEG/PNG (8/16-bit, grey, RGB, RGBA) into 8-bit RGB, turned upright as its
+/// EXIF orientation says (cameras store rotated sensor data and a tag, and viewers apply it).
 pub fn decode_rgb(path: &Path) -> Result<Rgb8, ImageError> {
+    use image::ImageDecoder;
     let decode = |detail: String| ImageError::Decode { path: path.to_path_buf(), detail };
     let bytes = std::fs::read(path).map_err(|e| decode(e.to_string()))?;
     let reader = image::ImageReader::new(Cursor::new(&bytes))
@@ -91,15 +108,41 @@ pub fn decode_rgb(path: &Path) -> Result<Rgb8, ImageError> {
     if reader.format() == Some(image::ImageFormat::Jpeg) {
         check_jpeg_complete(&bytes).map_err(decode)?;
     }
-    let img = reader.decode().map_err(|e| decode(e.to_string()))?;
+    let mut decoder = reader.into_decoder().map_err(|e| decode(e.to_string()))?;
+    let orientation = decoder.orientation().unwrap_or(image::metadata::Orientation::NoTransforms);
+    let mut img = image::DynamicImage::from_decoder(decoder).map_err(|e| decode(e.to_string()))?;
+    img.apply_orientation(orientation);
     let rgb = img.to_rgb8();
     let (w, h) = rgb.dimensions();
     Rgb8::from_raw(w, h, rgb.into_raw()).map_err(|e| decode(e.to_string()))
 }
 
-/// Loads a panorama, refuses anything that is not 2:1, and resizes it to the working size
-/// with an area filter.
-pub fn load_erp(path: &Path, erp: Erp) -> Result<LoadedErp, ImageError> {
+/// Width and height of an image as a viewer shows it: from the header, swapped when its
+/// EXIF orientation turns it by 90°.
+pub fn oriented_dimensions(path: &Path) -> Result<(u32, u32), ImageError> {
+    use image::ImageDecoder;
+    use image::metadata::Orientation;
+    let decode = |detail: String| ImageError::Decode { path: path.to_path_buf(), detail };
+    let mut decoder = image::ImageReader::open(path)
+        .map_err(|e| decode(e.to_string()))?
+        .with_guessed_format()
+        .map_err(|e| decode(e.to_string()))?
+        .into_decoder()
+        .map_err(|e| decode(e.to_string()))?;
+    let (w, h) = decoder.dimensions();
+    let turned = matches!(
+        decoder.orientation().unwrap_or(Orientation::NoTransforms),
+        Orientation::Rotate90
+            | Orientation::Rotate270
+            | Orientation::Rotate90FlipH
+            | Orientation::Rotate270FlipH
+    );
+    Ok(if turned { (h, w) } else { (w, h) })
+}
+
+/// Loads a panorama, refuses anything that is not 2:1 or narrower than `min_width`, and
+/// resizes it to the working size with an area filter.
+pub fn load_erp(path: &Path, erp: Erp, min_width: u32) -> Result<LoadedErp, ImageError> {
     let rgb = decode_rgb(path)?;
     let (w, h) = (rgb.width(), rgb.height());
     if w != 2 * h {
@@ -107,6 +150,14 @@ pub fn load_erp(path: &Path, erp: Erp) -> Result<LoadedErp, ImageError> {
             path: path.to_path_buf(),
             width: w,
             height: h,
+        });
+    }
+    if w < min_width {
+        return Err(ImageError::TooSmall {
+            path: path.to_path_buf(),
+            width: w,
+            height: h,
+            min: min_width,
         });
     }
     let rgb = resize_area(&rgb, erp.width(), erp.height());
@@ -223,7 +274,7 @@ mod tests {
             image::Luma([(x * 512) as u16])
         });
         img.save(&p).unwrap();
-        let loaded = load_erp(&p, Erp::new(64).unwrap()).unwrap();
+        let loaded = load_erp(&p, Erp::new(64).unwrap(), 64).unwrap();
         assert_eq!((loaded.rgb.width(), loaded.rgb.height()), (64, 32));
         assert_eq!((loaded.source_width, loaded.source_height), (128, 64));
         let px = loaded.rgb.pixel(63, 0);
@@ -236,13 +287,13 @@ mod tests {
         let d = tempfile::tempdir().unwrap();
         let p = d.path().join("photo.png");
         image::RgbImage::new(40, 30).save(&p).unwrap();
-        let err = load_erp(&p, Erp::new(64).unwrap()).unwrap_err().to_string();
+        let err = load_erp(&p, Erp::new(64).unwrap(), 0).unwrap_err().to_string();
         assert!(err.contains("photo.png") && err.contains("not 2:1"), "{err}");
         let bad = d.path().join("bad.jpg");
         let mut bytes = jpeg_rgb("t", &Rgb8::filled(64, 32, [9, 9, 9]), 90).unwrap();
         bytes.truncate(bytes.len() / 3);
         std::fs::write(&bad, bytes).unwrap();
-        let err = load_erp(&bad, Erp::new(64).unwrap()).unwrap_err().to_string();
+        let err = load_erp(&bad, Erp::new(64).unwrap(), 0).unwrap_err().to_string();
         assert!(err.contains("bad.jpg") && err.contains("decoding"), "{err}");
     }
 }

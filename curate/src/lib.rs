@@ -4,6 +4,16 @@
 //! commands live in [`app`], the stage runner in [`runner`], the stages in [`stages`], the freshness rule in
 //! [`freshness`].
 
+/// Writes a line to standard error. A closed stderr (`curate … 2>&1 | head -1`) is not
+/// worth a panic: the line is dropped and the command goes on to end quietly.
+#[macro_export]
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), $($arg)*);
+    }};
+}
+
 pub mod app;
 pub mod args;
 pub mod artifacts;
@@ -21,6 +31,7 @@ pub mod pipeline;
 pub mod pool;
 pub mod progress;
 pub mod runner;
+pub mod signals;
 pub mod stages;
 pub mod store;
 pub mod summary;

@@ -30,6 +30,13 @@ pub struct ShardLock {
     path: PathBuf,
 }
 
+impl ShardLock {
+    /// The lock file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+}
+
 impl Drop for ShardLock {
     fn drop(&mut self) {
         let _ = std::fs::remove_file(&self.path);
@@ -64,6 +71,32 @@ fn alive(info: &LockInfo) -> Option<bool> {
 
 fn locks_dir(out: &Path) -> PathBuf {
     out.join("locks")
+}
+
+/// The shards other processes hold on `out` right now (`index`, `count`), not counting
+/// this process's own; a lock whose process is known to be gone does not count, one from
+/// another host does (it may be running).
+pub fn others_running(out: &Path) -> Vec<(u32, u32)> {
+    let me = std::process::id();
+    let mut v = Vec::new();
+    for entry in std::fs::read_dir(locks_dir(out)).into_iter().flatten().flatten() {
+        let p = entry.path();
+        if p.extension().is_none_or(|e| e != "lock")
+            || p.file_name().is_some_and(|n| n == "manifest.lock")
+        {
+            continue;
+        }
+        let Some(info) =
+            std::fs::read(&p).ok().and_then(|b| serde_json::from_slice::<LockInfo>(&b).ok())
+        else {
+            continue;
+        };
+        let mine = info.pid == me && info.host == hostname();
+        if !mine && alive(&info) != Some(false) {
+            v.push((info.index, info.count));
+        }
+    }
+    v
 }
 
 /// Takes the lock of shard `index/count` of `out`.
@@ -122,7 +155,7 @@ pub fn acquire(out: &Path, index: u32, count: u32) -> Result<ShardLock, String> 
                     .and_then(|b| serde_json::from_slice::<LockInfo>(&b).ok());
                 match held {
                     Some(h) if alive(&h) == Some(false) => {
-                        eprintln!(
+                        crate::say!(
                             "removing stale lock {} (pid {} on {} is gone)",
                             path.display(),
                             h.pid,

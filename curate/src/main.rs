@@ -18,7 +18,7 @@ fn main() -> ExitCode {
         Ok(code) => ExitCode::from(code),
         Err(err) => {
             let err = anyhow::Error::from(err);
-            eprintln!("error: {err:#}");
+            curate::say!("error: {err:#}");
             let code =
                 err.downcast_ref::<curate::app::AppError>().map(|e| e.exit_code()).unwrap_or(2);
             ExitCode::from(code)

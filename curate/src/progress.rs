@@ -49,7 +49,7 @@ impl StageProgress {
                 let rate = s.done as f64 / secs;
                 let eta = if rate > 0.0 { (self.total - s.done) as f64 / rate } else { 0.0 };
                 let extra = self.extra.lock().map(|e| e.clone()).unwrap_or_default();
-                eprintln!(
+                crate::say!(
                     "[{}] {}/{} images ({rate:.1}/s, eta {eta:.0}s){}{}",
                     self.name,
                     s.done,

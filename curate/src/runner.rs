@@ -11,12 +11,12 @@ use std::time::Instant;
 
 use crate::config::Config;
 use crate::datasets::{ItemKey, Record};
-use crate::freshness::{self, Decision, Inputs};
+use crate::freshness::{self, Decision, Inputs, Why};
 use crate::pipeline::Planned;
 use crate::progress::{Progress, ProgressMode};
 use crate::stages::{ItemCtx, StageError, StageId, Stats};
 use crate::store::{StageRecord, StageStatus, StageWriter, Timings, write_atomic};
-use crate::summary::{Failure, RunSummary, StageOutcome};
+use crate::summary::{Failure, Repair, RunSummary, StageOutcome};
 use crate::timefmt::now_unix_ms;
 use crate::workdir::{ITEM_RECORD, SOURCE_RECORD, WorkDir, read_item, source_hash};
 
@@ -57,6 +57,8 @@ pub struct RunCtx<'a> {
     pub progress: ProgressMode,
     /// Threads for items.
     pub jobs: usize,
+    /// How closely finished stages' files are checked (`--verify-artifacts`: hashes).
+    pub check: freshness::Check,
 }
 
 impl RunCtx<'_> {
@@ -93,7 +95,7 @@ pub fn triage(ctx: &RunCtx<'_>, records: &[Record]) -> Vec<Triage> {
                 return Triage { work: selected.iter().copied().collect(), ..Default::default() };
             }
             let mut t = Triage::default();
-            for (id, d) in freshness::evaluate(&ctx.stages, &ctx.work, record) {
+            for (id, d) in freshness::evaluate(&ctx.stages, &ctx.work, record, ctx.check) {
                 if let Some(fp) = d.fresh_fingerprint() {
                     t.fresh.insert(id, fp.to_string());
                 }
@@ -127,6 +129,7 @@ struct Flow<'r> {
     done: BTreeMap<StageId, String>,
     steps: Vec<Step>,
     failure: Option<Failure>,
+    repairs: Vec<Repair>,
     prepared: bool,
     /// `item.json` could not be written: no stage runs.
     dead: bool,
@@ -146,6 +149,7 @@ impl<'r> Flow<'r> {
             done: BTreeMap::new(),
             steps: Vec::new(),
             failure: None,
+            repairs: Vec::new(),
             prepared: false,
             dead: false,
         }
@@ -209,7 +213,10 @@ fn stage_record(
         artifacts: BTreeMap::new(),
         stats: stats.into_map(),
         outputs: BTreeMap::new(),
+        sizes: BTreeMap::new(),
+        output_sizes: BTreeMap::new(),
         error,
+        damaged: None,
         timings: Timings {
             started_unix_ms: started.1,
             elapsed_ms: started.0.elapsed().as_millis() as u64,
@@ -234,14 +241,7 @@ fn execute(
     })?;
     let started = (Instant::now(), now_unix_ms());
     let stage_dir = flow.dir.join(id.name());
-    let item = ItemCtx::new(
-        flow.record,
-        &flow.key,
-        &ctx.work,
-        &flow.done,
-        ctx.config.erp.width,
-        &flow.erp,
-    );
+    let item = ItemCtx::new(flow.record, &flow.key, &ctx.work, &flow.done, ctx.config, &flow.erp);
     let mut writer = StageWriter::begin(&stage_dir)?;
     match run.run(&item, &mut writer) {
         Ok(stats) => {
@@ -270,9 +270,15 @@ fn execute(
             Err(StageError::Incomplete { message, stats })
         }
         Err(err) => {
+            if let StageError::Upstream { stage, what } = &err {
+                // The upstream stage was taken as fresh but its artifact is unreadable: mark
+                // it, so the next run rebuilds it instead of this stage failing forever.
+                let dir = flow.dir.join(stage.name());
+                StageRecord::mark_damaged(&dir, &format!("{what} (found by `{id}`)"))?;
+            }
             // Fatal errors leave no record: the item is simply not done, so a rerun after
             // the cause is fixed picks it up without a failure on file.
-            if let StageError::Item { .. } = &err {
+            if let StageError::Item { .. } | StageError::Upstream { .. } = &err {
                 let record = stage_record(
                     planned,
                     StageStatus::Failed,
@@ -323,7 +329,7 @@ fn step(ctx: &RunCtx<'_>, si: usize, flow: &mut Flow<'_>, abort: &AbortFlag, pro
                 .get_or_insert_with(|| source_hash(dir, record, true).map_err(|e| e.to_string()))
                 .clone()
         };
-        freshness::decide(planned, &flow.dir, &mut source, &flow.done)
+        freshness::decide(planned, &ctx.work, &flow.dir, &mut source, &flow.done, ctx.check)
     };
     if !selected {
         // A stage an `--only` run passes through: only its freshness matters downstream.
@@ -331,6 +337,9 @@ fn step(ctx: &RunCtx<'_>, si: usize, flow: &mut Flow<'_>, abort: &AbortFlag, pro
             flow.done.insert(id, inputs.fingerprint);
         }
         return;
+    }
+    if let Decision::Run { why: Why::Damaged(what), .. } = &decision {
+        flow.repairs.push(Repair { item: flow.key.as_path(), stage: id, what: what.clone() });
     }
     let inputs = match decision {
         Decision::Fresh(inputs) if !ctx.selection.forced(id) => {
@@ -358,6 +367,14 @@ fn step(ctx: &RunCtx<'_>, si: usize, flow: &mut Flow<'_>, abort: &AbortFlag, pro
             return;
         }
     };
+    if planned.spec.uses_source() && matches!(flow.erp.get(), Some(Err(_))) {
+        // The source image could not be decoded for an earlier stage, which failed with
+        // that reason: this stage would fail the same way, so it waits instead, and the
+        // item counts as failed once.
+        flow.push(id, StageOutcome::Blocked, 0, Stats::default());
+        bump();
+        return;
+    }
     let t = Instant::now();
     let result = execute(ctx, planned, flow, &inputs);
     let busy = t.elapsed().as_millis() as u64;
@@ -369,6 +386,14 @@ fn step(ctx: &RunCtx<'_>, si: usize, flow: &mut Flow<'_>, abort: &AbortFlag, pro
         Err(err @ StageError::Fatal { .. }) => {
             abort.set(format!("{}: stage {id}: {}", flow.key.as_path(), err.chain()));
             flow.push(id, StageOutcome::Aborted, busy, Stats::default());
+        }
+        Err(StageError::Upstream { stage, what }) => {
+            flow.repairs.push(Repair { item: flow.key.as_path(), stage, what: what.clone() });
+            flow.fail(
+                id,
+                format!("{what}; `{stage}` is marked for rebuilding: run the same command again"),
+            );
+            flow.push(id, StageOutcome::Failed, busy, Stats::default());
         }
         Err(err) => {
             flow.fail(id, err.chain());
@@ -417,6 +442,7 @@ pub fn run(
     records: &[Record],
     summary: &mut RunSummary,
     abort: &AbortFlag,
+    stop: &crate::signals::Stop,
 ) -> Vec<Option<BTreeMap<StageId, String>>> {
     let started = Instant::now();
     let names: Vec<Option<&str>> = ctx
@@ -428,7 +454,12 @@ pub fn run(
     let progress = Progress::new(ctx.progress, &names, records.len() as u64);
     let workers: Vec<usize> = ctx.stages.iter().map(|s| s.spec.workers().count(ctx.jobs)).collect();
     let mut results: Vec<Flow<'_>> = Vec::with_capacity(records.len());
-    let flows = records.iter().enumerate().map(|(i, r)| Flow::new(&ctx.work, i, r));
+    // After a signal no new item enters; the ones in flight finish.
+    let flows = records
+        .iter()
+        .enumerate()
+        .take_while(|_| !stop.requested())
+        .map(|(i, r)| Flow::new(&ctx.work, i, r));
     let busy = crate::pool::run_pipeline(
         flows,
         &workers,
@@ -453,6 +484,11 @@ pub fn run(
         t.worker_wait_ms = busy[si].wait.as_millis() as u64;
     }
     let mut fresh = vec![None; records.len()];
+    let started_items = results.len();
+    for id in ctx.selected() {
+        summary.totals.entry(id).or_default().aborted += records.len() - started_items;
+    }
+    summary.interrupted = stop.signal().map(str::to_string);
     for flow in results {
         let complete = !flow.dead && !flow.steps.iter().any(|s| s.outcome == StageOutcome::Aborted);
         if complete && let Some(slot) = fresh.get_mut(flow.index) {
@@ -478,6 +514,7 @@ pub fn run(
         if let Some(f) = flow.failure {
             summary.failures.push(f);
         }
+        summary.repaired.extend(flow.repairs);
     }
     summary.fatal = abort.message();
     summary.elapsed_s = started.elapsed().as_secs_f64();

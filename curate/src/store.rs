@@ -204,9 +204,19 @@ pub struct StageRecord {
     /// Files written outside the stage directory (relative to `--out`), with content hashes.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub outputs: BTreeMap<String, String>,
+    /// Bytes of each artifact (keys of `artifacts`): checked on every freshness decision.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub sizes: BTreeMap<String, u64>,
+    /// Bytes of each output (keys of `outputs`).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub output_sizes: BTreeMap<String, u64>,
     /// Why it failed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
+    /// Set when a downstream stage found one of its artifacts unreadable: the stage is not
+    /// fresh any more and reruns (what was found, in words).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub damaged: Option<String>,
     /// When and how long.
     #[serde(default)]
     pub timings: Timings,
@@ -230,6 +240,45 @@ impl StageRecord {
     /// The stage's typed record (its `stats`), e.g. [`crate::stages::export::ExportRecord`].
     pub fn output<T: serde::de::DeserializeOwned>(&self) -> Result<T, serde_json::Error> {
         crate::stages::read_stats(&self.stats)
+    }
+
+    /// Checks that every artifact and output is there with its recorded size (and, with
+    /// `hashes`, its recorded content hash); the first problem found, in words.
+    pub fn check_files(&self, stage_dir: &Path, root: &Path, hashes: bool) -> Option<String> {
+        let files = self
+            .artifacts
+            .iter()
+            .map(|(rel, h)| (stage_dir.join(rel), rel, h, self.sizes.get(rel)))
+            .chain(
+                self.outputs
+                    .iter()
+                    .map(|(rel, h)| (root.join(rel), rel, h, self.output_sizes.get(rel))),
+            );
+        for (path, rel, hash, size) in files {
+            let meta = match fs::metadata(&path) {
+                Ok(m) if m.is_file() => m,
+                _ => return Some(format!("{rel} is missing")),
+            };
+            if let Some(&want) = size
+                && meta.len() != want
+            {
+                return Some(format!("{rel} is {} bytes, {want} recorded", meta.len()));
+            }
+            if hashes && hash_file(&path).ok().as_ref() != Some(hash) {
+                return Some(format!("{rel} does not match its recorded content hash"));
+            }
+        }
+        None
+    }
+
+    /// Marks the record of the stage in `stage_dir` damaged (`what` says why), so the next
+    /// decision reruns it. Nothing happens when there is no record.
+    pub fn mark_damaged(stage_dir: &Path, what: &str) -> Result<(), StoreError> {
+        let Some(mut r) = Self::read(stage_dir)? else { return Ok(()) };
+        r.damaged = Some(what.to_string());
+        let path = stage_dir.join(STAGE_RECORD);
+        write_atomic(&path, &record_bytes(&r, &path)?)?;
+        Ok(())
     }
 
     /// True when this record is a success with exactly this fingerprint.
@@ -257,6 +306,8 @@ pub struct StageWriter {
     dir: PathBuf,
     artifacts: BTreeMap<String, String>,
     outputs: BTreeMap<String, String>,
+    sizes: BTreeMap<String, u64>,
+    output_sizes: BTreeMap<String, u64>,
     old_outputs: Vec<PathBuf>,
 }
 
@@ -282,6 +333,8 @@ impl StageWriter {
             dir: dir.to_path_buf(),
             artifacts: BTreeMap::new(),
             outputs: BTreeMap::new(),
+            sizes: BTreeMap::new(),
+            output_sizes: BTreeMap::new(),
             old_outputs,
         })
     }
@@ -290,8 +343,10 @@ impl StageWriter {
     /// labels live in `labels/`). `rel` must be relative and stay inside `root`.
     pub fn write_output(&mut self, root: &Path, rel: &str, bytes: &[u8]) -> Result<(), StoreError> {
         let path = root.join(checked_rel(rel, root)?);
+        remove_leftover_tmp_of(&path);
         write_atomic(&path, bytes)?;
         self.outputs.insert(rel.to_string(), hash_bytes(bytes));
+        self.output_sizes.insert(rel.to_string(), bytes.len() as u64);
         Ok(())
     }
 
@@ -315,6 +370,7 @@ impl StageWriter {
         let path = self.dir.join(checked_rel(rel, &self.dir)?);
         write_atomic(&path, bytes)?;
         self.artifacts.insert(rel.to_string(), hash_bytes(bytes));
+        self.sizes.insert(rel.to_string(), bytes.len() as u64);
         Ok(())
     }
 
@@ -328,6 +384,8 @@ impl StageWriter {
         sweep(&self.dir, &self.dir, &self.artifacts)?;
         record.artifacts = self.artifacts;
         record.outputs = self.outputs;
+        record.sizes = self.sizes;
+        record.output_sizes = self.output_sizes;
         let path = self.dir.join(STAGE_RECORD);
         write_atomic(&path, &record_bytes(&record, &path)?)?;
         Ok(())
@@ -354,6 +412,21 @@ fn checked_rel(rel: &str, dir: &Path) -> Result<PathBuf, StoreError> {
             path: dir.join(rel),
             source: io::Error::new(io::ErrorKind::InvalidInput, "artifact path must be relative"),
         })
+    }
+}
+
+/// Removes the temporaries that earlier, killed writers of `path` left beside it
+/// (`.<name>.<pid>.tmp`). Only for files one process at a time writes: an item's label files
+/// (its shard's lock), the manifest (the manifest lock), a shard's run records.
+pub fn remove_leftover_tmp_of(path: &Path) {
+    let (Some(dir), Some(name)) = (path.parent(), path.file_name()) else { return };
+    let prefix = format!(".{}.", name.to_string_lossy());
+    let Ok(entries) = fs::read_dir(dir) else { return };
+    for entry in entries.flatten() {
+        let n = entry.file_name().to_string_lossy().into_owned();
+        if n.starts_with(&prefix) && is_tmp_name(&n) {
+            let _ = fs::remove_file(entry.path());
+        }
     }
 }
 
@@ -433,7 +506,10 @@ mod tests {
             artifacts: BTreeMap::new(),
             stats: BTreeMap::new(),
             outputs: BTreeMap::new(),
+            sizes: BTreeMap::new(),
+            output_sizes: BTreeMap::new(),
             error: None,
+            damaged: None,
             timings: Timings::default(),
         }
     }

@@ -37,6 +37,17 @@ pub struct Failure {
     pub error: String,
 }
 
+/// A finished stage found damaged (an artifact missing, resized, or unreadable) and rebuilt.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Repair {
+    /// `dataset/scene/image`.
+    pub item: String,
+    /// The stage.
+    pub stage: StageId,
+    /// What was damaged.
+    pub what: String,
+}
+
 /// Per-stage totals of a run.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct StageTotals {
@@ -91,8 +102,17 @@ pub struct RunSummary {
     pub totals: BTreeMap<StageId, StageTotals>,
     /// Failed items.
     pub failures: Vec<Failure>,
+    /// Input files discovery passed over, and why (not 2:1, a work directory, a link loop…).
+    #[serde(default)]
+    pub skipped_inputs: Vec<crate::datasets::Skipped>,
+    /// Damaged stage results this run found and rebuilt (or marked for rebuilding).
+    #[serde(default)]
+    pub repaired: Vec<Repair>,
     /// The fatal error that stopped the run, if any.
     pub fatal: Option<String>,
+    /// The signal that stopped the run early (`SIGINT`, `SIGTERM`), if one did.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub interrupted: Option<String>,
     /// CPU time of the process (user + system), milliseconds.
     #[serde(default)]
     pub process_cpu_ms: u64,

@@ -67,6 +67,19 @@ impl WorkDir {
         self.cache_dir().join("model-hashes.json")
     }
 
+    /// Marks the folder as a work directory (discovery never reads one as input) and saves
+    /// the run's effective configuration, both before any work: `status` and `audit` judge
+    /// with the config of the run even when it was killed before it finished.
+    pub fn begin_run(&self, config_toml: &str) -> Result<(), StoreError> {
+        let marker = self.root.join(crate::datasets::WORKDIR_MARKER);
+        if !marker.is_file() {
+            let text = format!("curate {} work directory\n", crate::store::TOOL_VERSION);
+            write_atomic(&marker, text.as_bytes())?;
+        }
+        write_atomic(&self.config_file(), config_toml.as_bytes())?;
+        Ok(())
+    }
+
     /// `config.toml`: the effective configuration of the latest run.
     pub fn config_file(&self) -> PathBuf {
         self.root.join("config.toml")
@@ -117,6 +130,16 @@ impl WorkDir {
         config_toml: &str,
     ) -> Result<PathBuf, StoreError> {
         let path = self.runs_dir().join(name);
+        // Run records of this shard that a killed run of it left half-written.
+        if let Some(shard) = name.split("-shard-").nth(1).and_then(|r| r.rsplit_once('-')) {
+            let tag = format!("-shard-{}-", shard.0);
+            for entry in std::fs::read_dir(self.runs_dir()).into_iter().flatten().flatten() {
+                let n = entry.file_name().to_string_lossy().into_owned();
+                if n.starts_with('.') && n.ends_with(".tmp") && n.contains(&tag) {
+                    let _ = std::fs::remove_file(entry.path());
+                }
+            }
+        }
         let mut bytes = serde_json::to_vec_pretty(summary).map_err(|e| StoreError {
             action: "serialising",
             path: path.clone(),

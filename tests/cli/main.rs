@@ -10,6 +10,7 @@ mod verify;
 
 mod audit;
 mod datasets;
+mod hardening;
 mod matching;
 mod models;
 mod project;

@@ -268,7 +268,8 @@ fn no_sam3_exports_the_raw_splatted_panst3r_map() {
 /// then the map is replaced and its record re-stamped, so `eval` scores a controlled
 /// prediction through the same freshness checks as a real one.
 fn plant_prediction(w: &Path, gt: &Path, item: &str, pred: &image::GrayImage) {
-    Curate::fixtures_run(gt, w).arg("--no-sam3").expect(0);
+    // The ground-truth samples are small (64×32): below the product's minimum.
+    Curate::fixtures_run(gt, w).arg("--no-sam3").set("input.min_width=32").expect(0);
     let stage = w.join("work").join(item).join("match");
     let mut png = std::io::Cursor::new(Vec::new());
     pred.write_to(&mut png, image::ImageFormat::Png).unwrap();
@@ -276,6 +277,7 @@ fn plant_prediction(w: &Path, gt: &Path, item: &str, pred: &image::GrayImage) {
     std::fs::write(stage.join("semantic_raw.png"), &bytes).unwrap();
     let mut record = json(&stage.join("stage.json"));
     record["artifacts"]["semantic_raw.png"] = curate::store::hash_bytes(&bytes).into();
+    record["sizes"]["semantic_raw.png"] = bytes.len().into();
     std::fs::write(stage.join("stage.json"), serde_json::to_vec_pretty(&record).unwrap()).unwrap();
 }
 

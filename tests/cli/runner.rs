@@ -445,7 +445,14 @@ fn a_full_disk_stops_the_run_and_keeps_what_was_finished() {
     let listing = tree(&w.join("work"));
     let _ = std::process::Command::new("umount").arg(&w).output();
     assert_eq!(code(&o), 2, "a full disk is fatal: {}", text(&o.stderr));
-    assert!(text(&o.stderr).contains("disk is full"), "{}", text(&o.stderr));
+    let err = text(&o.stderr);
+    assert!(err.contains("disk is full"), "{err}");
+    // The first write that failed is the one reported, with its item and file; later
+    // failures (the manifest, the run record) do not replace it.
+    let stopped = err.lines().find(|l| l.starts_with("stopped: ")).expect("a `stopped:` line");
+    assert!(stopped.contains("stopped: folder/s"), "names the item: {stopped}");
+    assert!(stopped.contains("/work/folder/s"), "names the file: {stopped}");
+    assert!(!err.contains("error: writing labels/manifest.jsonl"), "{err}");
     let done = listing.keys().filter(|k| k.ends_with("project/stage.json")).count();
     assert!((1..12).contains(&done), "{done} items finished before the disk filled");
     assert!(!listing.keys().any(|k| k.ends_with(".tmp")), "no temporary file is left");

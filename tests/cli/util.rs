@@ -129,9 +129,13 @@ impl Curate {
         o
     }
 
-    /// Starts it without waiting.
+    /// Starts it without waiting, its output piped (read it with `wait_with_output`).
     pub fn spawn(mut self) -> std::process::Child {
-        self.cmd.spawn().expect("spawn curate")
+        self.cmd
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("spawn curate")
     }
 }
 

@@ -194,6 +194,8 @@ def fabricate(out, inp):
         def relabel(r):
             r["stats"]["label"] = new
             r["outputs"] = {new: r["outputs"][old]}
+            if "output_sizes" in r:
+                r["output_sizes"] = {new: r["output_sizes"][old]}
 
         rewrite("export/stage.json", relabel)
         (out / new).parent.mkdir(parents=True, exist_ok=True)

@@ -98,7 +98,9 @@ pub fn main(cli: Cli) -> Result<u8, AppError> {
         Command::Project { config, json, .. } => {
             explain::explain(&load_config(&config, &[])?, json)
         }
-        Command::Status { out, config, items, json } => status::status(&out, &config, items, json),
+        Command::Status { out, config, items, deep, json } => {
+            status::status(&out, &config, items, deep, json)
+        }
         Command::Datasets { input, dataset, json } => {
             explain::datasets(&input, dataset.as_deref(), json)
         }
@@ -108,7 +110,7 @@ pub fn main(cli: Cli) -> Result<u8, AppError> {
                 print_json(&crate::audit::collect(&dir, &cfg, None)?)?;
             } else {
                 let (page, report) = crate::audit::write(&dir, &cfg, html.as_deref())?;
-                eprintln!(
+                crate::say!(
                     "wrote {} ({} removed, {} unparsed, {} failed of {} verified masks)",
                     page.display(),
                     report.removed,
@@ -144,7 +146,7 @@ pub fn main(cli: Cli) -> Result<u8, AppError> {
             let opts = crate::synth::SynthOptions { scenes, panos, width, seed, format };
             let n = crate::synth::write_dataset(&out, &opts)
                 .map_err(|e| AppError::fatal(format!("writing {}", out.display()), e))?;
-            eprintln!("wrote {n} panoramas ({scenes} scenes) to {}", out.display());
+            crate::say!("wrote {n} panoramas ({scenes} scenes) to {}", out.display());
             Ok(0)
         }
     }

@@ -44,15 +44,30 @@ fn sort(triage: &[Triage]) -> Sorted {
 
 pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
     if let (Some(origin), false) = (req.shard_origin, req.quiet) {
-        eprintln!("shard {} (from {origin})", req.shard);
+        crate::say!("shard {} (from {origin})", req.shard);
     }
     let disc = discover(&req.input, req.dataset.as_deref())?;
+    let skipped_inputs = disc.skipped;
+    if !req.quiet && !skipped_inputs.is_empty() {
+        let first: Vec<String> = skipped_inputs
+            .iter()
+            .take(3)
+            .map(|s| format!("{} ({})", s.path.display(), s.reason))
+            .collect();
+        crate::say!(
+            "skipped {} input file(s){}: {}{}",
+            skipped_inputs.len(),
+            if skipped_inputs.len() > 3 { ", e.g." } else { "" },
+            first.join("; "),
+            if skipped_inputs.len() > 3 { " (all in the run record)" } else { "" }
+        );
+    }
     let records = select(disc.records, &req);
     if records.is_empty() {
         if req.shard.count > 1 && req.filter.is_none() && req.limit.is_none() {
             // More array tasks than items: an empty shard is not an error.
             if !req.quiet {
-                eprintln!(
+                crate::say!(
                     "shard {} of {} has no items; nothing to do",
                     req.shard,
                     req.input.display()
@@ -69,7 +84,12 @@ pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
     // One process per shard: a second one on the same shard is refused before any work.
     let _lock = crate::lock::acquire(&req.out, req.shard.index, req.shard.count)
         .map_err(AppError::Usage)?;
+    // From here a signal ends the run in order (see `signals`), releasing the lock.
+    let stop = crate::signals::watch(Some(_lock.path().to_path_buf()))
+        .map_err(|e| AppError::fatal("installing the signal handlers", e))?;
     let config = &req.config;
+    let config_toml = config.to_toml()?;
+    work.begin_run(&config_toml).map_err(|e| AppError::fatal("starting the run", e))?;
     // Fingerprints first; models are loaded below for the stages that have work.
     let stages = plan(config, &Mode::Evaluate, &work)?;
     if let Some(only) = req.selection.only
@@ -84,6 +104,7 @@ pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
         selection: req.selection,
         progress: req.progress,
         jobs: req.jobs,
+        check: req.check,
     };
     let started_ms = crate::timefmt::now_unix_ms();
     let mut triage = crate::runner::triage(&ctx, &records);
@@ -98,22 +119,23 @@ pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
         started: crate::timefmt::iso_utc(started_ms),
         input: req.input.clone(),
         args: std::env::args().collect(),
-        config: config.to_toml()?,
+        config: config_toml,
         items: records.len(),
+        skipped_inputs,
         shard: [req.shard.index, req.shard.count],
         stages: ctx.selected(),
         ..Default::default()
     };
     if !req.quiet {
         let names: Vec<&str> = summary.stages.iter().map(|s| s.name()).collect();
-        eprintln!(
+        crate::say!(
             "curate {}: {} item(s), stages: {}",
             crate::store::TOOL_VERSION,
             records.len(),
             names.join(" → ")
         );
         if !sorted.done.is_empty() {
-            eprintln!(
+            crate::say!(
                 "{} item(s) already done, {} to process",
                 sorted.done.len(),
                 sorted.todo.len()
@@ -121,7 +143,7 @@ pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
         }
     }
     let abort = AbortFlag::default();
-    let ran = crate::runner::run(&ctx, &todo_records, &mut summary, &abort);
+    let ran = crate::runner::run(&ctx, &todo_records, &mut summary, &abort, &stop);
     summary.already_done = sorted.done.len();
     let mut fresh: Vec<Option<BTreeMap<StageId, String>>> = vec![None; records.len()];
     for (&i, f) in sorted.todo.iter().zip(ran) {
@@ -133,15 +155,28 @@ pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
         }
         fresh[i] = Some(std::mem::take(&mut triage[i].fresh));
     }
-    if summary.stages.contains(&StageId::Export) {
-        finalize_labels(&ctx, &mut summary, &records, &fresh)?;
+    if summary.stages.contains(&StageId::Export)
+        && let Err(e) = finalize_labels(&ctx, &mut summary, &records, &fresh)
+    {
+        // The first error stays the one reported: after a fatal stop (a full disk, say)
+        // the manifest write usually fails too, and that says nothing new.
+        let e = crate::stages::error_chain(&e);
+        summary.fatal.get_or_insert(e);
     }
     let name = summary.record_name(started_ms);
-    let record = work
-        .write_run_record(&name, &summary, &summary.config)
-        .map_err(|e| AppError::fatal("writing the run record", e))?;
+    let record = match work.write_run_record(&name, &summary, &summary.config) {
+        Ok(p) => Some(p),
+        Err(e) => {
+            crate::say!("warning: the run record could not be written: {e}");
+            None
+        }
+    };
     if !req.quiet {
-        print_summary(&summary, &record);
+        print_summary(&summary, record.as_deref());
+    }
+    if let (Some(code), Some(sig)) = (stop.exit_code(), stop.signal()) {
+        crate::say!("stopped by {sig}: finished items are kept; run the same command to go on");
+        return Ok(code);
     }
     Ok(summary.exit_code())
 }
@@ -164,39 +199,46 @@ fn finalize_labels(
         .zip(fresh)
         .filter_map(|(r, f)| f.as_ref().map(|f| (ctx.work.item_dir(&r.key()), (r, f))))
         .collect();
-    let items: Vec<(Record, BTreeMap<String, String>)> = ctx
+    // Items whose export is fresh go into the manifest; the others (a stale or failed
+    // export, an earlier configuration) must leave no label file behind that a loader
+    // globbing `labels/` would pick up.
+    let all: Vec<(Record, BTreeMap<StageId, String>)> = ctx
         .work
         .item_dirs()
         .par_iter()
-        .filter_map(|dir| {
-            let (record, fps) = match mine.get(dir) {
-                Some((r, f)) => ((*r).clone(), (*f).clone()),
-                None => {
-                    let states = ItemStates::evaluate(&ctx.stages, &ctx.work, read_item(dir)?);
-                    let fps = states.fresh();
-                    (states.record, fps)
-                }
-            };
-            fps.contains_key(&StageId::Export).then(|| {
-                (record, fps.into_iter().map(|(id, fp)| (id.name().to_string(), fp)).collect())
-            })
+        .filter_map(|dir| match mine.get(dir) {
+            Some((r, f)) => Some(((*r).clone(), (*f).clone())),
+            None => {
+                let states = ItemStates::evaluate(&ctx.stages, &ctx.work, read_item(dir)?);
+                let fps = states.fresh();
+                Some((states.record, fps))
+            }
         })
         .collect();
+    let (items, stale): (Vec<_>, Vec<_>) =
+        all.into_iter().partition(|(_, fps)| fps.contains_key(&StageId::Export));
+    let items: Vec<(Record, BTreeMap<String, String>)> = items
+        .into_iter()
+        .map(|(r, fps)| (r, fps.into_iter().map(|(id, fp)| (id.name().to_string(), fp)).collect()))
+        .collect();
     let written = crate::lock::with_manifest_lock(ctx.work.root(), || {
-        crate::stages::export::write_manifest(&ctx.work, &vocab, &items)
+        let n = crate::stages::export::write_manifest(&ctx.work, &vocab, &items)?;
+        // Items another running shard owns may be exported right now: theirs to sweep.
+        let others = crate::lock::others_running(ctx.work.root());
+        let owned_elsewhere = |r: &Record| others.iter().any(|&(i, count)| shard_of(r, count) == i);
+        for (record, _) in stale.iter().filter(|(r, _)| !owned_elsewhere(r)) {
+            crate::stages::export::remove_labels(&ctx.work, record);
+        }
+        Ok::<_, crate::stages::export::ManifestError>(n)
     })
     .map_err(AppError::Usage)?;
-    let n = written.map_err(|e| {
-        let fatal = AppError::fatal("writing labels/manifest.jsonl", e);
-        summary.fatal.get_or_insert_with(|| crate::stages::error_chain(&fatal));
-        fatal
-    })?;
+    let n = written.map_err(|e| AppError::fatal("writing labels/manifest.jsonl", e))?;
     let export = summary.totals.entry(StageId::Export).or_default();
     export.stats.insert("manifest_lines".into(), n as f64);
     Ok(())
 }
 
-fn print_summary(summary: &RunSummary, record: &Path) {
+fn print_summary(summary: &RunSummary, record: Option<&Path>) {
     let mut err = std::io::stderr().lock();
     for (stage, t) in &summary.totals {
         let _ = writeln!(
@@ -210,6 +252,20 @@ fn print_summary(summary: &RunSummary, record: &Path) {
             if t.aborted > 0 { format!("  not reached {}", t.aborted) } else { String::new() }
         );
     }
+    if !summary.repaired.is_empty() {
+        let _ = writeln!(
+            err,
+            "{} damaged stage result(s) found (rebuilt, or marked for the next run):",
+            summary.repaired.len()
+        );
+        for r in summary.repaired.iter().take(10) {
+            let _ = writeln!(err, "  {} [{}]: {}", r.item, r.stage, r.what);
+        }
+        if summary.repaired.len() > 10 {
+            let _ =
+                writeln!(err, "  … and {} more (see the run record)", summary.repaired.len() - 10);
+        }
+    }
     if !summary.failures.is_empty() {
         let _ = writeln!(err, "{} item(s) failed:", summary.failures.len());
         for f in &summary.failures {
@@ -219,5 +275,7 @@ fn print_summary(summary: &RunSummary, record: &Path) {
     if let Some(fatal) = &summary.fatal {
         let _ = writeln!(err, "stopped: {fatal}");
     }
-    let _ = writeln!(err, "run record: {}", record.display());
+    if let Some(record) = record {
+        let _ = writeln!(err, "run record: {}", record.display());
+    }
 }

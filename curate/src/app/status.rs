@@ -9,7 +9,7 @@ use serde::Serialize;
 use super::{AppError, out, print_json};
 use crate::args::work_config;
 use crate::cli::ConfigArgs;
-use crate::freshness::{ItemStates, State};
+use crate::freshness::{Check, ItemStates, State};
 use crate::pipeline::{Mode, plan};
 use crate::stages::StageId;
 use crate::workdir::WorkDir;
@@ -32,6 +32,7 @@ struct Report {
     items: usize,
     stages: BTreeMap<StageId, BTreeMap<State, usize>>,
     failures: Vec<FailureLine>,
+    damaged: Vec<FailureLine>,
     #[serde(skip_serializing_if = "Option::is_none")]
     per_item: Option<Vec<ItemLine>>,
 }
@@ -40,6 +41,7 @@ pub(super) fn status(
     out_dir: &Path,
     args: &ConfigArgs,
     list_items: bool,
+    deep: bool,
     json: bool,
 ) -> Result<u8, AppError> {
     use rayon::prelude::*;
@@ -51,16 +53,18 @@ pub(super) fn status(
         )));
     }
     let config = work_config(&work, args)?;
+    let check = if deep { Check::Hashes } else { Check::Sizes };
     let stages = plan(&config, &Mode::Evaluate, &work)?;
     let items: Vec<ItemStates> = work
         .known_items()
         .into_par_iter()
-        .map(|r| ItemStates::evaluate(&stages, &work, r))
+        .map(|r| ItemStates::evaluate_with(&stages, &work, r, check))
         .collect();
     let mut report = Report {
         items: items.len(),
         stages: BTreeMap::new(),
         failures: Vec::new(),
+        damaged: Vec::new(),
         per_item: list_items.then(Vec::new),
     };
     for s in &stages {
@@ -72,11 +76,11 @@ pub(super) fn status(
         for (id, d) in &item.decisions {
             *report.stages.entry(*id).or_default().entry(d.state()).or_default() += 1;
             if let Some(e) = d.error() {
-                report.failures.push(FailureLine {
-                    item: name.clone(),
-                    stage: *id,
-                    error: e.into(),
-                });
+                let line = FailureLine { item: name.clone(), stage: *id, error: e.into() };
+                match d.state() {
+                    State::Damaged => report.damaged.push(line),
+                    _ => report.failures.push(line),
+                }
             }
             line.insert(*id, d.state());
         }
@@ -104,6 +108,12 @@ pub(super) fn status(
     if !report.failures.is_empty() {
         lines.push("failed:".into());
         for f in &report.failures {
+            lines.push(format!("  {} [{}]: {}", f.item, f.stage, f.error));
+        }
+    }
+    if !report.damaged.is_empty() {
+        lines.push("damaged (the next run rebuilds them):".into());
+        for f in &report.damaged {
             lines.push(format!("  {} [{}]: {}", f.item, f.stage, f.error));
         }
     }

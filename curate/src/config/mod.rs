@@ -84,6 +84,21 @@ impl Default for ErpConfig {
     }
 }
 
+/// `[input]`: which source images are accepted.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct InputConfig {
+    /// Narrowest source panorama accepted, in pixels (smaller ones would be upscaled into
+    /// invented labels).
+    pub min_width: u32,
+}
+
+impl Default for InputConfig {
+    fn default() -> Self {
+        Self { min_width: 512 }
+    }
+}
+
 /// `[projection]`: the crop grid.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -445,6 +460,8 @@ impl Default for VocabularyConfig {
 pub struct Config {
     /// `[erp]`
     pub erp: ErpConfig,
+    /// `[input]`
+    pub input: InputConfig,
     /// `[projection]`
     pub projection: ProjectionConfig,
     /// `[sam3]`

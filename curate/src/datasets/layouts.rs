@@ -270,7 +270,7 @@ pub(super) fn folder_records(
             skipped.push(Skipped { path: input.join(f), reason });
             continue;
         }
-        match image::image_dimensions(input.join(f)) {
+        match crate::imageio::oriented_dimensions(&input.join(f)) {
             Ok((w, h)) if w == 2 * h => {}
             Ok((w, h)) => {
                 skipped.push(Skipped {

@@ -83,7 +83,7 @@ pub struct Found {
 }
 
 /// A file that looked relevant but was not used, and why.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Skipped {
     /// The file.
     pub path: PathBuf,
@@ -166,8 +166,20 @@ const SIGNATURES: &[&str] = &[
     "folder: any 2:1 .jpg/.jpeg/.png",
 ];
 
-/// Lists every file under `input`, relative, `/`-separated, sorted.
-fn walk(input: &Path) -> Result<Vec<String>, DatasetError> {
+/// The file that marks a folder as a curate work directory (`--out`); discovery never
+/// descends into such a folder, wherever it sits under `--input`.
+pub const WORKDIR_MARKER: &str = ".curate-workdir";
+
+/// Whether `dir` is a curate work directory: it has the marker, or (work directories made
+/// before the marker existed) both `work/` and `runs/`.
+pub fn is_work_dir(dir: &Path) -> bool {
+    dir.join(WORKDIR_MARKER).is_file() || (dir.join("work").is_dir() && dir.join("runs").is_dir())
+}
+
+/// Lists every file under `input`, relative, `/`-separated, sorted. Symbolic links to
+/// folders are followed once (a folder reached twice, a loop, is skipped and named);
+/// curate work directories, broken links and unreadable folders are skipped and named.
+fn walk(input: &Path, skipped: &mut Vec<Skipped>) -> Result<Vec<String>, DatasetError> {
     let meta = std::fs::metadata(input).map_err(|e| DatasetError::NotADirectory {
         path: input.to_path_buf(),
         detail: e.to_string(),
@@ -179,23 +191,63 @@ fn walk(input: &Path) -> Result<Vec<String>, DatasetError> {
         });
     }
     let mut out = Vec::new();
-    let mut stack = vec![PathBuf::new()];
-    while let Some(rel) = stack.pop() {
-        let Ok(entries) = std::fs::read_dir(input.join(&rel)) else { continue };
-        for entry in entries.flatten() {
+    // Every folder listed, by its canonical path: a folder reached twice (through a link,
+    // or a link loop) is listed once, the first time in name order.
+    let mut seen: BTreeSet<PathBuf> = BTreeSet::new();
+    let mut stack = vec![(PathBuf::new(), None::<PathBuf>)];
+    while let Some((rel, via_link)) = stack.pop() {
+        let dir = input.join(&rel);
+        if let Ok(canonical) = std::fs::canonicalize(&dir)
+            && !seen.insert(canonical.clone())
+        {
+            let what = if via_link.is_some() { "symbolic link to" } else { "folder" };
+            skipped.push(Skipped {
+                path: dir,
+                reason: format!(
+                    "{what} {}, a folder already listed (a loop or a duplicate)",
+                    canonical.display()
+                ),
+            });
+            continue;
+        }
+        if is_work_dir(&dir) {
+            skipped.push(Skipped {
+                path: dir,
+                reason: "a curate work directory (an --out folder): never read as input".into(),
+            });
+            continue;
+        }
+        let mut entries: Vec<std::fs::DirEntry> = match std::fs::read_dir(&dir) {
+            Ok(e) => e.flatten().collect(),
+            Err(e) => {
+                skipped.push(Skipped { path: dir, reason: format!("folder not readable: {e}") });
+                continue;
+            }
+        };
+        entries.sort_by_key(|e| e.file_name());
+        let mut subdirs = Vec::new();
+        for entry in entries {
             let name = entry.file_name().to_string_lossy().into_owned();
             if name.starts_with('.') {
                 continue;
             }
             let child = rel.join(&name);
-            match entry.file_type() {
-                Ok(t) if t.is_dir() => stack.push(child),
-                Ok(t) if t.is_file() || t.is_symlink() => {
-                    out.push(child.to_string_lossy().replace('\\', "/"));
+            let Ok(t) = entry.file_type() else { continue };
+            if t.is_dir() {
+                subdirs.push((child, None));
+            } else if t.is_file() {
+                out.push(child.to_string_lossy().replace('\\', "/"));
+            } else if t.is_symlink() {
+                let path = entry.path();
+                match std::fs::metadata(&path) {
+                    Ok(m) if m.is_dir() => subdirs.push((child, Some(path))),
+                    Ok(_) => out.push(child.to_string_lossy().replace('\\', "/")),
+                    Err(_) => skipped.push(Skipped { path, reason: "broken symbolic link".into() }),
                 }
-                _ => {}
             }
         }
+        // Popped in name order.
+        stack.extend(subdirs.into_iter().rev());
     }
     out.sort();
     Ok(out)
@@ -233,9 +285,9 @@ pub fn discover(input: &Path, only: Option<&str>) -> Result<Discovery, DatasetEr
     // written from (status, audit and later runs may start elsewhere).
     let absolute = std::path::absolute(input).unwrap_or_else(|_| input.to_path_buf());
     let input = absolute.as_path();
-    let files = walk(input)?;
-    let set: BTreeSet<&str> = files.iter().map(String::as_str).collect();
     let mut disc = Discovery::default();
+    let files = walk(input, &mut disc.skipped)?;
+    let set: BTreeSet<&str> = files.iter().map(String::as_str).collect();
     let wants = |name: &str| only.is_none_or(|o| o == name);
     let mut claimed: BTreeSet<String> = BTreeSet::new();
 

@@ -32,7 +32,10 @@ fn write_record(item: &Path, stage: StageId, status: StageStatus, fp: &str, vers
         artifacts: BTreeMap::new(),
         stats: BTreeMap::new(),
         outputs: BTreeMap::new(),
+        sizes: BTreeMap::new(),
+        output_sizes: BTreeMap::new(),
         error: (status == StageStatus::Failed).then(|| "decoding x.jpg failed".into()),
+        damaged: None,
         timings: Timings::default(),
     };
     let dir = item.join(stage.name());
@@ -41,7 +44,7 @@ fn write_record(item: &Path, stage: StageId, status: StageStatus, fp: &str, vers
 }
 
 fn decide_with(p: &Planned, item: &Path, done: &BTreeMap<StageId, String>) -> Decision {
-    decide(p, item, &mut || Ok("src".to_string()), done)
+    decide(p, &WorkDir::new(item), item, &mut || Ok("src".to_string()), done, Check::Sizes)
 }
 
 fn fingerprint(p: &Planned, item: &Path, done: &BTreeMap<StageId, String>) -> String {
@@ -111,7 +114,14 @@ fn the_fingerprint_follows_every_input() {
     assert_ne!(i.fingerprint, inputs(&p, item, &up_b).fingerprint);
     let other_model = planned(StageId::Export, vec![StageId::Project], true, Some("h2"));
     assert_ne!(i.fingerprint, inputs(&other_model, item, &up_a).fingerprint);
-    let d = decide(&p, item, &mut || Ok("another image".to_string()), &up_a);
+    let d = decide(
+        &p,
+        &WorkDir::new(item),
+        item,
+        &mut || Ok("another image".to_string()),
+        &up_a,
+        Check::Sizes,
+    );
     let Decision::Run { inputs: other, .. } = d else { panic!("{d:?}") };
     assert_ne!(i.fingerprint, other.fingerprint);
 }
@@ -133,7 +143,7 @@ fn an_unreadable_source_fails_the_stage_and_blocks_the_rest() {
         planned(StageId::Panst3r, vec![StageId::Project], false, None),
         planned(StageId::Match, vec![StageId::Project, StageId::Panst3r], false, None),
     ];
-    let d = evaluate(&stages, &work, &record);
+    let d = evaluate(&stages, &work, &record, Check::Sizes);
     assert!(matches!(&d[0].1, Decision::Failed(e) if e.contains("gone.jpg")), "{d:?}");
     assert_eq!(d[1].1, Decision::Blocked(StageId::Project));
     assert_eq!(d[2].1, Decision::Blocked(StageId::Project));
@@ -158,7 +168,7 @@ fn evaluate_chains_fresh_fingerprints_down_the_pipeline() {
         planned(StageId::Panst3r, vec![StageId::Project], false, None),
     ];
     let dir = work.item_dir(&record.key());
-    let d = evaluate(&stages, &work, &record);
+    let d = evaluate(&stages, &work, &record, Check::Sizes);
     assert_eq!(d[0].1.state(), State::Missing);
     assert_eq!(d[1].1, Decision::Blocked(StageId::Project));
     // Mark project done with the fingerprint it would have: panst3r becomes runnable.
@@ -167,7 +177,7 @@ fn evaluate_chains_fresh_fingerprints_down_the_pipeline() {
         other => panic!("{other:?}"),
     };
     write_record(&dir, StageId::Project, StageStatus::Done, &fp, TOOL_VERSION);
-    let d = evaluate(&stages, &work, &record);
+    let d = evaluate(&stages, &work, &record, Check::Sizes);
     assert!(d[0].1.is_fresh());
     assert_eq!(d[1].1.state(), State::Missing);
     // `evaluate` never writes: no source.json appeared.

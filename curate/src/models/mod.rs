@@ -448,7 +448,7 @@ pub fn load(cfg: &RuntimeConfig, what: &str, path: &Path, hint: &str) -> Result<
     let (session, provider) = match build(&cfg.providers) {
         Ok(s) => s,
         Err(e) if wants_gpu => {
-            eprintln!(
+            crate::say!(
                 "warning: {what}: execution providers {:?} unavailable ({e}); falling back to CPU",
                 cfg.providers
             );

@@ -423,6 +423,25 @@ fn manifest_line(
     }))
 }
 
+/// Removes the label files an item's export wrote (its record's outputs), and folders that
+/// become empty: the item is no longer in the manifest.
+pub fn remove_labels(work: &WorkDir, record: &crate::datasets::Record) {
+    let stage_dir = work.item_dir(&record.key()).join(StageId::Export.name());
+    let Ok(Some(r)) = StageRecord::read(&stage_dir) else { return };
+    for rel in r.outputs.keys() {
+        let path = work.root().join(rel);
+        if std::fs::remove_file(&path).is_ok() {
+            let mut dir = path.parent();
+            while let Some(d) = dir {
+                if d == work.labels_dir() || std::fs::remove_dir(d).is_err() {
+                    break;
+                }
+                dir = d.parent();
+            }
+        }
+    }
+}
+
 /// Writes `labels/classes.json` and `labels/manifest.jsonl` for `items` (records with the
 /// fingerprints of their fresh stages), sorted by dataset, scene and image.
 pub fn write_manifest(
@@ -432,6 +451,9 @@ pub fn write_manifest(
 ) -> Result<usize, ManifestError> {
     use rayon::prelude::*;
     let classes = classes_json(vocab).map_err(ManifestError::Serialise)?;
+    // Under the manifest lock: temporaries beside these files are a killed writer's.
+    crate::store::remove_leftover_tmp_of(&work.classes_file());
+    crate::store::remove_leftover_tmp_of(&work.manifest_file());
     write_atomic(&work.classes_file(), &classes)?;
     let lines: Result<Vec<Option<ManifestLine>>, ManifestError> =
         items.par_iter().map(|(record, fps)| manifest_line(work, record, fps)).collect();

@@ -117,6 +117,15 @@ pub enum StageError {
         #[source]
         source: Option<Box<dyn std::error::Error + Send + Sync>>,
     },
+    /// An upstream stage's artifact cannot be read: the item fails here, and the upstream
+    /// stage is marked damaged so the next run rebuilds it.
+    #[error("{what}")]
+    Upstream {
+        /// The stage whose artifact is unreadable.
+        stage: StageId,
+        /// What was found.
+        what: String,
+    },
     /// The stage wrote its artifacts but some of its work failed (verifier requests): the
     /// artifacts are kept for the audit, the stage counts as failed, a rerun redoes it.
     #[error("{message}")]
@@ -196,7 +205,14 @@ impl From<StoreError> for StageError {
 
 impl From<ArtifactError> for StageError {
     fn from(e: ArtifactError) -> Self {
-        StageError::Item { what: e.to_string(), source: None }
+        match e {
+            ArtifactError::Unreadable { stage, .. } => {
+                StageError::Upstream { stage, what: e.to_string() }
+            }
+            ArtifactError::NotFresh { .. } => {
+                StageError::Item { what: e.to_string(), source: None }
+            }
+        }
     }
 }
 
@@ -213,7 +229,7 @@ pub struct ItemCtx<'a> {
     /// Fingerprints of the item's stages that are fresh right now (its upstream stages, for
     /// a stage that runs).
     pub done: &'a BTreeMap<StageId, String>,
-    erp_width: u32,
+    config: &'a Config,
     erp: &'a OnceLock<Result<LoadedErp, String>>,
 }
 
@@ -224,18 +240,19 @@ impl<'a> ItemCtx<'a> {
         key: &'a ItemKey,
         work: &'a WorkDir,
         done: &'a BTreeMap<StageId, String>,
-        erp_width: u32,
+        config: &'a Config,
         erp: &'a OnceLock<Result<LoadedErp, String>>,
     ) -> Self {
-        Self { record, key, dir: work.item_dir(key), work, done, erp_width, erp }
+        Self { record, key, dir: work.item_dir(key), work, done, config, erp }
     }
 
     /// The panorama at the working size, decoded once per item and run.
     pub fn erp(&self) -> Result<&LoadedErp, StageError> {
         self.erp
             .get_or_init(|| {
-                let erp = projection::Erp::new(self.erp_width).map_err(|e| e.to_string())?;
-                load_erp(&self.record.rgb, erp).map_err(|e| e.to_string())
+                let erp = projection::Erp::new(self.config.erp.width).map_err(|e| e.to_string())?;
+                load_erp(&self.record.rgb, erp, self.config.input.min_width)
+                    .map_err(|e| e.to_string())
             })
             .as_ref()
             .map_err(|e| StageError::item(e.clone()))

@@ -236,7 +236,12 @@ impl MaskRecord {
 pub fn decode_masks(records: &[MaskRecord]) -> Result<Vec<BitMask>, StageError> {
     records
         .iter()
-        .map(|r| r.decode().map_err(|e| StageError::item(format!("masks.json mask {}: {e}", r.id))))
+        .map(|r| {
+            r.decode().map_err(|e| StageError::Upstream {
+                stage: StageId::Sam3,
+                what: format!("masks.json mask {}: {e}", r.id),
+            })
+        })
         .collect()
 }
 
