@@ -13,6 +13,7 @@ mod datasets;
 mod hardening;
 mod matching;
 mod models;
+mod panst3r;
 mod project;
 mod runner;
 mod scale;

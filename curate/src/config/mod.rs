@@ -252,6 +252,10 @@ pub struct Panst3rConfig {
     pub overlap_threshold: f64,
     /// Iterations of the panoptic inference.
     pub iterations: u32,
+    /// Crop upsampling before the graph: 1 = the crops as they are (192×256, the paper's),
+    /// 2 = bilinearly to twice the size (384×512, the input size of the released "512"
+    /// checkpoints); 0 = what the graph's fixed input shape says (1 for a dynamic one).
+    pub input_scale: u32,
 }
 
 impl Default for Panst3rConfig {
@@ -264,6 +268,7 @@ impl Default for Panst3rConfig {
             mask_threshold: 0.25,
             overlap_threshold: 0.5,
             iterations: 2,
+            input_scale: 0,
         }
     }
 }

@@ -103,6 +103,13 @@ impl Config {
                 "must be between 1 and 8",
             ));
         }
+        if q.input_scale > 2 {
+            return Err(range(
+                "panst3r.input_scale",
+                q.input_scale.to_string(),
+                "must be 0 (the graph decides), 1 or 2",
+            ));
+        }
         let m = &self.matching;
         unit("match.iou_threshold", m.iou_threshold)?;
         unit("match.merge_overlap", m.merge_overlap)?;

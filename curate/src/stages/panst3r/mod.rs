@@ -17,6 +17,7 @@ use crate::artifacts;
 use crate::config::{Config, Regions as RegionMode};
 use crate::imageio::{png_gray, png_gray16};
 use crate::masks::{BitMask, components};
+use crate::models::preprocess::resize_normalize_chw;
 use crate::models::{Expect, Input, Model, ModelError};
 use crate::store::StageWriter;
 use crate::vocab::Vocabulary;
@@ -31,6 +32,8 @@ pub const PANST3R_HINT: &str = "No public ONNX export of PanSt3R exists: export 
 pub struct Panst3rModel {
     model: Model,
     class_emb: Option<(usize, usize, Vec<f32>)>,
+    /// 1: crops as they are; 2: upsampled to twice their size for the graph.
+    scale: u32,
 }
 
 impl Panst3rModel {
@@ -52,6 +55,7 @@ impl Panst3rModel {
             path: path.clone(),
             detail,
         };
+        let scale = input_scale(&model, config).map_err(contract)?;
         let wants_emb = model.input("class_emb");
         let emb_path = &config.panst3r.class_embeddings;
         let class_emb = match (wants_emb, emb_path.as_os_str().is_empty()) {
@@ -103,8 +107,46 @@ impl Panst3rModel {
                 vocab.len()
             )));
         }
-        Ok(Self { model, class_emb })
+        Ok(Self { model, class_emb, scale })
     }
+}
+
+/// The crop upsampling a graph needs: its fixed `images` height and width must be the crop
+/// size (scale 1) or twice it (scale 2, the released "512" checkpoints); a dynamic one takes
+/// `panst3r.input_scale` (1 when 0). An explicit setting must agree with a fixed shape.
+pub fn input_scale(model: &Model, config: &Config) -> Result<u32, String> {
+    let p = &config.projection;
+    let (ch, cw) = (p.crop_height as i64, p.crop_width as i64);
+    let Some(images) = model.input("images") else { return Ok(1) };
+    let (h, w) = match images.shape.as_slice() {
+        [_, _, _, h, w] => (*h, *w),
+        _ => return Ok(1),
+    };
+    let wanted = config.panst3r.input_scale;
+    if h <= 0 || w <= 0 {
+        return Ok(wanted.max(1));
+    }
+    let fits = |s: i64| h == ch * s && w == cw * s;
+    let scale = match (fits(1), fits(2)) {
+        (true, _) => 1,
+        (_, true) => 2,
+        _ => {
+            return Err(format!(
+                "input `{images}` takes {h}x{w} images, but the crops are {ch}x{cw}: export for \
+                 --height {ch} --width {cw} (the crops as they are) or --height {} --width {} \
+                 (crops upsampled ×2, the released 512 checkpoints' input size)",
+                2 * ch,
+                2 * cw
+            ));
+        }
+    };
+    if wanted != 0 && wanted != scale {
+        return Err(format!(
+            "panst3r.input_scale = {wanted}, but input `{images}` takes {h}x{w} images (scale {scale} \
+             for {ch}x{cw} crops); set panst3r.input_scale = 0 to follow the graph"
+        ));
+    }
+    Ok(scale)
 }
 
 /// `regions.json`.
@@ -174,6 +216,13 @@ struct Panst3rParams {
     iterations: u32,
     regions: RegionMode,
     vocabulary: Vec<String>,
+    // Unset (0) means "as the graph says", and the graph's hash is an input already.
+    #[serde(skip_serializing_if = "is_zero")]
+    input_scale: u32,
+}
+
+fn is_zero(v: &u32) -> bool {
+    *v == 0
 }
 
 /// What `panst3r` records per item.
@@ -199,6 +248,7 @@ pub fn spec(config: &Config, vocab: &Vocabulary) -> Result<StageSpec, LoadError>
         iterations: q.iterations,
         regions: q.regions,
         vocabulary: vocab.names().to_vec(),
+        input_scale: q.input_scale,
     };
     let models = vec![
         ModelFile { key: "panst3r.model", path: q.model.clone() },
@@ -248,18 +298,28 @@ impl StageRun for Panst3rStage {
             ));
         }
         let plane = (cw * ch) as usize;
-        let mut images = vec![0f32; views * 3 * plane];
+        // The graph's input size: the crops, or twice them, upsampled bilinearly with
+        // half-pixel centres on floats before the normalisation (as torchvision's Resize in
+        // the upstream demo, which has them at 512×384).
+        let (iw, ih) = ((cw * m.scale) as usize, (ch * m.scale) as usize);
+        let in_plane = iw * ih;
+        let mut images = vec![0f32; views * 3 * in_plane];
         for (v, cam) in cams.crops.iter().enumerate() {
             let crop = artifacts::crop(cam.index as usize).read(item, cw, ch)?;
-            for (i, px) in crop.as_raw().chunks_exact(3).enumerate() {
-                for c in 0..3 {
-                    images[(v * 3 + c) * plane + i] = (px[c] as f32 / 255.0 - 0.5) / 0.5;
+            let out = &mut images[v * 3 * in_plane..(v + 1) * 3 * in_plane];
+            if m.scale == 1 {
+                for (i, px) in crop.as_raw().chunks_exact(3).enumerate() {
+                    for c in 0..3 {
+                        out[c * in_plane + i] = (px[c] as f32 / 255.0 - 0.5) / 0.5;
+                    }
                 }
+            } else {
+                out.copy_from_slice(&resize_normalize_chw(&crop, iw, ih, 0.5, 0.5));
             }
         }
         let t = std::time::Instant::now();
         let mut inputs =
-            vec![("images", Input::F32(vec![1, views as i64, 3, ch as i64, cw as i64], images))];
+            vec![("images", Input::F32(vec![1, views as i64, 3, ih as i64, iw as i64], images))];
         if let Some((rows, cols, data)) = &m.class_emb {
             inputs.push(("class_emb", Input::F32(vec![*rows as i64, *cols as i64], data.clone())));
         }
