@@ -22,11 +22,11 @@ $(VENV)/.installed: tools/requirements.txt
 
 setup: $(VENV)/.installed
 
-# Headless Chromium for the audit report's browser test (Debian's package).
+# Headless Chromium and its WebDriver for the audit report's browser tests (Debian's packages).
 chromium:
-	@command -v chromium >/dev/null || { \
+	@{ command -v chromium && command -v chromedriver; } >/dev/null || { \
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
-	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq chromium >/dev/null; }
+	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq chromium chromium-driver >/dev/null; }
 
 ## Run every test (unit, end-to-end, golden against Python references), and the Slurm
 ## test when running as root (it starts slurmctld/slurmd/munged; CURATE_SLURM_TEST=0 skips).

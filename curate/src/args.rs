@@ -73,21 +73,19 @@ pub fn load_config(args: &ConfigArgs, extra: &[String]) -> Result<Config, ArgsEr
     Ok(Config::load(args.config.as_deref(), &sets)?)
 }
 
-/// The configuration `status` (and `audit`, `eval`) judge a work directory with: the one
-/// given on the command line, else the effective config of its latest run, else the
-/// defaults.
+/// The configuration `status` (and `audit`, `eval`, `review`) judge a work directory with:
+/// the effective config its latest run saved (the defaults if none), with `--config` and
+/// `--set` on top.
 pub fn work_config(work: &WorkDir, args: &ConfigArgs) -> Result<Config, ArgsError> {
-    if args.config.is_some() || !args.sets.is_empty() {
-        return load_config(args, &[]);
-    }
     let path = work.config_file();
-    if let Ok(text) = std::fs::read_to_string(&path) {
-        return Ok(Config::from_saved(&text, &path.display().to_string())?);
-    }
-    if let Some(last) = work.latest_run::<crate::summary::RunSummary>() {
-        return Ok(Config::from_saved(&last.config, "the latest run record")?);
-    }
-    Ok(Config::default())
+    let saved = match std::fs::read_to_string(&path) {
+        Ok(text) => Some((text, path.display().to_string())),
+        Err(_) => work
+            .latest_run::<crate::summary::RunSummary>()
+            .map(|last| (last.config, "the latest run record".to_string())),
+    };
+    let saved = saved.as_ref().map(|(t, o)| (t.as_str(), o.as_str()));
+    Ok(Config::load_layered(saved, args.config.as_deref(), &args.sets)?)
 }
 
 /// `run` and `stage`, validated.

@@ -72,6 +72,28 @@ pub struct RunArgs {
     pub quiet: bool,
 }
 
+/// `curate review …`.
+#[derive(Debug, Subcommand)]
+pub enum ReviewCommand {
+    /// Records the decisions file an audit report saved (remove, restore, relabel masks)
+    /// in OUT/overrides.jsonl; the next `curate run` re-exports the panoramas they touch.
+    Apply {
+        /// The decisions file (`curate-decisions.json`).
+        file: PathBuf,
+        /// Work directory.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Who decided (when the file does not say).
+        #[arg(long)]
+        who: Option<String>,
+        /// Why (when the file does not say).
+        #[arg(long)]
+        why: Option<String>,
+        #[command(flatten)]
+        config: ConfigArgs,
+    },
+}
+
 /// The commands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
@@ -121,14 +143,26 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// A static HTML report of the masks the verifier removed or could not judge.
+    /// A static HTML report: what the verifier removed, could not judge and kept (sampled),
+    /// the unlabelled masks, a page per panorama, decisions to save for `curate review apply`.
     Audit {
         /// Work directory.
         #[arg(long, value_name = "DIR")]
         out: PathBuf,
-        /// Where to write the page (default: OUT/audit/index.html); images go to assets/ beside it.
+        /// Where to write the index (default: OUT/audit/index.html); the other pages and
+        /// images go beside it.
         #[arg(long, value_name = "FILE")]
         html: Option<PathBuf>,
+        /// Ground truth to compare with: the confusion of the labels, and the masks the
+        /// verifier got wrong (needs --dataset).
+        #[arg(long, value_name = "DIR", requires = "dataset")]
+        gt: Option<PathBuf>,
+        /// Class space of --gt (as `curate eval --dataset`).
+        #[arg(long, value_name = "NAME", requires = "gt")]
+        dataset: Option<String>,
+        /// Class table of a plain-folder ground truth (as `curate eval --gt-classes`).
+        #[arg(long, value_name = "FILE")]
+        gt_classes: Option<PathBuf>,
         #[command(flatten)]
         config: ConfigArgs,
         /// Print the report's data as JSON instead.
@@ -160,6 +194,12 @@ pub enum Command {
         /// Machine-readable output.
         #[arg(long)]
         json: bool,
+    },
+    /// A curator's decisions back into a work directory (they win over the verifier).
+    Review {
+        /// What to take in.
+        #[command(subcommand)]
+        action: ReviewCommand,
     },
     /// What an input folder contains, and why.
     Datasets {

@@ -176,6 +176,16 @@ pub fn decide(
     for (k, v) in &stage.external {
         map.insert(k.clone(), v.clone());
     }
+    if spec.uses_overrides() {
+        // Only items with overrides get the input: everything else keeps its fingerprint.
+        match crate::overrides::ItemOverrides::read(item_dir) {
+            Ok(Some(ov)) => {
+                map.insert("overrides".to_string(), ov.fingerprint());
+            }
+            Ok(None) => {}
+            Err(e) => return Decision::Failed(e.to_string()),
+        }
+    }
     let fingerprint = stage_fingerprint(spec.id().name(), spec.params_fp(), &map);
     let inputs = Inputs { map, fingerprint };
     let stage_dir = item_dir.join(spec.id().name());

@@ -29,6 +29,9 @@ pub enum AppError {
     /// `audit` (exit 1).
     #[error(transparent)]
     Audit(#[from] crate::audit::AuditError),
+    /// `review` (exit 1; nothing was written).
+    #[error(transparent)]
+    Review(#[from] crate::review::ReviewError),
     /// Another usage problem, said in words (exit 1).
     #[error("{0}")]
     Usage(String),
@@ -104,19 +107,27 @@ pub fn main(cli: Cli) -> Result<u8, AppError> {
         Command::Datasets { input, dataset, json } => {
             explain::datasets(&input, dataset.as_deref(), json)
         }
-        Command::Audit { out: dir, html, config, json } => {
+        Command::Audit { out: dir, html, gt, dataset, gt_classes, config, json } => {
             let cfg = work_config(&WorkDir::new(&dir), &config)?;
+            let gt = match (gt, dataset) {
+                (Some(dir), Some(dataset)) => {
+                    Some(crate::audit::GtOptions { dir, dataset, classes: gt_classes })
+                }
+                _ => None,
+            };
             if json {
-                print_json(&crate::audit::collect(&dir, &cfg, None)?)?;
+                print_json(&crate::audit::collect(&dir, &cfg, gt.as_ref())?)?;
             } else {
-                let (page, report) = crate::audit::write(&dir, &cfg, html.as_deref())?;
+                let (page, report) = crate::audit::write(&dir, &cfg, gt.as_ref(), html.as_deref())?;
                 crate::say!(
-                    "wrote {} ({} removed, {} unparsed, {} failed of {} verified masks)",
+                    "wrote {} ({} removed, {} unparsed, {} failed of {} verified masks; {} unlabelled; {} panorama pages)",
                     page.display(),
                     report.removed,
                     report.unparsed,
                     report.failed,
-                    report.kept + report.removed + report.failed
+                    report.kept + report.removed + report.failed,
+                    report.unlabelled,
+                    report.panorama_pages
                 );
             }
             Ok(0)
@@ -142,6 +153,22 @@ pub fn main(cli: Cli) -> Result<u8, AppError> {
             }
             Ok(0)
         }
+        Command::Review { action } => match action {
+            crate::cli::ReviewCommand::Apply { file, out: dir, who, why, config } => {
+                let cfg = work_config(&WorkDir::new(&dir), &config)?;
+                let a = crate::review::apply(&file, &dir, &cfg, who.as_deref(), why.as_deref())?;
+                let actions: Vec<String> =
+                    a.by_action.iter().map(|(k, v)| format!("{v} {k}")).collect();
+                crate::say!(
+                    "recorded {} decision(s) ({}) in {}; {} panorama(s) changed: `curate run` re-exports them",
+                    a.decisions,
+                    actions.join(", "),
+                    dir.join("overrides.jsonl").display(),
+                    a.items
+                );
+                Ok(0)
+            }
+        },
         Command::Synth { out, scenes, panos, width, seed, format } => {
             let opts = crate::synth::SynthOptions { scenes, panos, width, seed, format };
             let n = crate::synth::write_dataset(&out, &opts)

@@ -21,10 +21,25 @@ const PATH_KEYS: &[&str] = &[
 impl Config {
     /// Loads the defaults, then `file` (if any), then each `--set key=value`, and validates.
     pub fn load(file: Option<&Path>, sets: &[String]) -> Result<Self, ConfigError> {
+        Self::load_layered(None, file, sets)
+    }
+
+    /// Loads the defaults, then a saved effective configuration (`(text, origin)`), then
+    /// `file`, then each `--set`: what `status`, `audit` and `eval` judge a work directory
+    /// with when they are given settings on top of the run's.
+    pub fn load_layered(
+        saved: Option<(&str, &str)>,
+        file: Option<&Path>,
+        sets: &[String],
+    ) -> Result<Self, ConfigError> {
         let defaults = toml::Table::try_from(Config::default()).map_err(|e| {
             ConfigError::Syntax { origin: "defaults".into(), message: e.to_string() }
         })?;
         let mut merged = defaults.clone();
+        if let Some((text, origin)) = saved {
+            let cwd = std::env::current_dir().unwrap_or_default();
+            apply_text(&mut merged, &defaults, text, origin, &cwd)?;
+        }
         if let Some(path) = file {
             let text = std::fs::read_to_string(path)
                 .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
@@ -53,15 +68,7 @@ impl Config {
     /// Reads an effective configuration a run saved (`OUT/config.toml`, or the `config` of
     /// a run record); its paths are absolute, or relative to the directory it ran in.
     pub fn from_saved(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let defaults = toml::Table::try_from(Config::default()).map_err(|e| {
-            ConfigError::Syntax { origin: "defaults".into(), message: e.to_string() }
-        })?;
-        let mut merged = defaults.clone();
-        let cwd = std::env::current_dir().unwrap_or_default();
-        apply_text(&mut merged, &defaults, text, origin, &cwd)?;
-        let config: Config = deserialize_named(merged)?;
-        config.validate()?;
-        Ok(config)
+        Self::load_layered(Some((text, origin)), None, &[])
     }
 
     /// The effective configuration as TOML text (saved with each run).

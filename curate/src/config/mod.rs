@@ -445,6 +445,26 @@ impl Default for ExportConfig {
     }
 }
 
+/// `[audit]`: the report of `curate audit` (nothing here changes a stage's result).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AuditConfig {
+    /// Masks per list page.
+    pub page_size: u32,
+    /// How many of the masks the verifier kept are shown, drawn at random.
+    pub kept_sample: u32,
+    /// Seed of that draw (the same seed shows the same masks).
+    pub seed: u64,
+    /// Longest side of the mask crops shown, pixels.
+    pub crop_side: u32,
+}
+
+impl Default for AuditConfig {
+    fn default() -> Self {
+        Self { page_size: 100, kept_sample: 200, seed: 0, crop_side: 320 }
+    }
+}
+
 /// `[vocabulary]`: the class list.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -484,6 +504,8 @@ pub struct Config {
     pub export: ExportConfig,
     /// `[vocabulary]`
     pub vocabulary: VocabularyConfig,
+    /// `[audit]`
+    pub audit: AuditConfig,
 }
 
 #[cfg(test)]

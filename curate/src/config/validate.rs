@@ -198,6 +198,21 @@ impl Config {
                 "must be the NAME of an environment variable (letters, digits, _), never the key",
             ));
         }
+        let a = &self.audit;
+        if !(1..=10_000).contains(&a.page_size) {
+            return Err(range(
+                "audit.page_size",
+                a.page_size.to_string(),
+                "must be between 1 and 10000",
+            ));
+        }
+        if !(64..=2048).contains(&a.crop_side) {
+            return Err(range(
+                "audit.crop_side",
+                a.crop_side.to_string(),
+                "must be between 64 and 2048",
+            ));
+        }
         let r = &self.runtime;
         if r.providers.is_empty() {
             return Err(range(

@@ -59,6 +59,19 @@ impl ItemKey {
     pub fn rel_dir(&self) -> PathBuf {
         PathBuf::from(&self.dataset).join(&self.scene).join(&self.image)
     }
+
+    /// Parses `dataset/scene/image` back into a key; `None` unless it is three components
+    /// that are already safe (so a key read from a file can never leave the work directory).
+    pub fn parse(s: &str) -> Option<ItemKey> {
+        let parts: Vec<&str> = s.split('/').collect();
+        let [d, sc, i] = parts.as_slice() else { return None };
+        let safe = |c: &str| sanitize_component(c) == c;
+        (safe(d) && safe(sc) && safe(i)).then(|| ItemKey {
+            dataset: d.to_string(),
+            scene: sc.to_string(),
+            image: i.to_string(),
+        })
+    }
 }
 
 impl std::fmt::Display for ItemKey {

@@ -190,6 +190,7 @@ pub fn spec(config: &Config) -> Result<StageSpec, LoadError> {
         Ok(Box::new(stage) as Box<dyn StageRun>)
     })?
     .with_source()
+    .with_overrides()
     .with_upstream(upstream))
 }
 
@@ -218,8 +219,22 @@ impl StageRun for ExportStage {
                 (&artifacts::SEMANTIC_VERIFIED, Some(&artifacts::INSTANCES_VERIFIED))
             }
         };
-        let sem = sem.read(item, w, h)?;
-        let mut labels = sem.as_raw().to_vec();
+        let overrides = crate::overrides::ItemOverrides::read(&item.dir)
+            .map_err(|e| StageError::item_from("reading the item's overrides", e))?;
+        let mut labels = sem.read(item, w, h)?.into_raw();
+        let mut composed_inst = None;
+        if let Some(ov) = &overrides {
+            // Without the verifier the curator's mask decisions apply here (with it, the
+            // verified map already has them).
+            if self.source == LabelSource::Matched && !ov.masks.is_empty() {
+                let (sem, inst) = compose_with(item, ov)?;
+                labels = sem;
+                composed_inst = Some(inst);
+            }
+            ov.apply_pixels(&item.dir, &mut labels, w, h).map_err(StageError::item)?;
+        }
+        let sem = projection::Gray8::from_raw(w, h, labels.clone())
+            .map_err(|e| StageError::item_from("the label map", e))?;
         let (mut ow, mut oh) = (w, h);
         if self.original_size {
             (ow, oh) = (erp.source_width, erp.source_height);
@@ -228,11 +243,12 @@ impl StageRun for ExportStage {
         let label_rel = WorkDir::label_rel(item.key, "png");
         let mut instances = 0usize;
         if self.panoptic {
-            let inst: Vec<u16> = match &inst {
-                Some(a) => a.read(item, w, h)?,
+            let inst: Vec<u16> = match (&inst, composed_inst) {
+                (_, Some(composed)) => composed,
+                (Some(a), None) => a.read(item, w, h)?,
                 // The raw map has no SAM3 masks: each connected component of a class is an
                 // instance.
-                None => {
+                (None, None) => {
                     let mut ids = vec![0u16; (w * h) as usize];
                     let mut next = 1u32;
                     let present: std::collections::BTreeSet<u8> =
@@ -299,6 +315,23 @@ impl StageRun for ExportStage {
             instances: self.panoptic.then_some(instances),
         })
     }
+}
+
+/// The matched map recomposed with the curator's mask decisions: (classes, instances).
+fn compose_with(
+    item: &ItemCtx<'_>,
+    ov: &crate::overrides::ItemOverrides,
+) -> Result<(Vec<u8>, Vec<u16>), StageError> {
+    let records = artifacts::MASKS.read(item)?;
+    let matches = artifacts::MATCHES.read(item)?;
+    let masks = super::sam3::decode_masks(&records)?;
+    let ids: Vec<u32> = records.iter().map(|r| r.id).collect();
+    let matched: Vec<Option<u32>> = matches.masks.iter().map(|m| m.label).collect();
+    let mut labels = matched.clone();
+    ov.apply(&ids, &matched, &mut labels);
+    let (w, h) = masks.first().map_or((0, 0), |m| (m.width(), m.height()));
+    let refs: Vec<&BitMask> = masks.iter().collect();
+    Ok(super::matching::core::compose(&refs, &labels, w, h))
 }
 
 /// One line of `manifest.jsonl`.

@@ -398,6 +398,7 @@ pub struct StageSpec {
     id: StageId,
     upstream: Vec<StageId>,
     uses_source: bool,
+    uses_overrides: bool,
     params_fp: String,
     models: Vec<ModelFile>,
     workers: Workers,
@@ -419,6 +420,7 @@ impl StageSpec {
             id,
             upstream: Vec::new(),
             uses_source: false,
+            uses_overrides: false,
             params_fp,
             models: Vec::new(),
             workers: Workers::Jobs,
@@ -436,6 +438,18 @@ impl StageSpec {
     pub fn with_source(mut self) -> Self {
         self.uses_source = true;
         self
+    }
+
+    /// The item's curator overrides (`overrides.json`) are an input: they join the
+    /// fingerprint when the item has any.
+    pub fn with_overrides(mut self) -> Self {
+        self.uses_overrides = true;
+        self
+    }
+
+    /// Whether the item's overrides are an input.
+    pub fn uses_overrides(&self) -> bool {
+        self.uses_overrides
     }
 
     /// Model files whose hashes join the fingerprint.

@@ -230,6 +230,7 @@ pub fn spec(config: &Config) -> Result<StageSpec, LoadError> {
             as Box<dyn StageRun>)
     })?
     .with_source()
+    .with_overrides()
     .with_upstream(vec![StageId::Sam3, StageId::Match])
     .with_workers(Workers::Fixed(workers)))
 }
@@ -393,6 +394,14 @@ impl StageRun for VerifyStage {
             lines.push('\n');
         }
         out.write(artifacts::VERDICTS.rel(), lines.as_bytes())?;
+        // A curator's decisions win over the verifier (`curate review`).
+        if let Some(ov) = crate::overrides::ItemOverrides::read(&item.dir)
+            .map_err(|e| StageError::item_from("reading the item's overrides", e))?
+        {
+            let ids: Vec<u32> = records.iter().map(|r| r.id).collect();
+            let matched: Vec<Option<u32>> = matches.masks.iter().map(|m| m.label).collect();
+            ov.apply(&ids, &matched, &mut keep);
+        }
         let refs: Vec<&BitMask> = masks.iter().collect();
         let (class_map, inst_map) = super::matching::core::compose(&refs, &keep, w, h);
         let sem = projection::Gray8::from_raw(w, h, class_map)

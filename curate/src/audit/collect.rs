@@ -1,0 +1,627 @@
+//! Gathering the audit's data from a work directory: every labelled mask's verdict, the
+//! lists a curator pages through (removed, unparsed or failed, a seeded sample of the kept
+//! ones, the unlabelled ones), per-class counts and, with ground truth, the confusion of
+//! the final labels and the masks the verifier got wrong.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use serde::Serialize;
+
+use super::AuditError;
+use crate::artifacts::{self, ItemView};
+use crate::config::Config;
+use crate::datasets::Record;
+use crate::eval::gt::{ClassSpace, decode_gt};
+use crate::freshness::{ItemStates, State};
+use crate::pipeline::{Mode, plan};
+use crate::stages::StageId;
+use crate::stages::export::label_source;
+use crate::vocab::Vocabulary;
+use crate::workdir::WorkDir;
+
+/// Ground truth to compare with (`--gt DIR --dataset D`).
+#[derive(Debug, Clone)]
+pub struct GtOptions {
+    /// The ground-truth folder.
+    pub dir: PathBuf,
+    /// Its class space (as `curate eval --dataset`).
+    pub dataset: String,
+    /// A plain folder's class table (as `curate eval --gt-classes`).
+    pub classes: Option<PathBuf>,
+}
+
+/// Which list a mask is shown in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum List {
+    /// Removed by the verifier.
+    Removed,
+    /// The verifier could not judge it (unparsed reply, failed request).
+    Problems,
+    /// Kept by the verifier (a seeded sample).
+    Kept,
+    /// No class matched it.
+    Unlabelled,
+}
+
+impl List {
+    /// Every list, in page order.
+    pub const ALL: [List; 4] = [List::Removed, List::Problems, List::Kept, List::Unlabelled];
+
+    /// Its folder name.
+    pub fn name(self) -> &'static str {
+        match self {
+            List::Removed => "removed",
+            List::Problems => "problems",
+            List::Kept => "kept",
+            List::Unlabelled => "unlabelled",
+        }
+    }
+
+    /// Its heading.
+    pub fn title(self) -> &'static str {
+        match self {
+            List::Removed => "removed by the verifier",
+            List::Problems => "unparsed or failed",
+            List::Kept => "kept (a random sample)",
+            List::Unlabelled => "unlabelled by matching",
+        }
+    }
+}
+
+/// One mask as the audit shows it.
+#[derive(Debug, Clone, Serialize)]
+pub struct MaskRow {
+    /// `dataset/scene/image`.
+    pub item: String,
+    /// Mask id in `masks.json`.
+    pub mask: u32,
+    /// The label matching gave it (none when unlabelled).
+    pub label: Option<String>,
+    /// Its class id.
+    pub label_id: Option<u32>,
+    /// correct, incorrect, unparsed, failed (none when not verified).
+    pub verdict: Option<String>,
+    /// Dropped from the verified map.
+    pub removed: bool,
+    /// The model's reply (as stored: long ones keep head and tail).
+    pub reply: String,
+    /// Why the request failed.
+    pub error: Option<String>,
+    /// Mask pixels.
+    pub area: u64,
+    /// Best IoU over the regions (the label's when labelled).
+    pub best_iou: f64,
+    /// The best class other than the best one, and its IoU.
+    pub second: Option<(String, f64)>,
+    /// The ground-truth class most of the mask's pixels have (with `--gt`).
+    pub gt: Option<String>,
+    /// With `--gt`: the verifier removed a correct label or kept a wrong one.
+    pub verifier_wrong: Option<bool>,
+    /// The list it is shown in.
+    pub list: List,
+    /// The crop, relative to the report folder.
+    pub crop: String,
+}
+
+/// Per-class counts (vocabulary classes).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ClassRow {
+    /// Labelled masks the verifier judged.
+    pub verified: u64,
+    /// Kept.
+    pub kept: u64,
+    /// Removed.
+    pub removed: u64,
+    /// Unparsed or failed.
+    pub problems: u64,
+    /// Unlabelled masks whose second-best class this is.
+    pub unlabelled_near: u64,
+    /// Pixels of this class in the final label maps.
+    pub pixels: u64,
+    /// Share of all labelled pixels.
+    pub pixel_share: f64,
+}
+
+/// Confusion of the final labels against ground truth, in the dataset's class space.
+#[derive(Debug, Clone, Serialize)]
+pub struct Confusion {
+    /// Class space.
+    pub dataset: String,
+    /// Its classes (rows; columns are these and "none").
+    pub classes: Vec<String>,
+    /// Pixel counts `[gt][predicted]`, predicted index `classes.len()` = unlabelled.
+    pub counts: Vec<Vec<u64>>,
+    /// Labelled masks the verifier judged wrongly (removed correct, kept wrong).
+    pub verifier_wrong: u64,
+    /// Labelled masks judged, with a ground-truth majority.
+    pub judged: u64,
+}
+
+/// One panorama of the report.
+#[derive(Debug, Clone, Serialize)]
+pub struct Panorama {
+    /// `dataset/scene/image`.
+    pub item: String,
+    /// The source image.
+    pub source: PathBuf,
+    /// The item's work folder.
+    pub work_dir: PathBuf,
+    /// Fresh label maps in pipeline order: (`raw` | `matched` | `verified`, file).
+    pub maps: Vec<(String, PathBuf)>,
+    /// Working size.
+    pub size: [u32; 2],
+    /// Every mask with its outline (SVG path in ERP pixels) and how it ended.
+    pub masks: Vec<PanoMask>,
+}
+
+/// A mask on a panorama page.
+#[derive(Debug, Clone, Serialize)]
+pub struct PanoMask {
+    /// Mask id.
+    pub mask: u32,
+    /// Its label, if any.
+    pub label: Option<String>,
+    /// Its class id, if any.
+    pub label_id: Option<u32>,
+    /// Removed by the verifier.
+    pub removed: bool,
+    /// Its verdict, if judged.
+    pub verdict: Option<String>,
+    /// Outline.
+    pub path: String,
+}
+
+/// The report's data (also `--json`).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Report {
+    /// Items in the work directory.
+    pub items: usize,
+    /// Items with a fresh (or failed) verify stage.
+    pub verified_items: usize,
+    /// Items whose SAM3 or match stage is not fresh: left out.
+    pub not_fresh: usize,
+    /// SAM3 masks.
+    pub sam3_masks: u64,
+    /// Masks labelled by matching.
+    pub labelled_masks: u64,
+    /// Kept by the verifier.
+    pub kept: u64,
+    /// Removed.
+    pub removed: u64,
+    /// Unparsed.
+    pub unparsed: u64,
+    /// Failed.
+    pub failed: u64,
+    /// Unlabelled masks.
+    pub unlabelled: u64,
+    /// Which map the labels come from.
+    pub label_source: String,
+    /// Per vocabulary class.
+    pub per_class: BTreeMap<String, ClassRow>,
+    /// The listed masks, list by list, each in a stable order.
+    pub lists: BTreeMap<List, Vec<MaskRow>>,
+    /// With `--gt`.
+    pub confusion: Option<Confusion>,
+    /// Panorama pages written.
+    pub panorama_pages: usize,
+}
+
+/// A stable pseudo-random rank of a mask for the seeded sample.
+fn rank(seed: u64, item: &str, mask: u32) -> u64 {
+    let h = blake3::hash(format!("{seed}\0{item}\0{mask}").as_bytes());
+    let mut b = [0u8; 8];
+    b.copy_from_slice(&h.as_bytes()[..8]);
+    u64::from_le_bytes(b)
+}
+
+/// A file name for an item (`synth/scene/pano` → `synth__scene__pano`).
+pub fn slug(item: &str) -> String {
+    item.replace('/', "__")
+}
+
+struct Gt {
+    space: ClassSpace,
+    by_key: BTreeMap<String, Record>,
+}
+
+fn load_gt(opts: &GtOptions, vocab: &Vocabulary) -> Result<Gt, AuditError> {
+    let space = ClassSpace::load(&opts.dataset, vocab, opts.classes.as_deref())
+        .map_err(|e| AuditError::Empty(format!("--dataset {}: {e}", opts.dataset)))?;
+    let disc = crate::datasets::discover(&opts.dir, None)
+        .map_err(|e| AuditError::Empty(format!("--gt: {e}")))?;
+    let by_key = disc
+        .records
+        .into_iter()
+        .filter(|r| r.gt_label.is_some())
+        .map(|r| (r.key().as_path(), r))
+        .collect();
+    Ok(Gt { space, by_key })
+}
+
+/// Where the report's files go while it is collected; `None` collects the data only
+/// (`--json`).
+pub trait Sink: Sync {
+    /// Writes the crop of a listed mask (the panorama at the working size is given).
+    fn crop(
+        &self,
+        row: &MaskRow,
+        erp: &projection::Rgb8,
+        mask: &crate::masks::BitMask,
+    ) -> Result<(), AuditError>;
+    /// Writes a panorama's page.
+    fn panorama(&self, pano: &Panorama, rows: &[MaskRow]) -> Result<(), AuditError>;
+}
+
+/// Items processed at once: memory stays bounded by this, not by the dataset.
+const CHUNK: usize = 256;
+
+/// Collects the report of the work directory `out` judged with its effective `config`;
+/// with a sink, the crops and panorama pages are written on the way.
+pub fn collect(
+    out: &std::path::Path,
+    config: &Config,
+    gt: Option<&GtOptions>,
+    sink: Option<&dyn Sink>,
+) -> Result<Report, AuditError> {
+    use rayon::prelude::*;
+    let work = WorkDir::new(out);
+    let stages = plan(config, &Mode::Evaluate, &work)?;
+    let vocab = Vocabulary::load(&config.vocabulary.classes).map_err(AuditError::Empty)?;
+    let records = work.known_items();
+    if records.is_empty() {
+        return Err(AuditError::Empty(format!("{} has no processed items", out.display())));
+    }
+    let gt = gt.map(|g| load_gt(g, &vocab)).transpose()?;
+    let source = label_source(config);
+    let (w, h) = (config.erp.width, config.erp.width / 2);
+    let mut r =
+        Report { items: records.len(), label_source: source.name().into(), ..Default::default() };
+    let n_gt = gt.as_ref().map_or(0, |g| g.space.classes.len());
+    let mut conf = vec![vec![0u64; n_gt + 1]; n_gt];
+    let (mut judged, mut wrong) = (0u64, 0u64);
+    // The kept masks: the `kept_sample` smallest ranks, so the same seed shows the same ones.
+    let want = config.audit.kept_sample as usize;
+    let mut kept: std::collections::BinaryHeap<(u64, String, u32, KeptRow)> = Default::default();
+    for chunk in records.chunks(CHUNK) {
+        let parts: Vec<Result<Option<ItemPart>, AuditError>> = chunk
+            .par_iter()
+            .map(|rec| {
+                let item = ItemStates::evaluate(&stages, &work, rec.clone());
+                item_part(&item, &vocab, gt.as_ref(), source, (w, h), sink)
+            })
+            .collect();
+        for part in parts {
+            let Some(p) = part? else {
+                r.not_fresh += 1;
+                continue;
+            };
+            r.sam3_masks += p.masks;
+            r.verified_items += usize::from(p.verified);
+            r.panorama_pages += usize::from(sink.is_some());
+            for (c, n) in p.pixels.iter().enumerate() {
+                if *n > 0 {
+                    r.per_class.entry(vocab.name(c).to_string()).or_default().pixels += n;
+                }
+            }
+            for (g, row) in p.confusion.iter().enumerate() {
+                for (q, n) in row.iter().enumerate() {
+                    conf[g][q] += n;
+                }
+            }
+            for row in p.rows {
+                count(&mut r, &row, &mut judged, &mut wrong);
+                if row.list == List::Kept {
+                    let key =
+                        (rank(config.audit.seed, &row.item, row.mask), row.item.clone(), row.mask);
+                    if want > 0
+                        && (kept.len() < want
+                            || kept
+                                .peek()
+                                .is_some_and(|t| (t.0, &t.1, t.2) > (key.0, &key.1, key.2)))
+                    {
+                        kept.push((key.0, key.1, key.2, KeptRow(row)));
+                        if kept.len() > want {
+                            kept.pop();
+                        }
+                    }
+                } else {
+                    r.lists.entry(row.list).or_default().push(row);
+                }
+            }
+        }
+    }
+    let labelled_px: u64 = r.per_class.values().map(|c| c.pixels).sum();
+    for c in r.per_class.values_mut() {
+        c.pixel_share = if labelled_px > 0 { c.pixels as f64 / labelled_px as f64 } else { 0.0 };
+    }
+    let mut sample: Vec<MaskRow> = kept.into_iter().map(|t| t.3.0).collect();
+    sample.sort_by(|a, b| (&a.item, a.mask).cmp(&(&b.item, b.mask)));
+    r.lists.insert(List::Kept, sample);
+    for l in List::ALL {
+        r.lists.entry(l).or_default();
+    }
+    if let Some(g) = gt {
+        r.confusion = Some(Confusion {
+            dataset: g.space.name.clone(),
+            classes: g.space.classes.clone(),
+            counts: conf,
+            verifier_wrong: wrong,
+            judged,
+        });
+    }
+    Ok(r)
+}
+
+/// A kept row in the sample heap (ordered by its rank key only).
+struct KeptRow(MaskRow);
+
+impl PartialEq for KeptRow {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+impl Eq for KeptRow {}
+impl PartialOrd for KeptRow {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for KeptRow {
+    fn cmp(&self, _: &Self) -> std::cmp::Ordering {
+        std::cmp::Ordering::Equal
+    }
+}
+
+fn count(r: &mut Report, row: &MaskRow, judged: &mut u64, wrong: &mut u64) {
+    match &row.label {
+        Some(l) => {
+            r.labelled_masks += 1;
+            let c = r.per_class.entry(l.clone()).or_default();
+            match row.verdict.as_deref() {
+                Some("unparsed") => {
+                    r.unparsed += 1;
+                    c.problems += 1;
+                }
+                Some("failed") => {
+                    r.failed += 1;
+                    c.problems += 1;
+                }
+                _ => {}
+            }
+            if row.verdict.is_some() {
+                c.verified += 1;
+                if row.removed {
+                    r.removed += 1;
+                    c.removed += 1;
+                } else if row.verdict.as_deref() != Some("failed") {
+                    r.kept += 1;
+                    c.kept += 1;
+                }
+            }
+            if let Some(wr) = row.verifier_wrong {
+                *judged += 1;
+                *wrong += u64::from(wr);
+            }
+        }
+        None => {
+            r.unlabelled += 1;
+            if let Some((s, _)) = &row.second {
+                r.per_class.entry(s.clone()).or_default().unlabelled_near += 1;
+            }
+        }
+    }
+}
+
+fn erp_of(rec: &Record, width: u32) -> Result<projection::Rgb8, AuditError> {
+    let erp = projection::Erp::new(width).map_err(|e| AuditError::Empty(e.to_string()))?;
+    Ok(crate::imageio::load_erp(&rec.rgb, erp, 0)?.rgb)
+}
+
+/// What one item adds to the report.
+struct ItemPart {
+    masks: u64,
+    verified: bool,
+    rows: Vec<MaskRow>,
+    pixels: Vec<u64>,
+    confusion: Vec<Vec<u64>>,
+}
+
+/// Reads a failed verify stage's verdicts: they are kept for exactly this report although
+/// the stage is not fresh.
+struct Unchecked<'a>(&'a ItemStates);
+
+impl ItemView for Unchecked<'_> {
+    fn item_dir(&self) -> &std::path::Path {
+        &self.0.dir
+    }
+
+    fn item_name(&self) -> String {
+        self.0.item_name()
+    }
+
+    fn state_of(&self, _: StageId) -> Option<String> {
+        None
+    }
+}
+
+fn item_part(
+    item: &ItemStates,
+    vocab: &Vocabulary,
+    gt: Option<&Gt>,
+    source: crate::stages::export::LabelSource,
+    (w, h): (u32, u32),
+    sink: Option<&dyn Sink>,
+) -> Result<Option<ItemPart>, AuditError> {
+    let fresh = |s: StageId| item.state_of(s).is_none();
+    if !fresh(StageId::Sam3) || !fresh(StageId::Match) {
+        return Ok(None);
+    }
+    let key = item.record.key().as_path();
+    let records = artifacts::MASKS.read(item)?;
+    let masks = crate::stages::sam3::decode_masks(&records)
+        .map_err(|e| AuditError::Empty(format!("{key}: {e}")))?;
+    let matches = artifacts::MATCHES.read(item)?;
+    let verify = item.decision(StageId::Verify).map(|d| d.state());
+    let verified = matches!(verify, Some(State::Done | State::Failed))
+        && artifacts::VERDICTS.path(&item.dir).is_file();
+    let verdicts: BTreeMap<u32, crate::stages::verify::VerdictRecord> = if verified {
+        artifacts::VERDICTS.read(&Unchecked(item))?.into_iter().map(|v| (v.mask, v)).collect()
+    } else {
+        BTreeMap::new()
+    };
+    // The final map (the one export writes) for the pixel counts and the confusion.
+    let final_map = match source.artifact() {
+        a if fresh(a.stage()) => Some(a.read(item, w, h)?),
+        _ => None,
+    };
+    let mut pixels = vec![0u64; vocab.len()];
+    if let Some(m) = &final_map {
+        for &v in m.as_raw() {
+            if let Some(p) = pixels.get_mut(v as usize) {
+                *p += 1;
+            }
+        }
+    }
+    let gt_map = match (gt, gt.and_then(|g| g.by_key.get(&key))) {
+        (Some(g), Some(rec)) => Some(
+            decode_gt(rec, &g.space, w, h)
+                .map_err(|e| AuditError::Empty(format!("{key}: ground truth: {e}")))?,
+        ),
+        _ => None,
+    };
+    let mut confusion = Vec::new();
+    if let (Some(g), Some(gm), Some(fm)) = (gt, &gt_map, &final_map) {
+        let n = g.space.classes.len();
+        confusion = vec![vec![0u64; n + 1]; n];
+        for (&gv, &pv) in gm.iter().zip(fm.as_raw()) {
+            if gv == 255 {
+                continue;
+            }
+            let pc = if pv == 255 {
+                n
+            } else {
+                g.space.from_vocab.get(pv as usize).copied().flatten().map_or(n, |c| c as usize)
+            };
+            confusion[gv as usize][pc] += 1;
+        }
+    }
+    let mut rows = Vec::new();
+    let mut pano_masks = Vec::new();
+    for (k, info) in matches.masks.iter().enumerate() {
+        let Some(bits) = masks.get(k) else { continue };
+        let v = verdicts.get(&info.mask);
+        let verdict = v.map(|v| v.verdict).map(|x| {
+            serde_json::to_value(x)
+                .ok()
+                .and_then(|s| s.as_str().map(str::to_string))
+                .unwrap_or_default()
+        });
+        let removed = v.is_some_and(|v| v.removed);
+        let list = match (&info.label, verdict.as_deref()) {
+            (None, _) => List::Unlabelled,
+            (Some(_), Some("unparsed" | "failed")) => List::Problems,
+            (Some(_), _) if removed => List::Removed,
+            (Some(_), Some(_)) => List::Kept,
+            // Labelled but not verified (the verifier is off, or not done): not listed.
+            (Some(_), None) => {
+                pano_masks.push(PanoMask {
+                    mask: info.mask,
+                    label: info.class.clone(),
+                    label_id: info.label,
+                    removed,
+                    verdict: None,
+                    path: if sink.is_some() {
+                        super::assets::outline_path(bits, 2)
+                    } else {
+                        String::new()
+                    },
+                });
+                continue;
+            }
+        };
+        // With ground truth: the majority class inside the mask.
+        let gt_class = match (gt, &gt_map) {
+            (Some(g), Some(gm)) => {
+                let mut hist = vec![0u64; g.space.classes.len()];
+                for (x, y) in bits.pixels() {
+                    let gv = gm[(y * w + x) as usize];
+                    if gv != 255 {
+                        hist[gv as usize] += 1;
+                    }
+                }
+                hist.iter()
+                    .enumerate()
+                    .max_by_key(|(i, c)| (**c, std::cmp::Reverse(*i)))
+                    .filter(|(_, c)| **c > 0)
+                    .map(|(i, _)| i)
+            }
+            _ => None,
+        };
+        let verifier_wrong = match (gt, gt_class, info.label, verdict.as_deref()) {
+            (Some(g), Some(gc), Some(l), Some("correct" | "incorrect")) => {
+                let right = g.space.from_vocab.get(l as usize).copied().flatten() == Some(gc as u8);
+                Some(right == removed)
+            }
+            _ => None,
+        };
+        rows.push(MaskRow {
+            item: key.clone(),
+            mask: info.mask,
+            label: info.class.clone(),
+            label_id: info.label,
+            verdict: verdict.clone(),
+            removed,
+            reply: v.map(|v| v.reply.clone()).unwrap_or_default(),
+            error: v.and_then(|v| v.error.clone()),
+            area: info.area,
+            best_iou: info.best_iou,
+            second: info.second.as_ref().map(|s| (s.class.clone(), s.iou)),
+            gt: gt_class.zip(gt).map(|(c, g)| g.space.classes[c].clone()),
+            verifier_wrong,
+            list,
+            crop: format!("assets/crops/{}-{}.jpg", slug(&key), info.mask),
+        });
+        pano_masks.push(PanoMask {
+            mask: info.mask,
+            label: info.class.clone(),
+            label_id: info.label,
+            removed,
+            verdict,
+            path: if sink.is_some() { super::assets::outline_path(bits, 2) } else { String::new() },
+        });
+    }
+    let mut maps = Vec::new();
+    for (name, a) in [
+        ("raw", &artifacts::SEMANTIC_RAW),
+        ("matched", &artifacts::SEMANTIC_MATCHED),
+        ("verified", &artifacts::SEMANTIC_VERIFIED),
+    ] {
+        if fresh(a.stage()) && a.path(&item.dir).is_file() {
+            maps.push((name.to_string(), a.path(&item.dir)));
+        }
+    }
+    if let Some(sink) = sink {
+        // Every mask's crop (the panorama page shows them all; the kept sample is drawn
+        // only at the end), and the panorama's page.
+        let erp = erp_of(&item.record, w)?;
+        let index: BTreeMap<u32, usize> =
+            records.iter().enumerate().map(|(k, m)| (m.id, k)).collect();
+        for row in &rows {
+            if let Some(&k) = index.get(&row.mask) {
+                sink.crop(row, &erp, &masks[k])?;
+            }
+        }
+        let pano = Panorama {
+            item: key,
+            source: item.record.rgb.clone(),
+            work_dir: item.dir.clone(),
+            maps,
+            size: [w, h],
+            masks: pano_masks,
+        };
+        sink.panorama(&pano, &rows)?;
+    }
+    Ok(Some(ItemPart { masks: records.len() as u64, verified, rows, pixels, confusion }))
+}
