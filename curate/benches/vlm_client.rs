@@ -32,6 +32,7 @@ fn client(url: String, concurrency: usize) -> Client {
         breaker_wait: Duration::from_secs(1),
         endpoint_cooldown: Duration::from_secs(30),
         sampling: Sampling { temperature: 0.0, top_p: 1.0, max_tokens: 64, seed: 0 },
+        ..ClientConfig::new(Vec::new(), "")
     })
     .unwrap_or_else(|e| panic!("{e}"))
 }
@@ -121,7 +122,7 @@ fn bench(c: &mut Criterion) {
     });
     let reply = "1. The outlined region mostly encloses a chair.\n2. \"chair\" is a reasonable semantic label for it.\n3. Correct";
     g.bench_function("parse_verdict", |b| {
-        b.iter(|| black_box(vlm::parse_verdict(Some(reply), None)))
+        b.iter(|| black_box(vlm::parse_verdict(Some(reply))))
     });
     g.finish();
 }

@@ -1,18 +1,23 @@
-//! The client: bounded concurrency, retries with jittered exponential backoff honouring
-//! `Retry-After`, a health and model check, a circuit breaker, and the constrained follow-up.
+//! The client: bounded concurrency, readiness, server profiles, retries with jittered
+//! exponential backoff honouring `Retry-After`, a circuit breaker, capped replies, and the
+//! constrained follow-up.
 
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicU32, AtomicU64, AtomicUsize, Ordering};
-use std::time::{Duration, Instant};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime};
 
 use serde_json::Value;
 use tokio::sync::Semaphore;
 
 use crate::error::VlmError;
-use crate::parse::{Parsed, parse_verdict};
-use crate::request::{Constraint, Sampling, chat_body, followup_body};
+use crate::parse::{Parsed, answer_text, parse_verdict};
+use crate::policy::{self, Disposition};
+use crate::profile::{Listing, ServerKind};
+use crate::request::{Sampling, chat_body, followup_body, probe_body};
+use crate::text::bound_text;
 
-/// Client settings.
+/// Client settings. [`ClientConfig::new`] gives the defaults; set fields with struct update
+/// syntax.
 #[derive(Debug, Clone)]
 pub struct ClientConfig {
     /// Base URLs (`http://host:8000/v1`); requests are spread over them.
@@ -27,21 +32,60 @@ pub struct ClientConfig {
     pub timeout: Duration,
     /// Connect timeout.
     pub connect_timeout: Duration,
-    /// Retries after the first attempt.
+    /// Retries after the first attempt (for transient failures; "busy" answers do not use
+    /// them up).
     pub retries: u32,
     /// First backoff delay.
     pub backoff_base: Duration,
-    /// Longest backoff delay (also the cap on `Retry-After`).
+    /// Longest backoff delay (also the cap on `Retry-After`, at least 60 s).
     pub backoff_max: Duration,
     /// Consecutive failed attempts that open the circuit breaker.
     pub breaker_threshold: u32,
-    /// How long an open breaker waits for the server to recover before giving up.
+    /// How long an open breaker waits for the server to recover before giving up; also how
+    /// long a server may answer nothing but "busy" (429/503) before the run stops.
     pub breaker_wait: Duration,
     /// With several endpoints: how long one that failed three times in a row (or did not
     /// answer the health check) is left out before it gets requests again.
     pub endpoint_cooldown: Duration,
     /// Sampling parameters.
     pub sampling: Sampling,
+    /// The server's profile; `None` detects it from `GET /models` (`verify.server = "auto"`).
+    pub server: Option<ServerKind>,
+    /// Bytes read of one response at most; a longer reply is a failed request.
+    pub max_reply_bytes: usize,
+    /// Bytes of reply (and of reasoning) kept in an [`Outcome`]: head and tail, the cut
+    /// marked.
+    pub stored_reply_bytes: usize,
+    /// How long [`Client::wait_ready`] waits for a server that is still loading (closed
+    /// port, 503 "Loading model").
+    pub ready_timeout: Duration,
+}
+
+impl ClientConfig {
+    /// The defaults for `base_urls` and `model`: 32 in flight, 180 s timeout, 3 retries,
+    /// 0.5–8 s backoff, breaker after 16 failures waiting 60 s, profile detected, 256 KiB
+    /// per reply, 16 KiB stored, 300 s for a loading server.
+    pub fn new(base_urls: Vec<String>, model: impl Into<String>) -> Self {
+        ClientConfig {
+            base_urls,
+            model: model.into(),
+            api_key: None,
+            concurrency: 32,
+            timeout: Duration::from_secs(180),
+            connect_timeout: Duration::from_secs(10),
+            retries: 3,
+            backoff_base: Duration::from_millis(500),
+            backoff_max: Duration::from_secs(8),
+            breaker_threshold: 16,
+            breaker_wait: Duration::from_secs(60),
+            endpoint_cooldown: Duration::from_secs(30),
+            sampling: Sampling { temperature: 0.0, top_p: 1.0, max_tokens: 512, seed: 0 },
+            server: None,
+            max_reply_bytes: 256 * 1024,
+            stored_reply_bytes: 16 * 1024,
+            ready_timeout: Duration::from_secs(300),
+        }
+    }
 }
 
 /// The verdict of one question.
@@ -58,14 +102,36 @@ pub enum Verdict {
     Failed,
 }
 
+/// Tokens the server reports (`usage`), summed over the request and its follow-up.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Usage {
+    /// Prompt tokens.
+    pub prompt_tokens: u64,
+    /// Completion tokens (reasoning included).
+    pub completion_tokens: u64,
+    /// Their sum, as reported.
+    pub total_tokens: u64,
+}
+
+impl Usage {
+    fn add(&mut self, v: &Value) {
+        let n = |k: &str| v.pointer(&format!("/usage/{k}")).and_then(Value::as_u64).unwrap_or(0);
+        self.prompt_tokens += n("prompt_tokens");
+        self.completion_tokens += n("completion_tokens");
+        self.total_tokens += n("total_tokens");
+    }
+}
+
 /// The result of one question.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Outcome {
     /// Verdict.
     pub verdict: Verdict,
-    /// The full reply text (and the follow-up's, if one was asked).
+    /// The reply text (and the follow-up's, if one was asked), at most
+    /// `stored_reply_bytes` (head and tail kept).
     pub reply: String,
-    /// Reasoning text the server returned separately, if any.
+    /// Reasoning the server returned (its reasoning field, or the text before `</think>`),
+    /// bounded the same way. It never decides the verdict.
     pub reasoning: Option<String>,
     /// `finish_reason` of the (last) reply.
     pub finish_reason: Option<String>,
@@ -79,19 +145,45 @@ pub struct Outcome {
     pub error: Option<String>,
     /// The endpoint that answered last.
     pub endpoint: String,
+    /// Tokens used (request and follow-up).
+    pub usage: Usage,
+    /// The profile of the endpoint that answered last.
+    pub server: ServerKind,
+}
+
+/// What the health check found at one endpoint.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EndpointHealth {
+    /// The URL.
+    pub url: String,
+    /// The profile used for it (configured, else detected).
+    pub server: ServerKind,
+    /// The profile `/models` pointed to, whatever was configured.
+    pub detected: Option<ServerKind>,
+    /// What it lists.
+    pub models: Vec<String>,
+    /// The listed name that serves the configured model (an alias, `name:latest`…).
+    pub serves: Option<String>,
 }
 
 /// What the health check found.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Health {
-    /// Per endpoint: URL and the models it lists.
-    pub endpoints: Vec<(String, Vec<String>)>,
+    /// Per endpoint that answered.
+    pub endpoints: Vec<EndpointHealth>,
 }
 
 struct Endpoint {
     url: String,
     failures: AtomicU32,
     down_until: Mutex<Option<Instant>>,
+    server: Mutex<ServerKind>,
+}
+
+impl Endpoint {
+    fn server(&self) -> ServerKind {
+        self.server.lock().map(|s| *s).unwrap_or(ServerKind::Openai)
+    }
 }
 
 /// An OpenAI-compatible verifier client.
@@ -102,19 +194,33 @@ pub struct Client {
     endpoints: Vec<Endpoint>,
     next: AtomicUsize,
     consecutive_failures: AtomicU32,
+    busy_since: Mutex<Option<Instant>>,
     probe: tokio::sync::Mutex<()>,
     broken: Mutex<Option<VlmError>>,
-    constraint: Mutex<Constraint>,
     in_flight: AtomicUsize,
     sent: AtomicU64,
     rng: AtomicU64,
 }
 
+/// One HTTP attempt's result.
 enum Attempt {
     Ok(Value),
-    Retry(String, Option<Duration>),
+    Busy(String, Option<Duration>),
+    Transient(String, Option<Duration>),
     Fatal(VlmError),
     Rejected(u16, String),
+}
+
+/// A request body: the same for every server, or built for the endpoint's profile.
+enum Body<'a> {
+    Fixed(&'a Value),
+    PerServer(&'a (dyn Fn(ServerKind) -> Value + Sync)),
+}
+
+/// What a readiness check of one endpoint found.
+enum Check {
+    Ready(EndpointHealth),
+    Waiting(String),
 }
 
 fn error_message(body: &str) -> String {
@@ -135,19 +241,98 @@ fn error_message(body: &str) -> String {
     t
 }
 
-fn retry_after(resp: &reqwest::Response) -> Option<Duration> {
-    let v = resp.headers().get(reqwest::header::RETRY_AFTER)?.to_str().ok()?;
-    let secs: f64 = v.trim().parse().ok()?;
-    (secs >= 0.0 && secs.is_finite()).then(|| Duration::from_secs_f64(secs))
-}
-
 fn is_loopback(url: &str) -> bool {
     let rest = url.split("://").nth(1).unwrap_or("");
     ["127.", "localhost", "[::1]"].iter().any(|p| rest.starts_with(p))
 }
 
+/// A refused connection: the port is closed (vLLM and SGLang while loading).
+fn refused(err: &reqwest::Error) -> bool {
+    let mut src: Option<&(dyn std::error::Error + 'static)> = Some(err);
+    while let Some(s) = src {
+        if let Some(io) = s.downcast_ref::<std::io::Error>()
+            && io.kind() == std::io::ErrorKind::ConnectionRefused
+        {
+            return true;
+        }
+        src = s.source();
+    }
+    false
+}
+
+fn transport(err: &reqwest::Error) -> String {
+    let kind = if err.is_timeout() {
+        "timed out"
+    } else if refused(err) {
+        "connection refused"
+    } else if err.is_connect() {
+        "connection failed"
+    } else if err.is_body() || err.is_decode() {
+        "connection dropped"
+    } else {
+        "request failed"
+    };
+    let mut msg = format!("{kind}: {err}");
+    let mut src = std::error::Error::source(err);
+    while let Some(s) = src {
+        msg.push_str(&format!(": {s}"));
+        src = s.source();
+    }
+    msg
+}
+
+/// Reads at most `cap` bytes of a body; `true` when there was more (the rest is not read).
+async fn read_capped(
+    mut resp: reqwest::Response,
+    cap: usize,
+) -> Result<(Vec<u8>, bool), reqwest::Error> {
+    if resp.content_length().is_some_and(|n| n > cap as u64) {
+        return Ok((Vec::new(), true));
+    }
+    let mut buf = Vec::new();
+    while let Some(chunk) = resp.chunk().await? {
+        if buf.len() + chunk.len() > cap {
+            buf.extend_from_slice(&chunk[..cap - buf.len()]);
+            return Ok((buf, true));
+        }
+        buf.extend_from_slice(&chunk);
+    }
+    Ok((buf, false))
+}
+
+/// `(content, reasoning field, finish_reason)` of the first choice, whatever the server
+/// calls its reasoning (`reasoning`: vLLM, Ollama; `reasoning_content`: SGLang,
+/// llama-server, older vLLM; `thinking`: Ollama's native API).
+fn message(v: &Value) -> (Option<String>, Option<String>, Option<String>) {
+    let m = v.pointer("/choices/0/message");
+    let text = |k: &str| {
+        m.and_then(|m| m.get(k))
+            .and_then(Value::as_str)
+            .filter(|s| !s.is_empty())
+            .map(str::to_string)
+    };
+    let content = m
+        .and_then(|m| m.get("content"))
+        .and_then(Value::as_str)
+        .or_else(|| v.pointer("/choices/0/text").and_then(Value::as_str))
+        .map(str::to_string);
+    let reasoning =
+        text("reasoning").or_else(|| text("reasoning_content")).or_else(|| text("thinking"));
+    let finish = v.pointer("/choices/0/finish_reason").and_then(Value::as_str).map(str::to_string);
+    (content, reasoning, finish)
+}
+
+/// Reasoning inline in `content` (`…</think>`, or an unclosed `<think>`).
+fn inline_reasoning(content: &str) -> Option<&str> {
+    match content.rfind("</think>") {
+        Some(i) => Some(content[..i].trim_start_matches("<think>")),
+        None => content.find("<think>").map(|i| &content[i + "<think>".len()..]),
+    }
+}
+
 impl Client {
-    /// A client (no request is sent until [`Client::health`] or [`Client::verify`]).
+    /// A client (no request is sent until [`Client::wait_ready`], [`Client::health`] or
+    /// [`Client::verify`]).
     pub fn new(cfg: ClientConfig) -> Result<Self, VlmError> {
         let mut b = reqwest::Client::builder()
             .connect_timeout(cfg.connect_timeout)
@@ -157,10 +342,10 @@ impl Client {
         if cfg.base_urls.iter().all(|u| is_loopback(u)) {
             b = b.no_proxy();
         }
-        let http = b.build().map_err(|e| VlmError::Unreachable {
-            url: cfg.base_urls.join(", "),
-            detail: e.to_string(),
-        })?;
+        let http = b
+            .build()
+            .map_err(|e| VlmError::Client { detail: e.to_string(), source: Some(Arc::new(e)) })?;
+        let server = cfg.server.unwrap_or(ServerKind::Openai);
         let endpoints = cfg
             .base_urls
             .iter()
@@ -168,6 +353,7 @@ impl Client {
                 url: u.trim_end_matches('/').to_string(),
                 failures: AtomicU32::new(0),
                 down_until: Mutex::new(None),
+                server: Mutex::new(server),
             })
             .collect();
         let seed = std::time::SystemTime::now()
@@ -182,9 +368,9 @@ impl Client {
             endpoints,
             next: AtomicUsize::new(0),
             consecutive_failures: AtomicU32::new(0),
+            busy_since: Mutex::new(None),
             probe: tokio::sync::Mutex::new(()),
             broken: Mutex::new(None),
-            constraint: Mutex::new(Constraint::Choice),
             in_flight: AtomicUsize::new(0),
             sent: AtomicU64::new(0),
             rng: AtomicU64::new(seed),
@@ -201,23 +387,18 @@ impl Client {
         self.sent.load(Ordering::Relaxed)
     }
 
-    fn jitter(&self) -> f64 {
+    fn unit(&self) -> f64 {
         // xorshift: only the backoff delays depend on it, never a result.
         let mut x = self.rng.load(Ordering::Relaxed);
         x ^= x << 13;
         x ^= x >> 7;
         x ^= x << 17;
         self.rng.store(x, Ordering::Relaxed);
-        0.75 + 0.25 * ((x >> 11) as f64 / (1u64 << 53) as f64)
+        (x >> 11) as f64 / (1u64 << 53) as f64
     }
 
-    fn backoff(&self, attempt: u32, retry_after: Option<Duration>) -> Duration {
-        let exp = self.cfg.backoff_base.as_secs_f64() * 2f64.powi(attempt.saturating_sub(1) as i32);
-        let d = exp.min(self.cfg.backoff_max.as_secs_f64()) * self.jitter();
-        match retry_after {
-            Some(r) => r.min(self.cfg.backoff_max.max(Duration::from_secs(60))),
-            None => Duration::from_secs_f64(d),
-        }
+    fn backoff(&self, n: u32, retry_after: Option<Duration>) -> Duration {
+        policy::backoff(n, self.cfg.backoff_base, self.cfg.backoff_max, self.unit(), retry_after)
     }
 
     fn pick(&self) -> &Endpoint {
@@ -241,98 +422,235 @@ impl Client {
         }
     }
 
-    /// Checks every endpoint: reachable, and serving the configured model. With several
-    /// endpoints, unreachable ones are taken out for now (and retried later) as long as one
-    /// answers; a model that is not served anywhere listed is always an error.
+    fn take_down(&self, e: &Endpoint) {
+        if let Ok(mut d) = e.down_until.lock() {
+            *d = Some(Instant::now() + self.cfg.endpoint_cooldown);
+        }
+    }
+
+    /// Checks every endpoint once: reachable, its profile, and serving the configured model.
+    /// With several endpoints, those not answering are left out for now (and retried later)
+    /// as long as one answers; a model that is not served where listed is always an error.
     pub async fn health(&self) -> Result<Health, VlmError> {
         let mut out = Vec::new();
-        let mut unreachable = None;
+        let mut first_err = None;
         for e in &self.endpoints {
-            match self.check_endpoint(e).await {
-                Ok(models) => out.push((e.url.clone(), models)),
-                Err(err @ VlmError::Unreachable { .. }) if self.endpoints.len() > 1 => {
-                    if let Ok(mut d) = e.down_until.lock() {
-                        *d = Some(Instant::now() + self.cfg.endpoint_cooldown);
-                    }
-                    unreachable.get_or_insert(err);
+            let err = match self.check_endpoint(e).await {
+                Ok(Check::Ready(h)) => {
+                    out.push(h);
+                    continue;
                 }
+                Ok(Check::Waiting(last)) => {
+                    VlmError::NotReady { url: e.url.clone(), waited_s: 0.0, last }
+                }
+                Err(err @ (VlmError::Unreachable { .. } | VlmError::NotReady { .. })) => err,
                 Err(err) => return Err(err),
+            };
+            if self.endpoints.len() == 1 {
+                return Err(err);
             }
+            self.take_down(e);
+            first_err.get_or_insert(err);
         }
-        match (out.is_empty(), unreachable) {
+        match (out.is_empty(), first_err) {
             (true, Some(err)) => Err(err),
             _ => Ok(Health { endpoints: out }),
         }
     }
 
-    async fn check_endpoint(&self, e: &Endpoint) -> Result<Vec<String>, VlmError> {
-        let url = format!("{}/models", e.url);
-        let resp = self
-            .auth(self.http.get(&url))
-            .timeout(self.cfg.connect_timeout.max(Duration::from_secs(5)) * 2)
-            .send()
-            .await
-            .map_err(|err| VlmError::Unreachable { url: e.url.clone(), detail: transport(&err) })?;
-        let status = resp.status().as_u16();
-        let body = resp.text().await.unwrap_or_default();
-        match status {
-            200 => {
-                let v: Value = serde_json::from_str(&body).unwrap_or(Value::Null);
-                let models: Vec<String> = v
-                    .get("data")
-                    .or_else(|| v.get("models"))
-                    .and_then(Value::as_array)
-                    .map(|a| {
-                        a.iter()
-                            .filter_map(|m| {
-                                m.get("id")
-                                    .or_else(|| m.get("name"))
-                                    .or_else(|| m.get("model"))
-                                    .and_then(Value::as_str)
-                            })
-                            .map(str::to_string)
-                            .collect()
-                    })
-                    .unwrap_or_default();
-                // A server that lists models must list ours; one that lists none is given
-                // the benefit of the doubt (the first request will tell).
-                if !models.is_empty() && !models.iter().any(|m| m == &self.cfg.model) {
-                    return Err(VlmError::ModelNotFound {
-                        model: self.cfg.model.clone(),
+    /// Waits until the servers are ready: a closed port (vLLM, SGLang loading) or a 503 on
+    /// `/models` (llama-server's "Loading model") is waited for up to `ready_timeout`, with
+    /// `on_wait` told about it every 10 s; anything else is answered at once as
+    /// [`Client::health`] does. With several endpoints, those still loading at the deadline
+    /// are left out as long as one is ready.
+    pub async fn wait_ready(&self, mut on_wait: impl FnMut(&str)) -> Result<Health, VlmError> {
+        let started = Instant::now();
+        let mut told: Option<Instant> = None;
+        let mut pause = Duration::from_millis(250);
+        loop {
+            let mut ready = Vec::new();
+            let mut waiting = Vec::new();
+            let mut unreachable = None;
+            for e in &self.endpoints {
+                match self.check_endpoint(e).await {
+                    Ok(Check::Ready(h)) => ready.push(h),
+                    Ok(Check::Waiting(why)) => waiting.push((e, why)),
+                    Err(err @ VlmError::Unreachable { .. }) if self.endpoints.len() > 1 => {
+                        self.take_down(e);
+                        unreachable.get_or_insert(err);
+                    }
+                    Err(err) => return Err(err),
+                }
+            }
+            let waited = started.elapsed();
+            let Some((e, why)) = waiting.first() else {
+                return match (ready.is_empty(), unreachable) {
+                    (true, Some(err)) => Err(err),
+                    _ => Ok(Health { endpoints: ready }),
+                };
+            };
+            if waited >= self.cfg.ready_timeout {
+                if ready.is_empty() {
+                    return Err(VlmError::NotReady {
                         url: e.url.clone(),
-                        available: models.join(", "),
+                        waited_s: waited.as_secs_f64(),
+                        last: why.clone(),
                     });
                 }
-                Ok(models)
+                for (e, _) in &waiting {
+                    self.take_down(e);
+                }
+                return Ok(Health { endpoints: ready });
             }
-            401 | 403 => Err(VlmError::Unauthorized {
-                url: e.url.clone(),
-                status,
-                message: error_message(&body),
-            }),
-            // Loading (llama.cpp, vLLM starting) or an endpoint without /models.
-            _ => Ok(Vec::new()),
+            if told.is_none_or(|t| t.elapsed() >= Duration::from_secs(10)) {
+                on_wait(&format!(
+                    "waiting for the VLM server at {}: {why} ({:.0} s of {:.0} s)",
+                    e.url,
+                    waited.as_secs_f64(),
+                    self.cfg.ready_timeout.as_secs_f64()
+                ));
+                told = Some(Instant::now());
+            }
+            tokio::time::sleep(pause.min(self.cfg.ready_timeout.saturating_sub(waited))).await;
+            pause = (pause * 2).min(Duration::from_secs(5));
         }
     }
 
-    /// Readiness, not just liveness: `/models` answers and a tiny text request is not
-    /// refused with 429/5xx (a server whose engine died can still list its models).
+    async fn get(&self, url: &str) -> Result<(u16, String), reqwest::Error> {
+        let resp = self
+            .auth(self.http.get(url))
+            .timeout(self.cfg.connect_timeout.max(Duration::from_secs(5)) * 2)
+            .send()
+            .await?;
+        let status = resp.status().as_u16();
+        let (bytes, _) = read_capped(resp, self.cfg.max_reply_bytes).await?;
+        Ok((status, String::from_utf8_lossy(&bytes).into_owned()))
+    }
+
+    /// Whether the server behind `url` is Ollama: its native `/api/version` answers.
+    async fn is_ollama(&self, url: &str) -> bool {
+        let probe = format!("{}/api/version", ServerKind::native_root(url));
+        match self.get(&probe).await {
+            Ok((200, body)) => serde_json::from_str::<Value>(&body)
+                .ok()
+                .is_some_and(|v| v.get("version").is_some()),
+            _ => false,
+        }
+    }
+
+    async fn check_endpoint(&self, e: &Endpoint) -> Result<Check, VlmError> {
+        let url = format!("{}/models", e.url);
+        let (status, body) = match self.get(&url).await {
+            Ok(r) => r,
+            Err(err) if refused(&err) => {
+                return Ok(Check::Waiting("connection refused (still loading?)".into()));
+            }
+            Err(err) => {
+                return Err(VlmError::Unreachable {
+                    url: e.url.clone(),
+                    detail: transport(&err),
+                    source: Some(Arc::new(err)),
+                });
+            }
+        };
+        match status {
+            200 => {}
+            401 | 403 => {
+                return Err(VlmError::Unauthorized {
+                    url: e.url.clone(),
+                    status,
+                    message: error_message(&body),
+                });
+            }
+            404 => {
+                let hint = if e.url.ends_with("/v1") {
+                    "is this an OpenAI-compatible server? verify.base_url should be its API root, e.g. http://host:8000/v1".to_string()
+                } else {
+                    format!("is verify.base_url missing /v1? (try {}/v1)", e.url)
+                };
+                return Err(VlmError::WrongBaseUrl {
+                    url: e.url.clone(),
+                    what: "GET /models".into(),
+                    message: error_message(&body),
+                    hint,
+                });
+            }
+            502..=504 => {
+                return Ok(Check::Waiting(format!("HTTP {status}: {}", error_message(&body))));
+            }
+            // A server without /models: the first request will tell.
+            _ => {
+                let server = self.cfg.server.unwrap_or(ServerKind::Openai);
+                if let Ok(mut s) = e.server.lock() {
+                    *s = server;
+                }
+                return Ok(Check::Ready(EndpointHealth {
+                    url: e.url.clone(),
+                    server,
+                    detected: None,
+                    models: Vec::new(),
+                    serves: None,
+                }));
+            }
+        }
+        let listing = Listing::parse(&serde_json::from_str(&body).unwrap_or(Value::Null));
+        let mut detected = listing.owned_by.as_deref().and_then(ServerKind::from_owned_by);
+        if detected.is_none() && self.cfg.server.is_none_or(|s| s == ServerKind::Ollama) {
+            detected = self.is_ollama(&e.url).await.then_some(ServerKind::Ollama);
+        }
+        let server = self.cfg.server.or(detected).unwrap_or(ServerKind::Openai);
+        if let Ok(mut s) = e.server.lock() {
+            *s = server;
+        }
+        if let Some(mods) = &listing.input_modalities
+            && !mods.iter().any(|m| m == "image")
+        {
+            return Err(VlmError::ImagesUnsupported {
+                url: e.url.clone(),
+                message: format!("its /models lists input modalities [{}]", mods.join(", ")),
+            });
+        }
+        let serves = listing.serves(server, &self.cfg.model);
+        // A server that lists models must list ours; one that lists none is given the
+        // benefit of the doubt (the first request will tell).
+        if !listing.ids.is_empty() && serves.is_none() {
+            let mut available = listing.names();
+            if listing.roots.contains(&self.cfg.model) {
+                available.push_str(&format!(
+                    "; `{}` is the model path, requests must use the served name",
+                    self.cfg.model
+                ));
+            }
+            return Err(VlmError::ModelNotFound {
+                model: self.cfg.model.clone(),
+                url: e.url.clone(),
+                available,
+            });
+        }
+        Ok(Check::Ready(EndpointHealth {
+            url: e.url.clone(),
+            server,
+            detected,
+            models: listing.ids,
+            serves,
+        }))
+    }
+
+    /// Readiness, not just liveness: `/models` answers and a tiny request carrying an image
+    /// is not refused with 429/5xx (a server whose engine died can still list its models;
+    /// one started without vision answers text but not images).
     async fn probe_ready(&self) -> Result<(), Option<VlmError>> {
         match self.health().await {
             Ok(_) => {}
-            Err(VlmError::Unreachable { .. }) => return Err(None),
+            Err(VlmError::Unreachable { .. } | VlmError::NotReady { .. }) => return Err(None),
             Err(e) => return Err(Some(e)),
         }
-        let body = serde_json::json!({
-            "model": self.cfg.model,
-            "messages": [{"role": "user", "content": "Reply with one word: ready"}],
-            "max_tokens": 1, "temperature": 0.0, "stream": false,
-        });
+        let body = probe_body(&self.cfg.model);
         let e = self.pick();
         match self.attempt(e, &body).await {
             Attempt::Ok(_) | Attempt::Rejected(..) => Ok(()),
             Attempt::Fatal(err) => Err(Some(err)),
-            Attempt::Retry(..) => Err(None),
+            Attempt::Busy(..) | Attempt::Transient(..) => Err(None),
         }
     }
 
@@ -341,39 +659,56 @@ impl Client {
         self.sent.fetch_add(1, Ordering::Relaxed);
         let resp = match self.auth(self.http.post(&url).json(body)).send().await {
             Ok(r) => r,
-            Err(err) => return Attempt::Retry(transport(&err), None),
+            Err(err) => return Attempt::Transient(transport(&err), None),
         };
         let status = resp.status().as_u16();
-        let after = retry_after(&resp);
-        let text = match resp.text().await {
-            Ok(t) => t,
+        let after = resp
+            .headers()
+            .get(reqwest::header::RETRY_AFTER)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| policy::retry_after(v, SystemTime::now()));
+        let cap = self.cfg.max_reply_bytes;
+        let (bytes, over) = match read_capped(resp, cap).await {
+            Ok(r) => r,
             Err(err) => {
-                return Attempt::Retry(format!("reading the response: {}", transport(&err)), None);
+                return Attempt::Transient(
+                    format!("reading the response: {}", transport(&err)),
+                    None,
+                );
             }
         };
-        match status {
-            200..=299 => match serde_json::from_str::<Value>(&text) {
+        let text = String::from_utf8_lossy(&bytes);
+        let message = error_message(&text);
+        match policy::classify(status, &message) {
+            Disposition::Success if over => Attempt::Rejected(
+                0,
+                format!("reply longer than {cap} bytes (verify.max_reply_bytes); not retried"),
+            ),
+            Disposition::Success => match serde_json::from_str::<Value>(&text) {
                 Ok(v) if v.pointer("/choices/0").is_some() => Attempt::Ok(v),
-                Ok(_) => Attempt::Retry(
-                    format!("response without choices: {}", error_message(&text)),
-                    None,
-                ),
-                Err(err) => Attempt::Retry(format!("malformed JSON response ({err})"), None),
+                Ok(_) => Attempt::Transient(format!("response without choices: {message}"), None),
+                Err(err) => Attempt::Transient(format!("malformed JSON response ({err})"), None),
             },
-            401 | 403 => Attempt::Fatal(VlmError::Unauthorized {
-                url: e.url.clone(),
-                status,
-                message: error_message(&text),
-            }),
-            404 => Attempt::Fatal(VlmError::ModelNotFound {
+            Disposition::Busy => Attempt::Busy(format!("HTTP {status}: {message}"), after),
+            Disposition::Transient => Attempt::Transient(format!("HTTP {status}: {message}"), after),
+            Disposition::Unauthorized => {
+                Attempt::Fatal(VlmError::Unauthorized { url: e.url.clone(), status, message })
+            }
+            Disposition::ModelNotFound => Attempt::Fatal(VlmError::ModelNotFound {
                 model: self.cfg.model.clone(),
                 url: e.url.clone(),
-                available: error_message(&text),
+                available: message,
             }),
-            408 | 409 | 429 | 500..=599 => {
-                Attempt::Retry(format!("HTTP {status}: {}", error_message(&text)), after)
+            Disposition::WrongRoute => Attempt::Fatal(VlmError::WrongBaseUrl {
+                url: e.url.clone(),
+                what: "POST /chat/completions".into(),
+                message,
+                hint: "verify.base_url must be the API root that serves /chat/completions (usually ending in /v1)".into(),
+            }),
+            Disposition::ImagesUnsupported => {
+                Attempt::Fatal(VlmError::ImagesUnsupported { url: e.url.clone(), message })
             }
-            _ => Attempt::Rejected(status, error_message(&text)),
+            Disposition::Rejected => Attempt::Rejected(status, message),
         }
     }
 
@@ -381,19 +716,38 @@ impl Client {
         self.consecutive_failures.fetch_add(1, Ordering::SeqCst);
         let f = e.failures.fetch_add(1, Ordering::SeqCst) + 1;
         if self.endpoints.len() > 1 && f >= 3 {
-            if let Ok(mut d) = e.down_until.lock() {
-                *d = Some(Instant::now() + self.cfg.endpoint_cooldown);
-            }
+            self.take_down(e);
             e.failures.store(0, Ordering::SeqCst);
         }
     }
 
     fn note_success(&self, e: &Endpoint) {
         self.consecutive_failures.store(0, Ordering::SeqCst);
+        if let Ok(mut b) = self.busy_since.lock() {
+            *b = None;
+        }
         e.failures.store(0, Ordering::SeqCst);
         if let Ok(mut d) = e.down_until.lock() {
             *d = None;
         }
+    }
+
+    fn all_urls(&self) -> String {
+        self.endpoints.iter().map(|e| e.url.clone()).collect::<Vec<_>>().join(", ")
+    }
+
+    fn break_with(&self, err: VlmError) -> VlmError {
+        if let Ok(mut b) = self.broken.lock() {
+            b.get_or_insert(err.clone());
+        }
+        err
+    }
+
+    /// A busy answer: how long the server has answered nothing but busy, and whether that
+    /// is past the breaker's wait.
+    fn busy_for(&self) -> Duration {
+        let Ok(mut b) = self.busy_since.lock() else { return Duration::ZERO };
+        b.get_or_insert_with(Instant::now).elapsed()
     }
 
     /// While the breaker is open, one task probes the server until it recovers; the others
@@ -421,55 +775,72 @@ impl Client {
                     self.consecutive_failures.store(0, Ordering::SeqCst);
                     return Ok(());
                 }
-                Err(Some(fatal)) => return Err(fatal),
+                Err(Some(fatal)) => return Err(self.break_with(fatal)),
                 Err(None) => last = "the server still fails requests".into(),
             }
             tokio::time::sleep(self.backoff(k, None)).await;
             k += 1;
         }
-        let err = VlmError::BreakerOpen {
-            url: self.endpoints.iter().map(|e| e.url.clone()).collect::<Vec<_>>().join(", "),
+        Err(self.break_with(VlmError::BreakerOpen {
+            url: self.all_urls(),
             failures: self.consecutive_failures.load(Ordering::SeqCst),
             waited_s: started.elapsed().as_secs_f64(),
             last,
-        };
-        if let Ok(mut b) = self.broken.lock() {
-            *b = Some(err.clone());
-        }
-        Err(err)
+        }))
     }
 
-    /// One request with its retries: the response, or why not. `Err` only when no later
-    /// request can succeed either.
+    /// One request with its retries: the response and the endpoint's profile, or why not.
+    /// `Err` only when no later request can succeed either.
     async fn send(
         &self,
-        body: &Value,
+        body: Body<'_>,
         attempts: &mut u32,
-        last_endpoint: &mut String,
+        last_endpoint: &mut (String, ServerKind),
     ) -> Result<Result<Value, (u16, String)>, VlmError> {
-        let mut last = String::new();
-        for n in 1..=self.cfg.retries + 1 {
+        let (mut failures, mut busy) = (0u32, 0u32);
+        loop {
             self.wait_if_open().await?;
             let e = self.pick();
-            *last_endpoint = e.url.clone();
+            let server = e.server();
+            *last_endpoint = (e.url.clone(), server);
             *attempts += 1;
+            let built;
+            let body = match &body {
+                Body::Fixed(v) => *v,
+                Body::PerServer(f) => {
+                    built = f(server);
+                    &built
+                }
+            };
             match self.attempt(e, body).await {
                 Attempt::Ok(v) => {
                     self.note_success(e);
                     return Ok(Ok(v));
                 }
-                Attempt::Fatal(err) => return Err(err),
+                Attempt::Fatal(err) => return Err(self.break_with(err)),
                 Attempt::Rejected(status, msg) => return Ok(Err((status, msg))),
-                Attempt::Retry(msg, after) => {
-                    self.note_failure(e);
-                    last = msg;
-                    if n <= self.cfg.retries {
-                        tokio::time::sleep(self.backoff(n, after)).await;
+                Attempt::Busy(msg, after) => {
+                    let for_ = self.busy_for();
+                    if for_ > self.cfg.breaker_wait {
+                        return Err(self.break_with(VlmError::Overloaded {
+                            url: self.all_urls(),
+                            waited_s: for_.as_secs_f64(),
+                            last: msg,
+                        }));
                     }
+                    busy += 1;
+                    tokio::time::sleep(self.backoff(busy, after)).await;
+                }
+                Attempt::Transient(msg, after) => {
+                    self.note_failure(e);
+                    failures += 1;
+                    if failures > self.cfg.retries {
+                        return Ok(Err((0, format!("{failures} attempts failed; last: {msg}"))));
+                    }
+                    tokio::time::sleep(self.backoff(failures, after)).await;
                 }
             }
         }
-        Ok(Err((0, format!("{} attempts failed; last: {last}", self.cfg.retries + 1))))
     }
 
     /// Asks `question` about `image`; never turns a failure into a verdict.
@@ -494,73 +865,78 @@ impl Client {
         question: &str,
     ) -> Result<Outcome, VlmError> {
         let started = Instant::now();
+        let keep = self.cfg.stored_reply_bytes;
         let body = chat_body(&self.cfg.model, image, mime, question, &self.cfg.sampling);
         let mut attempts = 0;
-        let mut endpoint = String::new();
-        let failed = |error: String, attempts: u32, endpoint: String| Outcome {
-            verdict: Verdict::Failed,
-            reply: String::new(),
+        let mut endpoint = (String::new(), self.cfg.server.unwrap_or(ServerKind::Openai));
+        let mut usage = Usage::default();
+        let outcome = |verdict, reply: String, attempts, endpoint: (String, ServerKind)| Outcome {
+            verdict,
+            reply: bound_text(&reply, keep),
             reasoning: None,
             finish_reason: None,
             attempts,
             latency_ms: started.elapsed().as_millis() as u64,
             followup: false,
-            error: Some(error),
-            endpoint,
+            error: None,
+            endpoint: endpoint.0,
+            usage: Usage::default(),
+            server: endpoint.1,
         };
-        let v = match self.send(&body, &mut attempts, &mut endpoint).await? {
+        let failed = |what: (u16, String)| {
+            if what.0 == 0 { what.1 } else { format!("HTTP {}: {}", what.0, what.1) }
+        };
+        let v = match self.send(Body::Fixed(&body), &mut attempts, &mut endpoint).await? {
             Ok(v) => v,
-            Err((status, msg)) => {
-                let what = if status == 0 { msg } else { format!("HTTP {status}: {msg}") };
-                return Ok(failed(what, attempts, endpoint));
+            Err(why) => {
+                return Ok(Outcome {
+                    error: Some(failed(why)),
+                    ..outcome(Verdict::Failed, String::new(), attempts, endpoint)
+                });
             }
         };
-        let (content, reasoning, finish) = message(&v);
-        let mut reply = content.clone().unwrap_or_default();
-        let mut parsed = parse_verdict(content.as_deref(), reasoning.as_deref());
-        let mut finish_reason = finish.clone();
+        usage.add(&v);
+        let (content, field, finish) = message(&v);
+        let text = content.clone().unwrap_or_default();
+        let reasoning = field.clone().or_else(|| inline_reasoning(&text).map(str::to_string));
+        let thinking = reasoning.is_some();
+        let truncated = finish.as_deref() == Some("length");
+        // Only the final answer decides, and a cut-off answer decides nothing.
+        let mut parsed =
+            if truncated { Parsed::Unparsed } else { parse_verdict(content.as_deref()) };
+        let mut reply = text.clone();
+        let mut finish_reason = finish;
         let mut followup = false;
-        if parsed == Parsed::Unparsed || finish.as_deref() == Some("length") {
+        if parsed == Parsed::Unparsed {
             followup = true;
-            let prior = if reply.is_empty() {
-                reasoning.clone().unwrap_or_default()
+            let answer = answer_text(&text).map(str::trim).unwrap_or("");
+            let prior = if answer.is_empty() {
+                bound_text(reasoning.as_deref().unwrap_or(""), keep)
             } else {
-                reply.clone()
+                bound_text(answer, keep)
             };
-            let mut constraint = self.constraint.lock().map(|c| *c).unwrap_or(Constraint::Choice);
-            for _ in 0..2 {
-                let fb = followup_body(&body, &prior, &self.cfg.sampling, constraint);
-                match self.send(&fb, &mut attempts, &mut endpoint).await? {
-                    Ok(v2) => {
-                        let (c2, r2, f2) = message(&v2);
-                        let p2 = parse_verdict(c2.as_deref(), r2.as_deref());
-                        reply.push_str("\n[follow-up] ");
-                        reply.push_str(c2.as_deref().unwrap_or(""));
-                        finish_reason = f2;
-                        // A truncated first reply whose text had a verdict keeps it only if
-                        // the follow-up has none.
-                        if p2 != Parsed::Unparsed {
-                            parsed = p2;
-                        } else if finish.as_deref() == Some("length") {
-                            parsed = Parsed::Unparsed;
-                        }
-                        break;
-                    }
-                    // The server does not know vLLM's `structured_outputs`: try the portable
-                    // JSON schema, and keep using it.
-                    Err((400, _)) if constraint == Constraint::Choice => {
-                        constraint = Constraint::JsonSchema;
-                        if let Ok(mut c) = self.constraint.lock() {
-                            *c = Constraint::JsonSchema;
-                        }
-                    }
-                    Err((status, msg)) => {
-                        let what = if status == 0 { msg } else { format!("HTTP {status}: {msg}") };
-                        return Ok(Outcome {
-                            reply,
-                            ..failed(format!("follow-up: {what}"), attempts, endpoint)
-                        });
-                    }
+            let sampling = &self.cfg.sampling;
+            let fb = |server| followup_body(&body, &prior, sampling, server, thinking);
+            match self.send(Body::PerServer(&fb), &mut attempts, &mut endpoint).await? {
+                Ok(v2) => {
+                    usage.add(&v2);
+                    let (c2, _, f2) = message(&v2);
+                    parsed = if f2.as_deref() == Some("length") {
+                        Parsed::Unparsed
+                    } else {
+                        parse_verdict(c2.as_deref())
+                    };
+                    reply.push_str("\n[follow-up] ");
+                    reply.push_str(c2.as_deref().unwrap_or(""));
+                    finish_reason = f2;
+                }
+                Err(why) => {
+                    return Ok(Outcome {
+                        error: Some(format!("follow-up: {}", failed(why))),
+                        reasoning: reasoning.map(|r| bound_text(&r, keep)),
+                        usage,
+                        ..outcome(Verdict::Failed, reply, attempts, endpoint)
+                    });
                 }
             }
         }
@@ -570,48 +946,14 @@ impl Client {
             Parsed::Unparsed => Verdict::Unparsed,
         };
         Ok(Outcome {
-            verdict,
-            reply,
-            reasoning,
+            reasoning: reasoning.map(|r| bound_text(&r, keep)),
             finish_reason,
-            attempts,
-            latency_ms: started.elapsed().as_millis() as u64,
             followup,
-            error: None,
-            endpoint,
+            usage,
+            ..outcome(verdict, reply, attempts, endpoint)
         })
     }
 }
 
-fn transport(err: &reqwest::Error) -> String {
-    let kind = if err.is_timeout() {
-        "timed out"
-    } else if err.is_connect() {
-        "connection failed"
-    } else if err.is_body() || err.is_decode() {
-        "connection dropped"
-    } else {
-        "request failed"
-    };
-    let mut msg = format!("{kind}: {err}");
-    let mut src = std::error::Error::source(err);
-    while let Some(s) = src {
-        msg.push_str(&format!(": {s}"));
-        src = s.source();
-    }
-    msg
-}
-
-/// `(content, reasoning, finish_reason)` of the first choice, tolerating every server's
-/// field names (`reasoning` on newer vLLM and Ollama, `reasoning_content` on SGLang,
-/// llama.cpp and older vLLM).
-fn message(v: &Value) -> (Option<String>, Option<String>, Option<String>) {
-    let m = v.pointer("/choices/0/message");
-    let text = |k: &str| m.and_then(|m| m.get(k)).and_then(Value::as_str).map(str::to_string);
-    let content = text("content")
-        .or_else(|| v.pointer("/choices/0/text").and_then(Value::as_str).map(str::to_string));
-    let reasoning =
-        text("reasoning").or_else(|| text("reasoning_content")).or_else(|| text("thinking"));
-    let finish = v.pointer("/choices/0/finish_reason").and_then(Value::as_str).map(str::to_string);
-    (content, reasoning, finish)
-}
+#[cfg(test)]
+mod tests;

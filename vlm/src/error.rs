@@ -1,17 +1,47 @@
-//! Errors of the verifier client.
+//! Errors of the verifier client: each one stops the stage (a request that merely failed is
+//! an [`crate::Outcome`] with [`crate::Verdict::Failed`], not an error).
+
+use std::sync::Arc;
 
 /// What can go wrong talking to the server.
-#[derive(Debug, Clone, thiserror::Error, PartialEq)]
+#[derive(Debug, Clone, thiserror::Error)]
 pub enum VlmError {
-    /// The server could not be reached at all.
+    /// The server could not be reached at all (DNS, TLS, a host that does not answer).
     #[error(
         "VLM server {url} is unreachable: {detail}. Start it (e.g. `vllm serve Qwen/Qwen3-VL-8B-Instruct`) or point verify.base_url at a running one"
     )]
     Unreachable {
         /// The URL.
         url: String,
-        /// The transport error.
+        /// What failed, in words.
         detail: String,
+        /// The transport error.
+        #[source]
+        source: Option<Arc<reqwest::Error>>,
+    },
+    /// The server kept its port closed or answered "loading" (503) for the whole wait.
+    #[error(
+        "VLM server {url} is unreachable or still loading after {waited_s:.0} s ({last}); wait longer (verify.ready_timeout_s) or point verify.base_url at a running one"
+    )]
+    NotReady {
+        /// The URL.
+        url: String,
+        /// Seconds waited.
+        waited_s: f64,
+        /// The last answer (connection refused, 503 "Loading model"…).
+        last: String,
+    },
+    /// `base_url` does not lead to the OpenAI-compatible API (a 404 for the route).
+    #[error("{url}: {what} answered 404 ({message}): {hint}")]
+    WrongBaseUrl {
+        /// The URL.
+        url: String,
+        /// The request (`GET /models`, `POST /chat/completions`).
+        what: String,
+        /// The server's message.
+        message: String,
+        /// What to change.
+        hint: String,
     },
     /// The configured model is not served.
     #[error("model `{model}` is not served at {url} (it serves: {available}); set verify.model")]
@@ -22,6 +52,16 @@ pub enum VlmError {
         url: String,
         /// What the server lists.
         available: String,
+    },
+    /// The server takes no images (llama-server started without `--mmproj`).
+    #[error(
+        "VLM server {url} does not take images ({message}); start it with the vision projector (llama-server: --mmproj mmproj.gguf, or -hf with a repository that has one)"
+    )]
+    ImagesUnsupported {
+        /// The URL.
+        url: String,
+        /// The server's message.
+        message: String,
     },
     /// The server refused the API key.
     #[error(
@@ -49,21 +89,25 @@ pub enum VlmError {
         /// The last error.
         last: String,
     },
-    /// The request is invalid (a 4xx other than 401/403/404/408/409/429).
-    #[error("{url} rejected the request with {status}: {message}")]
-    Rejected {
+    /// The server answered nothing but "busy" (429/503) for longer than the breaker waits.
+    #[error(
+        "circuit breaker open: {url} has answered only busy (429/503) for {waited_s:.0} s ({last}); lower verify.concurrency or give the server more capacity"
+    )]
+    Overloaded {
         /// The URL.
         url: String,
-        /// HTTP status.
-        status: u16,
-        /// The server's message.
-        message: String,
+        /// Seconds it has been busy.
+        waited_s: f64,
+        /// The last answer.
+        last: String,
     },
-}
-
-impl VlmError {
-    /// Errors after which no later request can succeed: the stage must stop.
-    pub fn is_fatal(&self) -> bool {
-        !matches!(self, VlmError::Rejected { .. })
-    }
+    /// The client could not be built.
+    #[error("building the HTTP client failed: {detail}")]
+    Client {
+        /// What failed.
+        detail: String,
+        /// The cause.
+        #[source]
+        source: Option<Arc<reqwest::Error>>,
+    },
 }

@@ -1,20 +1,26 @@
 //! An OpenAI-compatible chat client for verifying a label against an image: one request per
-//! question, explicit sampling, bounded concurrency, retries with jittered backoff honouring
-//! `Retry-After`, a health and model check, a circuit breaker, and the verdict parser.
+//! question, explicit sampling, bounded concurrency, readiness waits, server profiles
+//! (vLLM, SGLang, llama-server, Ollama, generic), retries with jittered backoff honouring
+//! `Retry-After`, a circuit breaker, capped replies, and the verdict parser.
 //!
-//! It knows nothing of masks or datasets: its input is an image and a question. It works
-//! with vLLM, SGLang, llama.cpp server and Ollama (`/v1`): their response and error shapes
-//! are all read leniently (`reference/vlm-serving.md`).
+//! It knows nothing of masks or datasets: its input is an image and a question. What each
+//! server honours, lists and answers is in `docs/verify.md` ("Server profiles"), with the
+//! upstream sources it was read from.
 
 mod client;
 mod error;
 mod parse;
+pub mod policy;
+mod profile;
 mod request;
+mod text;
 
-pub use client::{Client, ClientConfig, Health, Outcome, Verdict};
+pub use client::{Client, ClientConfig, EndpointHealth, Health, Outcome, Usage, Verdict};
 pub use error::VlmError;
-pub use parse::{Parsed, parse_verdict, strip_think};
-pub use request::{Constraint, Sampling, chat_body, followup_body};
+pub use parse::{Parsed, answer_text, parse_verdict, strip_think};
+pub use profile::{Constraint, Listing, ServerKind};
+pub use request::{FOLLOWUP_MAX_TOKENS, PROBE_PNG, Sampling, chat_body, followup_body, probe_body};
+pub use text::bound_text;
 
 /// The paper's verifier prompt (PanoSeg3R appendix, "VLM Filtering"), verbatim; `{lbl}` is
 /// replaced by the class name.

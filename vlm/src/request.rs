@@ -3,6 +3,9 @@
 use base64::Engine;
 use serde_json::{Value, json};
 
+use crate::policy::wire_seed;
+use crate::profile::ServerKind;
+
 /// Explicit sampling parameters (servers' defaults differ, so every one is always sent).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Sampling {
@@ -12,18 +15,12 @@ pub struct Sampling {
     pub top_p: f64,
     /// Completion token cap.
     pub max_tokens: u32,
-    /// Seed.
+    /// Seed (sent modulo 2^31, the range every server takes).
     pub seed: u64,
 }
 
-/// How the follow-up constrains the answer to the two words.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Constraint {
-    /// vLLM's `structured_outputs.choice`.
-    Choice,
-    /// An OpenAI `response_format` JSON schema (SGLang, llama.cpp, Ollama, vLLM).
-    JsonSchema,
-}
+/// The follow-up's token budget for an instruct reply: one word, or `{"verdict": "…"}`.
+pub const FOLLOWUP_MAX_TOKENS: u32 = 16;
 
 fn data_url(image: &[u8], mime: &str) -> String {
     format!("data:{mime};base64,{}", base64::engine::general_purpose::STANDARD.encode(image))
@@ -43,42 +40,56 @@ pub fn chat_body(model: &str, image: &[u8], mime: &str, question: &str, s: &Samp
         "temperature": s.temperature,
         "top_p": s.top_p,
         "max_tokens": s.max_tokens,
-        "seed": s.seed,
+        "seed": wire_seed(s.seed),
         "stream": false,
     })
 }
 
-/// The constrained follow-up: the same conversation, the model's reply, and a request for
-/// one word, constrained to "Correct" or "Incorrect".
-pub fn followup_body(first: &Value, reply: &str, s: &Sampling, constraint: Constraint) -> Value {
+/// The constrained follow-up: the same conversation, the model's answer (or, when it had
+/// none, its reasoning), and a request for one word, constrained to "Correct" or
+/// "Incorrect" with `server`'s own mechanism and thinking turned off where the server takes
+/// the switch. A thinking model gets the whole `max_tokens` budget: where the switch is
+/// ignored, the constraint only starts after its reasoning.
+pub fn followup_body(
+    first: &Value,
+    prior: &str,
+    s: &Sampling,
+    server: ServerKind,
+    thinking: bool,
+) -> Value {
     let mut body = first.clone();
     if let Some(msgs) = body.get_mut("messages").and_then(Value::as_array_mut) {
-        msgs.push(json!({"role": "assistant", "content": reply}));
+        msgs.push(json!({"role": "assistant", "content": prior}));
         msgs.push(json!({"role": "user", "content": crate::FOLLOWUP_PROMPT}));
     }
-    body["max_tokens"] = json!(16);
+    let budget = if thinking { s.max_tokens.max(FOLLOWUP_MAX_TOKENS) } else { FOLLOWUP_MAX_TOKENS };
+    body["max_tokens"] = json!(budget);
     body["temperature"] = json!(0.0);
     body["top_p"] = json!(1.0);
-    body["seed"] = json!(s.seed);
-    match constraint {
-        Constraint::Choice => {
-            body["structured_outputs"] = json!({"choice": ["Correct", "Incorrect"]});
-        }
-        Constraint::JsonSchema => {
-            body["response_format"] = json!({
-                "type": "json_schema",
-                "json_schema": {
-                    "name": "verdict",
-                    "schema": {
-                        "type": "object",
-                        "properties": {"verdict": {"type": "string", "enum": ["Correct", "Incorrect"]}},
-                        "required": ["verdict"],
-                    },
-                },
-            });
-        }
-    }
+    body["seed"] = json!(wire_seed(s.seed));
+    server.constraint().apply(&mut body);
+    server.thinking_off(&mut body);
     body
+}
+
+/// A 64×64 grey PNG: the breaker's readiness probe carries an image, so that a server
+/// started without vision (llama-server without `--mmproj`) cannot pass it.
+pub const PROBE_PNG: &[u8] = &[
+    0x89, 0x50, 0x4e, 0x47, 0x0d, 0x0a, 0x1a, 0x0a, 0x00, 0x00, 0x00, 0x0d, 0x49, 0x48, 0x44, 0x52,
+    0x00, 0x00, 0x00, 0x40, 0x00, 0x00, 0x00, 0x40, 0x08, 0x02, 0x00, 0x00, 0x00, 0x25, 0x0b, 0xe6,
+    0x89, 0x00, 0x00, 0x00, 0x4b, 0x49, 0x44, 0x41, 0x54, 0x78, 0xda, 0xed, 0xcf, 0x31, 0x0d, 0x00,
+    0x00, 0x0c, 0x03, 0xa0, 0x4a, 0xaf, 0xf4, 0x4a, 0xd8, 0xbd, 0x04, 0x1c, 0x90, 0x3e, 0x17, 0x01,
+    0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01,
+    0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01,
+    0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x81, 0xcb, 0x00,
+    0x1f, 0x3e, 0x01, 0x69, 0xe6, 0x7d, 0x4c, 0x9c, 0x00, 0x00, 0x00, 0x00, 0x49, 0x45, 0x4e, 0x44,
+    0xae, 0x42, 0x60, 0x82,
+];
+
+/// The readiness probe: the probe image, one token.
+pub fn probe_body(model: &str) -> Value {
+    let s = Sampling { temperature: 0.0, top_p: 1.0, max_tokens: 1, seed: 0 };
+    chat_body(model, PROBE_PNG, "image/png", "Is this image \"blank\"? Reply with one word.", &s)
 }
 
 #[cfg(test)]
@@ -104,13 +115,22 @@ mod tests {
     #[test]
     fn followup_snapshots() {
         let first = chat_body("m", b"png", "image/png", "q", &sampling());
-        insta::assert_json_snapshot!(
-            "followup_choice",
-            followup_body(&first, "The region is a sofa.", &sampling(), Constraint::Choice)
+        for server in ServerKind::ALL {
+            insta::assert_json_snapshot!(
+                format!("followup_{server}"),
+                followup_body(&first, "The region is a sofa.", &sampling(), server, false)
+            );
+        }
+        let thinking = followup_body(&first, "…", &sampling(), ServerKind::Vllm, true);
+        assert_eq!(thinking["max_tokens"], 512, "a thinking model gets room to finish");
+    }
+
+    #[test]
+    fn the_probe_image_is_a_png_and_large_seeds_are_reduced() {
+        assert!(
+            PROBE_PNG.starts_with(b"\x89PNG\r\n\x1a\n") && PROBE_PNG.ends_with(b"IEND\xaeB`\x82")
         );
-        insta::assert_json_snapshot!(
-            "followup_json_schema",
-            followup_body(&first, "…", &sampling(), Constraint::JsonSchema)
-        );
+        let s = Sampling { seed: u64::MAX, ..sampling() };
+        assert_eq!(chat_body("m", b"x", "image/png", "q", &s)["seed"], 2_147_483_647);
     }
 }

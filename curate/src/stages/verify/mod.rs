@@ -176,6 +176,7 @@ impl Verifier {
             breaker_wait: std::time::Duration::from_secs_f64(v.breaker_wait_s),
             endpoint_cooldown: std::time::Duration::from_secs_f64(v.endpoint_cooldown_s),
             sampling: sampling(config),
+            ..ClientConfig::new(v.base_url.0.clone(), v.model.clone())
         };
         let client = Client::new(cfg).map_err(|e| e.to_string())?;
         let runtime = tokio::runtime::Builder::new_multi_thread()

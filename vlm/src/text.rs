@@ -1,0 +1,42 @@
+//! Bounded text: replies are stored with their head and tail, the cut marked.
+
+/// `text` if it is at most `max_bytes` long; else its first and last `max_bytes / 2`
+/// bytes (on character boundaries) around a marker saying how many bytes were cut.
+pub fn bound_text(text: &str, max_bytes: usize) -> String {
+    if text.len() <= max_bytes {
+        return text.to_string();
+    }
+    let half = max_bytes / 2;
+    let mut head = half.min(text.len());
+    while !text.is_char_boundary(head) {
+        head -= 1;
+    }
+    let mut tail = text.len().saturating_sub(half).max(head);
+    while !text.is_char_boundary(tail) {
+        tail += 1;
+    }
+    format!("{}\n[… {} bytes cut …]\n{}", &text[..head], tail - head, &text[tail..])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::bound_text;
+
+    #[test]
+    fn short_text_is_kept_and_long_text_keeps_head_and_tail() {
+        assert_eq!(bound_text("Correct", 16), "Correct");
+        let long = format!("{}{}{}", "h".repeat(100), "x".repeat(10_000), "Incorrect");
+        let b = bound_text(&long, 64);
+        assert!(b.starts_with(&"h".repeat(32)), "{b}");
+        assert!(b.ends_with("xxxxxxxxxxxxxxxxxxxxxxxIncorrect"), "{b}");
+        assert!(b.contains(&format!("[… {} bytes cut …]", long.len() - 64)), "{b}");
+        assert!(b.len() < 64 + 40);
+    }
+
+    #[test]
+    fn cuts_fall_on_character_boundaries() {
+        let s = "é".repeat(1000);
+        let b = bound_text(&s, 33);
+        assert!(b.starts_with('é') && b.ends_with('é'));
+    }
+}
