@@ -2,6 +2,12 @@
 //! judges the red-outlined region of the synthetic world's images against the label it is
 //! asked about, with fault injection (SPEC section 11).
 //!
+//! Each [`Profile`] behaves like one real server as far as the client can tell (see
+//! `docs/verify.md`, "Server profiles", for the sources): its `/models` listing and
+//! `owned_by`, its error bodies, which follow-up constraint it honours (the others are
+//! silently ignored, as the real servers do), where thinking replies put their reasoning,
+//! how it behaves while loading, and its model-name rules.
+//!
 //! The judge knows the synthetic palette (`curate::synth::CLASSES`): it classifies the
 //! pixels beside the red contour by chromaticity and takes the class found along most of
 //! the contour as the object the contour encloses (the outside varies along a contour, the
@@ -11,8 +17,9 @@ mod http;
 mod judge;
 
 use std::net::SocketAddr;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 pub use judge::{Judgement, judge};
 
@@ -37,8 +44,11 @@ pub enum Fault {
     Hang,
     /// Close the connection without answering.
     Drop,
-    /// Refuse vLLM's `structured_outputs` with 400 (as SGLang would).
+    /// Refuse vLLM's `structured_outputs` with 400. Legacy: no real server does this (they
+    /// drop unknown fields); kept for old scripts.
     NoChoiceSupport,
+    /// A 200 reply of this many bytes (ending in the verdict): the client's cap must hold.
+    Huge(u64),
     /// A reply full of HTML (a `<script>` and an `onerror` handler) ending in "Incorrect":
     /// what a report must show as text and never run.
     Html,
@@ -73,7 +83,7 @@ impl Rule {
         let mut parts = spec.split(':');
         let kind = parts.next().unwrap_or_default();
         let mut when = When::Always;
-        let (mut retry_after, mut ms) = (1u64, 100u64);
+        let (mut retry_after, mut ms, mut bytes) = (1u64, 100u64, 10u64 << 20);
         for p in parts {
             let (k, v) =
                 p.split_once('=').ok_or_else(|| format!("bad fault option `{p}` in `{spec}`"))?;
@@ -84,6 +94,7 @@ impl Rule {
                 "label" => when = When::Label(v.to_string()),
                 "retry_after" => retry_after = num()?,
                 "ms" => ms = num()?,
+                "bytes" => bytes = num()?,
                 _ => return Err(format!("unknown fault option `{k}` in `{spec}`")),
             }
         }
@@ -98,6 +109,7 @@ impl Rule {
             "drop" => Fault::Drop,
             "nochoice" => Fault::NoChoiceSupport,
             "html" => Fault::Html,
+            "huge" => Fault::Huge(bytes),
             s => Fault::Status(s.parse().map_err(|_| format!("unknown fault `{s}`"))?),
         };
         Ok(Rule { fault, when })
@@ -113,10 +125,109 @@ impl Rule {
     }
 }
 
+/// Which real server the test server behaves like.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Profile {
+    /// The original test server: `owned_by: "curate-testkit"`, honours `response_format`.
+    Generic,
+    /// vLLM: `owned_by: "vllm"`, `structured_outputs.choice`, reasoning in `reasoning`,
+    /// exact served names, the port closed while loading.
+    Vllm,
+    /// SGLang: `owned_by: "sglang"`, top-level `regex`, `reasoning_content`, flat error
+    /// bodies, model name not checked, the port closed while loading.
+    Sglang,
+    /// llama-server: `owned_by: "llamacpp"`, aliases, `response_format` with a nested
+    /// `json_schema.schema` only, `reasoning_content`, the model name ignored, 503 "Loading
+    /// model" on every route while loading, 500 for images without `--mmproj`.
+    Llamacpp,
+    /// Ollama `/v1`: `owned_by: "library"`, `/api/version`, `name:tag` (no tag = `:latest`),
+    /// `response_format` JSON schema, thinking off with `reasoning_effort: "none"`, one
+    /// request at a time, the model loaded by the first request, 503 without `Retry-After`
+    /// when more than `max_queue` requests wait for it.
+    Ollama,
+}
+
+impl Profile {
+    /// Parses `generic|vllm|sglang|llamacpp|ollama`.
+    pub fn parse(s: &str) -> Result<Profile, String> {
+        Ok(match s {
+            "generic" | "openai" => Profile::Generic,
+            "vllm" => Profile::Vllm,
+            "sglang" => Profile::Sglang,
+            "llamacpp" | "llama-server" => Profile::Llamacpp,
+            "ollama" => Profile::Ollama,
+            _ => {
+                return Err(format!(
+                    "unknown profile `{s}` (generic, vllm, sglang, llamacpp, ollama)"
+                ));
+            }
+        })
+    }
+}
+
+/// How the model answers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Style {
+    /// Qwen3-VL Instruct: the three steps, then the verdict.
+    Instruct,
+    /// Qwen3-VL Thinking: a reasoning trace that quotes both words (and leans the wrong way
+    /// first), then the final answer.
+    Thinking,
+}
+
+/// How the test server starts and behaves.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServerOptions {
+    /// The server it behaves like.
+    pub profile: Profile,
+    /// Instruct or thinking replies.
+    pub style: Style,
+    /// Thinking replies without a reasoning parser: the trace inline in `content`, ending in
+    /// `</think>` (the opening tag is in the prompt).
+    pub inline_think: bool,
+    /// The chat template ignores the thinking-off switch (ollama/ollama#14798).
+    pub ignores_thinking_off: bool,
+    /// llama-server started without `--mmproj`: images are refused with a 500.
+    pub no_vision: bool,
+    /// Start-up: vLLM and SGLang keep the port closed, llama-server answers 503 "Loading
+    /// model", Ollama loads the model on the first request, for this long.
+    pub loading_ms: u64,
+    /// Further names the model is served under (vLLM `--served-model-name`, llama-server
+    /// `--alias`).
+    pub aliases: Vec<String>,
+    /// Ollama's `OLLAMA_MAX_QUEUE`.
+    pub max_queue: usize,
+}
+
+impl Default for ServerOptions {
+    fn default() -> Self {
+        ServerOptions {
+            profile: Profile::Generic,
+            style: Style::Instruct,
+            inline_think: false,
+            ignores_thinking_off: false,
+            no_vision: false,
+            loading_ms: 0,
+            aliases: Vec::new(),
+            max_queue: 512,
+        }
+    }
+}
+
 /// Shared server state.
 pub struct State {
     /// The model name served.
     pub model: String,
+    /// How it behaves.
+    pub options: ServerOptions,
+    ready_at: Instant,
+    loaded: AtomicBool,
+    pending: AtomicUsize,
+    load: tokio::sync::Mutex<()>,
+    runner: tokio::sync::Mutex<()>,
+    followups: AtomicU64,
+    followups_constrained: AtomicU64,
+    followups_thinking_off: AtomicU64,
     /// Base latency of every answer, ms.
     pub latency_ms: AtomicU64,
     rules: Mutex<Vec<Rule>>,
@@ -135,18 +246,56 @@ pub struct TestServer {
 }
 
 impl TestServer {
-    /// Starts a server on `127.0.0.1:port` (0 = any) on its own runtime thread.
+    /// Starts a generic server on `127.0.0.1:port` (0 = any) on its own runtime thread.
     pub fn start(port: u16, model: &str) -> std::io::Result<TestServer> {
+        TestServer::start_with(port, model, ServerOptions::default())
+    }
+
+    /// Starts a server with these options. With a vLLM or SGLang profile and `loading_ms`,
+    /// the port is closed until the "model" is loaded.
+    pub fn start_with(
+        port: u16,
+        model: &str,
+        options: ServerOptions,
+    ) -> std::io::Result<TestServer> {
         let rt =
             tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+        let loading = Duration::from_millis(options.loading_ms);
+        let closed_while_loading =
+            matches!(options.profile, Profile::Vllm | Profile::Sglang) && options.loading_ms > 0;
         let state = Arc::new(State {
             model: model.to_string(),
+            ready_at: Instant::now() + loading,
+            loaded: AtomicBool::new(options.profile != Profile::Ollama || options.loading_ms == 0),
+            pending: AtomicUsize::new(0),
+            load: tokio::sync::Mutex::new(()),
+            runner: tokio::sync::Mutex::new(()),
+            followups: AtomicU64::new(0),
+            followups_constrained: AtomicU64::new(0),
+            followups_thinking_off: AtomicU64::new(0),
+            options,
             latency_ms: AtomicU64::new(0),
             rules: Mutex::new(Vec::new()),
             fixed_reply: Mutex::new(None),
             chat_requests: AtomicU64::new(0),
             labels_asked: Mutex::new(Vec::new()),
         });
+        if closed_while_loading {
+            // Find a free port, leave it closed, and listen once loaded.
+            let addr = std::net::TcpListener::bind(("127.0.0.1", port))?.local_addr()?;
+            let st = state.clone();
+            rt.spawn(async move {
+                tokio::time::sleep(loading).await;
+                for _ in 0..50 {
+                    if let Ok(l) = tokio::net::TcpListener::bind(addr).await {
+                        http::serve(l, st).await;
+                        return;
+                    }
+                    tokio::time::sleep(Duration::from_millis(20)).await;
+                }
+            });
+            return Ok(TestServer { addr, state, _runtime: Some(rt) });
+        }
         let listener = rt.block_on(tokio::net::TcpListener::bind(("127.0.0.1", port)))?;
         let addr = listener.local_addr()?;
         rt.spawn(http::serve(listener, state.clone()));
@@ -186,9 +335,26 @@ impl TestServer {
     /// Resets the request counter and the list of labels asked.
     pub fn reset_counts(&self) {
         self.state.chat_requests.store(0, Ordering::SeqCst);
+        for c in [
+            &self.state.followups,
+            &self.state.followups_constrained,
+            &self.state.followups_thinking_off,
+        ] {
+            c.store(0, Ordering::SeqCst);
+        }
         if let Ok(mut l) = self.state.labels_asked.lock() {
             l.clear();
         }
+    }
+
+    /// Follow-ups received, those that carried the profile's own constraint, and those that
+    /// carried its thinking-off switch.
+    pub fn followups(&self) -> (u64, u64, u64) {
+        (
+            self.state.followups.load(Ordering::SeqCst),
+            self.state.followups_constrained.load(Ordering::SeqCst),
+            self.state.followups_thinking_off.load(Ordering::SeqCst),
+        )
     }
 
     /// Labels asked about, in arrival order.

@@ -1,35 +1,55 @@
 //! `curate-test-vlm`: the test VLM server as a process (for `make demo` and the benches).
 //! Loopback only. Test equipment: the product never starts it.
 //!
-//! usage: curate-test-vlm [--port 18080] [--model curate-test-vlm] [--latency-ms 0] [--fault SPEC]...
+//! usage: curate-test-vlm [--port 18080] [--model curate-test-vlm] [--latency-ms 0]
+//!   [--profile generic|vllm|sglang|llamacpp|ollama] [--style instruct|thinking]
+//!   [--inline-think] [--ignores-thinking-off] [--no-vision] [--loading-ms N]
+//!   [--alias NAME]... [--max-queue N] [--fault SPEC]...
 //! SPEC: see `testkit::Rule::parse`, e.g. `429:every=3:retry_after=1`, `hang:label=door`.
+
+use testkit::{Profile, ServerOptions, Style};
 
 fn main() -> std::process::ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let (mut port, mut model, mut latency, mut rules) =
         (18080u16, "curate-test-vlm".to_string(), 0u64, Vec::new());
+    let mut o = ServerOptions::default();
     let mut i = 0;
+    let fail = |e: String| {
+        eprintln!("{e}");
+        std::process::ExitCode::from(1)
+    };
     while i < args.len() {
         let v = args.get(i + 1).cloned().unwrap_or_default();
+        let mut takes_value = true;
         match args[i].as_str() {
             "--port" => port = v.parse().unwrap_or(port),
             "--model" => model = v,
             "--latency-ms" => latency = v.parse().unwrap_or(0),
+            "--profile" => match Profile::parse(&v) {
+                Ok(p) => o.profile = p,
+                Err(e) => return fail(e),
+            },
+            "--style" => match v.as_str() {
+                "instruct" => o.style = Style::Instruct,
+                "thinking" => o.style = Style::Thinking,
+                s => return fail(format!("unknown style `{s}` (instruct, thinking)")),
+            },
+            "--loading-ms" => o.loading_ms = v.parse().unwrap_or(0),
+            "--alias" => o.aliases.push(v),
+            "--max-queue" => o.max_queue = v.parse().unwrap_or(512),
+            "--inline-think" => (o.inline_think, takes_value) = (true, false),
+            "--ignores-thinking-off" => (o.ignores_thinking_off, takes_value) = (true, false),
+            "--no-vision" => (o.no_vision, takes_value) = (true, false),
             "--fault" => match testkit::Rule::parse(&v) {
                 Ok(r) => rules.push(r),
-                Err(e) => {
-                    eprintln!("{e}");
-                    return std::process::ExitCode::from(1);
-                }
+                Err(e) => return fail(e),
             },
-            other => {
-                eprintln!("unknown argument {other}");
-                return std::process::ExitCode::from(1);
-            }
+            other => return fail(format!("unknown argument {other}")),
         }
-        i += 2;
+        i += if takes_value { 2 } else { 1 };
     }
-    let server = match testkit::TestServer::start(port, &model) {
+    let server = match testkit::TestServer::start_with(port, &model, o) {
         Ok(s) => s,
         Err(e) => {
             eprintln!("cannot listen on 127.0.0.1:{port}: {e}");
