@@ -121,9 +121,7 @@ fn bench(c: &mut Criterion) {
         })
     });
     let reply = "1. The outlined region mostly encloses a chair.\n2. \"chair\" is a reasonable semantic label for it.\n3. Correct";
-    g.bench_function("parse_verdict", |b| {
-        b.iter(|| black_box(vlm::parse_verdict(Some(reply))))
-    });
+    g.bench_function("parse_verdict", |b| b.iter(|| black_box(vlm::parse_verdict(Some(reply)))));
     g.finish();
 }
 

@@ -8,6 +8,8 @@ mod util;
 
 mod verify;
 
+mod profiles;
+
 mod audit;
 mod datasets;
 mod hardening;

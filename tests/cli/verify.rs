@@ -238,6 +238,8 @@ fn a_server_that_is_down_or_serves_another_model_stops_the_run_before_any_work()
         s(&cfg),
         "--set",
         "verify.base_url=http://127.0.0.1:9/v1",
+        "--set",
+        "verify.ready_timeout_s=1",
     ]);
     assert_eq!(code(&o), 2);
     assert!(

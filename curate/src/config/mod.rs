@@ -9,7 +9,7 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-pub use modes::{Affinity, ExportFormat, ImageFormat, Provider, Regions, Seam, Unparsed};
+pub use modes::{Affinity, ExportFormat, ImageFormat, Provider, Regions, Seam, Server, Unparsed};
 
 /// A configuration problem, always naming the key or file involved.
 #[derive(Debug, thiserror::Error)]
@@ -340,6 +340,12 @@ pub struct VerifyConfig {
     /// With several endpoints: how long one that failed three times in a row is left out
     /// before it gets requests again, seconds.
     pub endpoint_cooldown_s: f64,
+    /// The server's profile ("auto": from `/models`).
+    pub server: Server,
+    /// How long to wait for a server that is still loading (closed port, 503), seconds.
+    pub ready_timeout_s: f64,
+    /// Bytes read of one reply at most; a longer reply is a failed request.
+    pub max_reply_bytes: u64,
 }
 
 impl Default for VerifyConfig {
@@ -367,6 +373,9 @@ impl Default for VerifyConfig {
             backoff_base_s: 0.5,
             backoff_max_s: 8.0,
             endpoint_cooldown_s: 30.0,
+            server: Server::Auto,
+            ready_timeout_s: 300.0,
+            max_reply_bytes: 256 * 1024,
         }
     }
 }

@@ -107,6 +107,25 @@ mode! {
 }
 
 mode! {
+    /// `verify.server`: the VLM server's profile (its follow-up constraint, thinking switch,
+    /// model names); `auto` reads it from `/models`.
+    Server {
+        /// From `GET /models` (`owned_by`, Ollama's `/api/version`).
+        Auto = "auto",
+        /// vLLM.
+        Vllm = "vllm",
+        /// SGLang.
+        Sglang = "sglang",
+        /// llama.cpp's llama-server.
+        Llamacpp = "llamacpp",
+        /// Ollama's `/v1`.
+        Ollama = "ollama",
+        /// Any other OpenAI-compatible server.
+        Openai = "openai",
+    }
+}
+
+mode! {
     /// `runtime.providers`: ONNX Runtime execution providers.
     Provider {
         /// The CPU provider.

@@ -178,6 +178,7 @@ impl Config {
             ("verify.backoff_base_s", v.backoff_base_s),
             ("verify.backoff_max_s", v.backoff_max_s),
             ("verify.endpoint_cooldown_s", v.endpoint_cooldown_s),
+            ("verify.ready_timeout_s", v.ready_timeout_s),
         ] {
             if !(0.0..=3600.0).contains(&val) {
                 return Err(range(key, val.to_string(), "must be between 0 and 3600 seconds"));
@@ -185,6 +186,13 @@ impl Config {
         }
         if v.breaker_threshold < 1 {
             return Err(range("verify.breaker_threshold", "0".into(), "must be at least 1"));
+        }
+        if !(4096..=64 << 20).contains(&v.max_reply_bytes) {
+            return Err(range(
+                "verify.max_reply_bytes",
+                v.max_reply_bytes.to_string(),
+                "must be between 4096 and 67108864",
+            ));
         }
         if !v.prompt.is_empty() && !v.prompt.contains("{lbl}") {
             return Err(range("verify.prompt", format!("{:?}", v.prompt), "must contain {lbl}"));

@@ -14,11 +14,11 @@ use super::{
     ItemCtx, LoadError, StageError, StageId, StageRun, StageSpec, Stats, Workers, to_json,
 };
 use crate::artifacts;
-use crate::config::{Config, ImageFormat, Unparsed};
+use crate::config::{Config, ImageFormat, Server, Unparsed};
 use crate::imageio::{jpeg_rgb, png_gray, png_gray16, png_rgb};
 use crate::masks::BitMask;
 use crate::store::{StageWriter, hash_bytes, hash_json, write_atomic};
-use vlm::{Client, ClientConfig, Sampling, Verdict};
+use vlm::{Client, ClientConfig, Sampling, ServerKind, Usage, Verdict};
 
 /// One line of `verdicts.jsonl`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -56,6 +56,12 @@ pub struct VerdictRecord {
     /// Why it failed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
+    /// Tokens the server reported (when it was asked).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub usage: Option<Usage>,
+    /// The server profile that answered (when it was asked).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub server: Option<ServerKind>,
 }
 
 /// A verifier's answer to one question, as the cache keeps it and `verdicts.jsonl` shows it.
@@ -122,6 +128,10 @@ pub struct VerifyRecord {
     pub cached: u64,
     /// Questions sent.
     pub asked: u64,
+    /// Prompt tokens the server reported for the questions sent.
+    pub prompt_tokens: u64,
+    /// Completion tokens (reasoning included) the server reported.
+    pub completion_tokens: u64,
 }
 
 const CACHE_FILE: &str = "verify-cache.jsonl";
@@ -176,6 +186,16 @@ impl Verifier {
             breaker_wait: std::time::Duration::from_secs_f64(v.breaker_wait_s),
             endpoint_cooldown: std::time::Duration::from_secs_f64(v.endpoint_cooldown_s),
             sampling: sampling(config),
+            server: match v.server {
+                Server::Auto => None,
+                Server::Vllm => Some(ServerKind::Vllm),
+                Server::Sglang => Some(ServerKind::Sglang),
+                Server::Llamacpp => Some(ServerKind::Llamacpp),
+                Server::Ollama => Some(ServerKind::Ollama),
+                Server::Openai => Some(ServerKind::Openai),
+            },
+            ready_timeout: std::time::Duration::from_secs_f64(v.ready_timeout_s),
+            max_reply_bytes: usize::try_from(v.max_reply_bytes).unwrap_or(usize::MAX),
             ..ClientConfig::new(v.base_url.0.clone(), v.model.clone())
         };
         let client = Client::new(cfg).map_err(|e| e.to_string())?;
@@ -185,7 +205,17 @@ impl Verifier {
             .enable_all()
             .build()
             .map_err(|e| format!("starting the verifier runtime: {e}"))?;
-        runtime.block_on(client.health()).map_err(|e| format!("verify: {e}"))?;
+        let health = runtime
+            .block_on(client.wait_ready(|m| eprintln!("verify: {m}")))
+            .map_err(|e| format!("verify: {e}"))?;
+        for e in &health.endpoints {
+            eprintln!(
+                "verify: {} is {}{}",
+                e.url,
+                e.server,
+                e.serves.as_ref().map(|s| format!(", serving `{s}`")).unwrap_or_default()
+            );
+        }
         Ok(Self { client: Arc::new(client), runtime })
     }
 }
@@ -346,11 +376,17 @@ impl StageRun for VerifyStage {
             failed: 0,
             cached: 0,
             asked: 0,
+            prompt_tokens: 0,
+            completion_tokens: 0,
         };
+        for o in asked.values() {
+            counts.prompt_tokens += o.usage.prompt_tokens;
+            counts.completion_tokens += o.usage.completion_tokens;
+        }
         for (job, _) in &jobs {
-            let (answer, error, cached) = match asked.get(&job.index) {
-                Some(o) => (Answer::from(o), o.error.clone(), false),
-                None => (cache[&job.key].answer.clone(), None, true),
+            let (answer, error, cached, usage, server) = match asked.get(&job.index) {
+                Some(o) => (Answer::from(o), o.error.clone(), false, Some(o.usage), Some(o.server)),
+                None => (cache[&job.key].answer.clone(), None, true, None, None),
             };
             let drop = match answer.verdict {
                 Verdict::Incorrect => true,
@@ -387,6 +423,8 @@ impl StageRun for VerifyStage {
                 cached,
                 crop: job.crop_rel.clone(),
                 error,
+                usage,
+                server,
             };
             let line = serde_json::to_string(&rec)
                 .map_err(|e| StageError::fatal_from("serialising a verdict", e))?;
