@@ -129,11 +129,12 @@ fn every_profile_gives_the_judges_verdicts_for_instruct_and_thinking_replies() {
                     );
                 }
             }
-            let stage = json(&w.join(format!("work/{ONE}/verify/stage.json")));
-            assert!(
-                stage.to_string().contains("completion_tokens"),
-                "{what}: token usage in the stage record"
-            );
+            // Token usage is in the run record.
+            let runs: Vec<_> = tree(&w.join("runs")).into_keys().collect();
+            let last = json(&w.join("runs").join(runs.last().unwrap()));
+            let used = &last["totals"]["verify"]["stats"];
+            assert!(used["completion_tokens"].as_f64().unwrap() > 0.0, "{what}: {used}");
+            assert!(used["prompt_tokens"].as_f64().unwrap() > 0.0, "{what}: {used}");
         }
     }
 }

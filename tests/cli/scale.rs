@@ -207,8 +207,10 @@ fn a_finished_rerun_loads_no_model_and_contacts_no_server() {
         2
     );
 
-    // Work for the verifier with its server down: refused before anything runs.
-    let o = run(curate().args(args(&w, &url, &[&only[..], &["--from", "verify"][..]].concat())));
+    // Work for the verifier with its server down: refused before anything runs (a closed
+    // port is waited for, as a server still loading keeps it closed: not for long here).
+    let down = ["--from", "verify", "--set", "verify.ready_timeout_s=1"];
+    let o = run(curate().args(args(&w, &url, &[&only[..], &down[..]].concat())));
     assert_eq!(code(&o), 2, "{}", text(&o.stderr));
     assert!(text(&o.stderr).contains("unreachable"), "{}", text(&o.stderr));
     assert_eq!(artifacts(&w.join("work")), before, "nothing was touched");

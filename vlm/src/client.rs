@@ -678,7 +678,9 @@ impl Client {
             }
         };
         let text = String::from_utf8_lossy(&bytes);
-        let message = error_message(&text);
+        // Only an error's body needs its message (a reply is parsed once, below).
+        let message =
+            if (200..300).contains(&status) { String::new() } else { error_message(&text) };
         match policy::classify(status, &message) {
             Disposition::Success if over => Attempt::Rejected(
                 0,
@@ -686,7 +688,10 @@ impl Client {
             ),
             Disposition::Success => match serde_json::from_str::<Value>(&text) {
                 Ok(v) if v.pointer("/choices/0").is_some() => Attempt::Ok(v),
-                Ok(_) => Attempt::Transient(format!("response without choices: {message}"), None),
+                Ok(_) => Attempt::Transient(
+                    format!("response without choices: {}", error_message(&text)),
+                    None,
+                ),
                 Err(err) => Attempt::Transient(format!("malformed JSON response ({err})"), None),
             },
             Disposition::Busy => Attempt::Busy(format!("HTTP {status}: {message}"), after),
@@ -714,6 +719,16 @@ impl Client {
 
     fn note_failure(&self, e: &Endpoint) {
         self.consecutive_failures.fetch_add(1, Ordering::SeqCst);
+        let f = e.failures.fetch_add(1, Ordering::SeqCst) + 1;
+        if self.endpoints.len() > 1 && f >= 3 {
+            self.take_down(e);
+            e.failures.store(0, Ordering::SeqCst);
+        }
+    }
+
+    /// A busy endpoint among several is left out for a while like a failing one, so the
+    /// others get its work; it does not count towards the breaker.
+    fn note_busy(&self, e: &Endpoint) {
         let f = e.failures.fetch_add(1, Ordering::SeqCst) + 1;
         if self.endpoints.len() > 1 && f >= 3 {
             self.take_down(e);
@@ -820,6 +835,7 @@ impl Client {
                 Attempt::Fatal(err) => return Err(self.break_with(err)),
                 Attempt::Rejected(status, msg) => return Ok(Err((status, msg))),
                 Attempt::Busy(msg, after) => {
+                    self.note_busy(e);
                     let for_ = self.busy_for();
                     if for_ > self.cfg.breaker_wait {
                         return Err(self.break_with(VlmError::Overloaded {
