@@ -3,7 +3,7 @@
 //! asked about, with fault injection (SPEC section 11).
 //!
 //! Each [`Profile`] behaves like one real server as far as the client can tell (see
-//! `docs/verify.md`, "Server profiles", for the sources): its `/models` listing and
+//! `docs/vlm-servers.md` for the sources): its `/models` listing and
 //! `owned_by`, its error bodies, which follow-up constraint it honours (the others are
 //! silently ignored, as the real servers do), where thinking replies put their reasoning,
 //! how it behaves while loading, and its model-name rules.

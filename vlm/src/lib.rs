@@ -4,8 +4,8 @@
 //! `Retry-After`, a circuit breaker, capped replies, and the verdict parser.
 //!
 //! It knows nothing of masks or datasets: its input is an image and a question. What each
-//! server honours, lists and answers is in `docs/verify.md` ("Server profiles"), with the
-//! upstream sources it was read from.
+//! server honours, lists and answers is in `docs/verify.md` ("Serving Qwen3-VL"), with the
+//! upstream sources it was read from in `docs/vlm-servers.md`.
 
 mod client;
 mod error;

@@ -1,5 +1,6 @@
 //! Server profiles: what vLLM, SGLang, llama-server, Ollama and a generic OpenAI-compatible
-//! server honour, list and answer (facts and sources: `docs/verify.md`, "Server profiles").
+//! server honour, list and answer (summary: `docs/verify.md`, "Serving Qwen3-VL"; sources:
+//! `docs/vlm-servers.md`).
 //!
 //! Servers drop request fields they do not know without an error, so the follow-up's
 //! constraint and the switch that turns thinking off must be the server's own; the profile
