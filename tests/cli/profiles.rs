@@ -11,10 +11,6 @@ use testkit::{Profile, Rule, ServerOptions, Style, TestServer, judge};
 
 const ONE: &str = "synth/scene_0000/pano_00";
 
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
-
 /// A server like `profile`, and the model name a user would configure for it.
 fn server(
     profile: Profile,
@@ -35,30 +31,15 @@ fn server(
 }
 
 fn run_with(w: &Path, url: &str, model: &str, extra: &[&str]) -> std::process::Output {
-    let cfg = root().join("configs/fixtures.toml");
-    let input = root().join("fixtures/synth");
-    let (url, model) = (format!("verify.base_url={url}"), format!("verify.model={model}"));
-    let mut args: Vec<&str> = vec![
-        "run",
-        "--input",
-        s(&input),
-        "--out",
-        s(w),
-        "--config",
-        s(&cfg),
-        "--filter",
-        ONE,
-        "--set",
-        &url,
-        "--set",
-        &model,
-        "--set",
-        "verify.backoff_base_s=0.05",
-        "--set",
-        "verify.backoff_max_s=0.2",
-    ];
-    args.extend(extra);
-    run(curate().args(&args))
+    Curate::fixtures_run(&root().join("fixtures/synth"), w)
+        .args(["--filter", ONE])
+        .vlm(url)
+        .set(&format!("verify.model={model}"))
+        .set("verify.backoff_base_s=0.05")
+        .set("verify.backoff_max_s=0.2")
+        .args(extra)
+        .output()
+        .0
 }
 
 /// `(item directory, record)` for every verdict.
