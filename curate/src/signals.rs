@@ -4,8 +4,8 @@
 //! which.
 
 use std::path::PathBuf;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicI32, Ordering};
+use std::sync::{Arc, Mutex};
 
 use signal_hook::consts::{SIGINT, SIGTERM};
 
@@ -37,12 +37,22 @@ impl Stop {
     }
 }
 
+/// The process's one watcher: its flag and the lock a second signal removes.
+static WATCHER: std::sync::OnceLock<(Stop, Arc<Mutex<Option<PathBuf>>>)> =
+    std::sync::OnceLock::new();
+
 /// Watches for SIGINT and SIGTERM for the rest of the process. `lock` is removed before a
-/// second signal ends the process.
+/// second signal ends the process. Called again (the runs of `curate ablate`), it returns
+/// the same flag — a signal stops every run after it — and the new lock replaces the old.
 pub fn watch(lock: Option<PathBuf>) -> std::io::Result<Stop> {
+    if let Some((stop, held)) = WATCHER.get() {
+        *held.lock().unwrap_or_else(|e| e.into_inner()) = lock;
+        return Ok(stop.clone());
+    }
     let stop = Stop::default();
+    let held = Arc::new(Mutex::new(lock));
     let mut signals = signal_hook::iterator::Signals::new([SIGINT, SIGTERM])?;
-    let flag = stop.0.clone();
+    let (flag, lock) = (stop.0.clone(), held.clone());
     std::thread::Builder::new().name("curate-signals".into()).spawn(move || {
         for sig in signals.forever() {
             let name = if sig == SIGINT { "SIGINT" } else { "SIGTERM" };
@@ -52,7 +62,7 @@ pub fn watch(lock: Option<PathBuf>) -> std::io::Result<Stop> {
                      (finished items are kept; send it again to stop at once)"
                 );
             } else {
-                if let Some(lock) = &lock {
+                if let Some(lock) = lock.lock().unwrap_or_else(|e| e.into_inner()).as_ref() {
                     let _ = std::fs::remove_file(lock);
                 }
                 crate::say!(
@@ -63,5 +73,6 @@ pub fn watch(lock: Option<PathBuf>) -> std::io::Result<Stop> {
             }
         }
     })?;
+    let _ = WATCHER.set((stop.clone(), held));
     Ok(stop)
 }
