@@ -33,6 +33,7 @@ pub mod pool;
 pub mod progress;
 pub mod review;
 pub mod runner;
+pub mod share;
 pub mod signals;
 pub mod stages;
 pub mod store;

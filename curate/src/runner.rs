@@ -59,6 +59,8 @@ pub struct RunCtx<'a> {
     pub jobs: usize,
     /// How closely finished stages' files are checked (`--verify-artifacts`: hashes).
     pub check: freshness::Check,
+    /// Stage results shared with other work directories (`runtime.share_dir`).
+    pub share: Option<crate::share::Share>,
 }
 
 impl RunCtx<'_> {
@@ -73,8 +75,17 @@ impl RunCtx<'_> {
 pub struct Triage {
     /// Selected stages that are not fresh (or are forced): the item enters the pipeline.
     pub work: BTreeSet<StageId>,
+    /// Of those, the ones the shared store has a result for: they need no model.
+    pub adopt: BTreeSet<StageId>,
     /// Fingerprints of the item's fresh stages.
     pub fresh: BTreeMap<StageId, String>,
+}
+
+impl Triage {
+    /// The stages this item needs loaded (their models, their server).
+    pub fn needs_loading(&self) -> impl Iterator<Item = StageId> + '_ {
+        self.work.difference(&self.adopt).copied()
+    }
 }
 
 /// Sorts `records` into items with work and items that are already done, in parallel and
@@ -89,6 +100,9 @@ pub fn triage(ctx: &RunCtx<'_>, records: &[Record]) -> Vec<Triage> {
         .par_iter()
         .map(|record| {
             let dir = ctx.work.item_dir(&record.key());
+            if let Some(share) = &ctx.share {
+                return triage_shared(ctx, share, record, &selected);
+            }
             if !dir.join(SOURCE_RECORD).is_file() || read_item(&dir).as_ref() != Some(record) {
                 // New, or its record changed (moved dataset, new ground truth): the pipeline
                 // rewrites item.json and decides stage by stage.
@@ -106,6 +120,49 @@ pub fn triage(ctx: &RunCtx<'_>, records: &[Record]) -> Vec<Triage> {
             t
         })
         .collect()
+}
+
+/// The triage with a shared store: every item is decided (a new one too: its image is
+/// hashed here), and a stage the store has a result for counts as done for the stages after
+/// it, so what can be adopted all along the pipeline needs no model.
+fn triage_shared(
+    ctx: &RunCtx<'_>,
+    share: &crate::share::Share,
+    record: &Record,
+    selected: &[StageId],
+) -> Triage {
+    let dir = ctx.work.item_dir(&record.key());
+    let mut cached: Option<Result<String, String>> = None;
+    let mut source = || {
+        cached
+            .get_or_insert_with(|| source_hash(&dir, record, false).map_err(|e| e.to_string()))
+            .clone()
+    };
+    let mut t = Triage::default();
+    let mut done = BTreeMap::new();
+    for planned in &ctx.stages {
+        let id = planned.id();
+        let d = freshness::decide(planned, &ctx.work, &dir, &mut source, &done, ctx.check);
+        let forced = ctx.selection.forced(id);
+        match &d {
+            Decision::Fresh(i) if !forced => {
+                t.fresh.insert(id, i.fingerprint.clone());
+                done.insert(id, i.fingerprint.clone());
+                continue;
+            }
+            Decision::Fresh(i) | Decision::Run { inputs: i, .. } => {
+                if share.find(id.name(), &i.fingerprint).is_some() {
+                    t.adopt.insert(id);
+                    done.insert(id, i.fingerprint.clone());
+                }
+            }
+            _ => {}
+        }
+        if ctx.selection.selected(id) && selected.contains(&id) {
+            t.work.insert(id);
+        }
+    }
+    t
 }
 
 /// One stage's outcome for one item.
@@ -230,8 +287,16 @@ fn execute(
     planned: &Planned,
     flow: &Flow<'_>,
     inputs: &Inputs,
-) -> Result<Stats, StageError> {
+) -> Result<(Stats, bool), StageError> {
     let id = planned.id();
+    let stage_dir = flow.dir.join(id.name());
+    if let Some(share) = &ctx.share
+        && let Some(record) = share.adopt(id.name(), &inputs.fingerprint, &stage_dir)?
+    {
+        let mut stats = Stats::default();
+        stats.extend(record.stats);
+        return Ok((stats, true));
+    }
     let run = planned.run.as_ref().ok_or_else(|| {
         // The triage found no work for this stage, so it was not loaded; the item changed
         // since (a file edited during the run).
@@ -240,21 +305,20 @@ fn execute(
         ))
     })?;
     let started = (Instant::now(), now_unix_ms());
-    let stage_dir = flow.dir.join(id.name());
     let item = ItemCtx::new(flow.record, &flow.key, &ctx.work, &flow.done, ctx.config, &flow.erp);
     let mut writer = StageWriter::begin(&stage_dir)?;
     match run.run(&item, &mut writer) {
         Ok(stats) => {
             writer.sweep_outputs(ctx.work.root());
-            writer.commit(stage_record(
-                planned,
-                StageStatus::Done,
-                inputs,
-                stats.clone(),
-                None,
-                started,
-            ))?;
-            Ok(stats)
+            let record =
+                stage_record(planned, StageStatus::Done, inputs, stats.clone(), None, started);
+            writer.commit(record)?;
+            if let Some(share) = &ctx.share
+                && let Ok(Some(r)) = StageRecord::read(&stage_dir)
+            {
+                share.publish(id.name(), &stage_dir, &r)?;
+            }
+            Ok((stats, false))
         }
         Err(StageError::Incomplete { message, stats }) => {
             // Artifacts stay for the audit; the failed status makes a rerun redo it.
@@ -379,9 +443,10 @@ fn step(ctx: &RunCtx<'_>, si: usize, flow: &mut Flow<'_>, abort: &AbortFlag, pro
     let result = execute(ctx, planned, flow, &inputs);
     let busy = t.elapsed().as_millis() as u64;
     match result {
-        Ok(stats) => {
+        Ok((stats, reused)) => {
             flow.done.insert(id, inputs.fingerprint);
-            flow.push(id, StageOutcome::Ran, busy, stats);
+            let outcome = if reused { StageOutcome::Reused } else { StageOutcome::Ran };
+            flow.push(id, outcome, busy, stats);
         }
         Err(err @ StageError::Fatal { .. }) => {
             abort.set(format!("{}: stage {id}: {}", flow.key.as_path(), err.chain()));
@@ -501,6 +566,7 @@ pub fn run(
             let t = summary.totals.entry(s.stage).or_default();
             match s.outcome {
                 StageOutcome::Ran => t.ran += 1,
+                StageOutcome::Reused => t.reused += 1,
                 StageOutcome::Skipped => t.skipped += 1,
                 StageOutcome::Failed => t.failed += 1,
                 StageOutcome::Blocked => t.blocked += 1,

@@ -22,6 +22,8 @@ pub enum StageOutcome {
     Failed,
     /// Not reached: the run stopped on a fatal error.
     Aborted,
+    /// Taken from the shared store (`runtime.share_dir`): same fingerprint, not recomputed.
+    Reused,
 }
 
 /// A failed item in the run summary.
@@ -53,6 +55,9 @@ pub struct Repair {
 pub struct StageTotals {
     /// Items that ran.
     pub ran: usize,
+    /// Items whose result was taken from the shared store (not recomputed).
+    #[serde(default)]
+    pub reused: usize,
     /// Items already fresh.
     pub skipped: usize,
     /// Items that failed.

@@ -37,7 +37,7 @@ struct Sorted {
 }
 
 fn sort(triage: &[Triage]) -> Sorted {
-    let needed = triage.iter().flat_map(|t| t.work.iter().copied()).collect();
+    let needed = triage.iter().flat_map(|t| t.needs_loading()).collect();
     let (todo, done) = (0..triage.len()).partition(|&i| !triage[i].work.is_empty());
     Sorted { todo, done, needed }
 }
@@ -105,6 +105,8 @@ pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
         progress: req.progress,
         jobs: req.jobs,
         check: req.check,
+        share: (!config.runtime.share_dir.as_os_str().is_empty())
+            .then(|| crate::share::Share::new(&config.runtime.share_dir)),
     };
     let started_ms = crate::timefmt::now_unix_ms();
     let mut triage = crate::runner::triage(&ctx, &records);

@@ -15,6 +15,7 @@ const PATH_KEYS: &[&str] = &[
     "panst3r.model",
     "panst3r.class_embeddings",
     "runtime.onnxruntime",
+    "runtime.share_dir",
     "vocabulary.classes",
 ];
 

@@ -423,6 +423,9 @@ pub struct RuntimeConfig {
     pub intra_threads: u32,
     /// Images processed in parallel; 0 = number of CPUs.
     pub jobs: u32,
+    /// A store of finished stage results shared with other work directories by fingerprint
+    /// (hard links); empty = none. `curate ablate` sets it for its settings.
+    pub share_dir: PathBuf,
 }
 
 impl Default for RuntimeConfig {
@@ -432,6 +435,7 @@ impl Default for RuntimeConfig {
             providers: vec![Provider::Cpu],
             intra_threads: 0,
             jobs: 0,
+            share_dir: PathBuf::new(),
         }
     }
 }

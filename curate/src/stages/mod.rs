@@ -304,6 +304,11 @@ impl Stats {
     pub fn into_map(self) -> BTreeMap<String, serde_json::Value> {
         self.0
     }
+
+    /// Adds the fields of a record read back from `stage.json`.
+    pub fn extend(&mut self, map: BTreeMap<String, serde_json::Value>) {
+        self.0.extend(map);
+    }
 }
 
 /// Reads a stage record's `stats` back as the stage's typed record.
