@@ -14,6 +14,7 @@ macro_rules! say {
     }};
 }
 
+pub mod ablate;
 pub mod app;
 pub mod args;
 pub mod artifacts;

@@ -10,6 +10,7 @@ mod verify;
 
 mod profiles;
 
+mod ablate;
 mod audit;
 mod datasets;
 mod hardening;

@@ -1,5 +1,6 @@
 //! Command implementations: each turns validated arguments into work and an exit code.
 
+mod ablate;
 mod explain;
 mod run;
 mod status;
@@ -153,6 +154,33 @@ pub fn main(cli: Cli) -> Result<u8, AppError> {
             }
             Ok(0)
         }
+        Command::Ablate {
+            input,
+            gt,
+            dataset,
+            out,
+            grids,
+            classes,
+            gt_classes,
+            no_verify,
+            config,
+            jobs,
+            quiet,
+            json,
+        } => ablate::ablate(ablate::AblateOptions {
+            input,
+            gt,
+            dataset,
+            out,
+            grids,
+            classes,
+            gt_classes,
+            no_verify,
+            config,
+            jobs,
+            quiet,
+            json,
+        }),
         Command::Review { action } => match action {
             crate::cli::ReviewCommand::Apply { file, out: dir, who, why, config } => {
                 let cfg = work_config(&WorkDir::new(&dir), &config)?;

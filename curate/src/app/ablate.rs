@@ -1,0 +1,193 @@
+//! `curate ablate`: runs every setting as a normal `curate run` into its own work directory
+//! under `OUT/ablate/`, all of them sharing one store of stage results (`runtime.share_dir`),
+//! then scores each setting's raw, matched and verified maps with `curate eval`'s code and
+//! writes the tables and the plot.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use super::AppError;
+use crate::ablate::{Ablation, Score, Setting, Work};
+use crate::args::{RunRequest, Shard};
+use crate::cli::ConfigArgs;
+use crate::config::Config;
+use crate::progress::ProgressMode;
+use crate::runner::Selection;
+use crate::stages::export::LabelSource;
+use crate::summary::RunSummary;
+use crate::workdir::WorkDir;
+
+/// `curate ablate`'s options.
+#[derive(Debug)]
+pub(super) struct AblateOptions {
+    pub input: PathBuf,
+    pub gt: PathBuf,
+    pub dataset: String,
+    pub out: PathBuf,
+    pub grids: Option<String>,
+    pub classes: String,
+    pub gt_classes: Option<PathBuf>,
+    pub no_verify: bool,
+    pub config: ConfigArgs,
+    pub jobs: Option<u32>,
+    pub quiet: bool,
+    pub json: bool,
+}
+
+/// Where the settings and the shared store live.
+pub fn ablate_dir(out: &Path) -> PathBuf {
+    out.join("ablate")
+}
+
+fn setting_config(o: &AblateOptions, s: &Setting, share: &Path) -> Result<Config, AppError> {
+    let mut sets = s.sets.clone();
+    if o.no_verify {
+        sets.push("verify.enabled=false".into());
+    }
+    // TOML basic string: the path with its backslashes and quotes escaped.
+    let share = share.display().to_string().replace('\\', "\\\\").replace('"', "\\\"");
+    sets.push(format!("runtime.share_dir=\"{share}\""));
+    Ok(Config::load(o.config.config.as_deref(), &sets)?)
+}
+
+/// The maps a configuration produces, in pipeline order.
+fn maps(config: &Config) -> Vec<LabelSource> {
+    let mut m = vec![LabelSource::Raw];
+    if config.sam3.enabled {
+        m.push(LabelSource::Matched);
+        if config.verify.enabled {
+            m.push(LabelSource::Verified);
+        }
+    }
+    m
+}
+
+pub(super) fn ablate(o: AblateOptions) -> Result<u8, AppError> {
+    let settings = crate::ablate::settings(o.grids.as_deref(), &o.config.sets)
+        .map_err(|e| AppError::Usage(e.to_string()))?;
+    let root = ablate_dir(&o.out);
+    let share = root.join("shared");
+    // Every setting's configuration first: a bad key stops the ablation before any run.
+    let configs: Vec<Config> =
+        settings.iter().map(|s| setting_config(&o, s, &share)).collect::<Result<_, _>>()?;
+    let vocab =
+        crate::vocab::Vocabulary::load(&configs[0].vocabulary.classes).map_err(AppError::Usage)?;
+    // The class space and subset too: a typo in --classes is found now, not after hours.
+    crate::eval::gt::ClassSpace::load(&o.dataset, &vocab, o.gt_classes.as_deref())
+        .map_err(crate::eval::EvalError::from)?;
+    let mut work: BTreeMap<String, Work> = BTreeMap::new();
+    let mut code = 0u8;
+    for (i, (s, config)) in settings.iter().zip(&configs).enumerate() {
+        if !o.quiet {
+            crate::say!(
+                "── setting {} ({}/{}): {}",
+                s.name,
+                i + 1,
+                settings.len(),
+                s.sets.join(" ")
+            );
+        }
+        let dir = root.join(&s.name);
+        let jobs = match o.jobs.unwrap_or(config.runtime.jobs) as usize {
+            0 => std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+            n => n,
+        };
+        let req = RunRequest {
+            input: o.input.clone(),
+            out: dir.clone(),
+            config: config.clone(),
+            selection: Selection::default(),
+            shard: Shard::ALL,
+            shard_origin: None,
+            filter: None,
+            limit: None,
+            dataset: None,
+            jobs,
+            progress: if o.quiet { ProgressMode::Quiet } else { ProgressMode::Auto },
+            quiet: o.quiet,
+            check: crate::freshness::Check::Sizes,
+        };
+        let started = crate::timefmt::now_unix_ms();
+        let rc = super::run::run(req)?;
+        if let Some(r) = WorkDir::new(&dir).latest_run::<RunSummary>()
+            && r.started >= crate::timefmt::iso_utc(started)
+        {
+            let w = work.entry(s.name.clone()).or_default();
+            for (stage, t) in &r.totals {
+                w.ran.insert(stage.name().to_string(), t.ran);
+                w.reused.insert(stage.name().to_string(), t.reused);
+            }
+        }
+        match rc {
+            0 => {}
+            // Stopped by a signal: what finished is kept; the next `ablate` goes on.
+            130 | 143 => return Ok(rc),
+            n => {
+                crate::say!(
+                    "setting {}: the run ended with exit code {n}; its figures count the finished items",
+                    s.name
+                );
+                code = code.max(n);
+            }
+        }
+    }
+    let mut scores = Vec::new();
+    for (s, config) in settings.iter().zip(&configs) {
+        for map in maps(config) {
+            let opts = crate::eval::EvalOptions {
+                out: root.join(&s.name),
+                gt: o.gt.clone(),
+                dataset: o.dataset.clone(),
+                classes: o.classes.clone(),
+                stage: Some(map),
+                gt_classes: o.gt_classes.clone(),
+                vocab: vocab.clone(),
+            };
+            let r = crate::eval::evaluate(&opts, config)?;
+            scores.push(Score {
+                setting: s.name.clone(),
+                stage: map.to_string(),
+                miou: r.miou,
+                macc: r.macc,
+                images: r.images,
+                verifier: (map == LabelSource::Verified).then_some(r.verifier).flatten(),
+            });
+        }
+    }
+    let result = Ablation {
+        dataset: o.dataset.clone(),
+        classes: o.classes.clone(),
+        settings,
+        scores,
+        work,
+        paper: crate::ablate::paper_figures(&o.dataset),
+    };
+    let md = crate::ablate::markdown(&result);
+    let json = serde_json::to_vec_pretty(&result)
+        .map_err(|e| AppError::fatal("serialising the ablation", e))?;
+    let write = |name: &str, bytes: &[u8]| {
+        let path = root.join(name);
+        crate::store::write_atomic(&path, bytes)
+            .map_err(|e| AppError::fatal(format!("writing {}", path.display()), e))
+    };
+    write("ablation.md", md.as_bytes())?;
+    write("ablation.json", &json)?;
+    let png = root.join("ablation.png");
+    let with_text =
+        crate::ablate::plot(&result, &png).map_err(|e| AppError::Usage(e.to_string()))?;
+    if o.json {
+        super::print_json(&result)?;
+    } else {
+        super::out(format_args!("{}", md.trim_end()));
+    }
+    if !o.quiet {
+        crate::say!(
+            "wrote {} (tables), {} and {}{}",
+            root.join("ablation.md").display(),
+            root.join("ablation.json").display(),
+            png.display(),
+            if with_text { "" } else { " (no system font found: drawn without text)" }
+        );
+    }
+    Ok(code)
+}
