@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use clap::{Args, Parser, Subcommand};
 
 use crate::args::Shard;
+use crate::pack::{ImageMode, PackFormat};
 use crate::stages::StageId;
 use crate::stages::export::LabelSource;
 
@@ -201,6 +202,41 @@ pub enum Command {
         #[command(subcommand)]
         action: ReviewCommand,
     },
+    /// Write a self-contained training dataset (Hugging Face imagefolder, MMSegmentation or
+    /// COCO panoptic) from the fresh labels of a work directory.
+    Pack {
+        /// Work directory.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// The pack's folder (new, empty, or an earlier pack, which is replaced).
+        #[arg(long, value_name = "DIR")]
+        to: PathBuf,
+        /// Layout: hf, mmseg or coco-panoptic.
+        #[arg(long, value_name = "FORMAT")]
+        format: PackFormat,
+        /// Fraction of scenes (not panoramas) in the validation split.
+        #[arg(long, value_name = "F", default_value_t = 0.1)]
+        val_fraction: f64,
+        /// copy: the source bytes where no resize is needed, else a resized PNG; link: hard
+        /// links (no resize allowed); jpeg: re-encoded JPEG.
+        #[arg(long, value_name = "MODE", default_value = "copy")]
+        images: ImageMode,
+        /// Which map: matched or verified (default: the map the work directory exports).
+        #[arg(long, value_name = "STAGE", value_parser = parse_pack_stage)]
+        stage: Option<LabelSource>,
+        /// JPEG quality of `--images jpeg`.
+        #[arg(long, value_name = "Q", default_value_t = 95,
+              value_parser = clap::value_parser!(u8).range(1..=100))]
+        jpeg_quality: u8,
+        /// Stuff classes for coco-panoptic (one name per line; default: the built-in list).
+        #[arg(long, value_name = "FILE")]
+        stuff: Option<PathBuf>,
+        #[command(flatten)]
+        config: ConfigArgs,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// What an input folder contains, and why.
     Datasets {
         /// Input folder.
@@ -234,4 +270,12 @@ pub enum Command {
         #[arg(long, default_value = "jpg", value_parser = ["jpg", "png"])]
         format: String,
     },
+}
+
+fn parse_pack_stage(s: &str) -> Result<LabelSource, String> {
+    match s {
+        "matched" => Ok(LabelSource::Matched),
+        "verified" => Ok(LabelSource::Verified),
+        _ => Err(format!("`{s}`: expected matched or verified")),
+    }
 }

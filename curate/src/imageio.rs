@@ -140,6 +140,26 @@ pub fn oriented_dimensions(path: &Path) -> Result<(u32, u32), ImageError> {
     Ok(if turned { (h, w) } else { (w, h) })
 }
 
+/// Width and height as stored in the file's header, and whether it is stored upright (no
+/// EXIF rotation or flip): bytes that a reader can use as they are.
+pub fn stored_geometry(path: &Path) -> Result<(u32, u32, bool), ImageError> {
+    use image::ImageDecoder;
+    use image::metadata::Orientation;
+    let decode = |detail: String| ImageError::Decode { path: path.to_path_buf(), detail };
+    let mut decoder = image::ImageReader::open(path)
+        .map_err(|e| decode(e.to_string()))?
+        .with_guessed_format()
+        .map_err(|e| decode(e.to_string()))?
+        .into_decoder()
+        .map_err(|e| decode(e.to_string()))?;
+    let (w, h) = decoder.dimensions();
+    let upright = matches!(
+        decoder.orientation().unwrap_or(Orientation::NoTransforms),
+        Orientation::NoTransforms
+    );
+    Ok((w, h, upright))
+}
+
 /// Loads a panorama, refuses anything that is not 2:1 or narrower than `min_width`, and
 /// resizes it to the working size with an area filter.
 pub fn load_erp(path: &Path, erp: Erp, min_width: u32) -> Result<LoadedErp, ImageError> {

@@ -523,12 +523,10 @@ pub fn run(
     fresh
 }
 
-/// Stable shard of an item: a hash of (dataset, scene, image), never a listing position.
+/// Stable shard of an item: a hash of (dataset, scene, image), never a listing position
+/// ([`crate::stablehash::stable_hash64`], the rule `pack` splits scenes by).
 pub fn shard_of(record: &Record, count: u32) -> u32 {
-    let h = blake3::hash(
-        format!("{}\0{}\0{}", record.dataset, record.scene_id, record.image_id).as_bytes(),
-    );
-    let mut b = [0u8; 8];
-    b.copy_from_slice(&h.as_bytes()[..8]);
-    (u64::from_le_bytes(b) % count.max(1) as u64) as u32
+    let h =
+        crate::stablehash::stable_hash64(&[&record.dataset, &record.scene_id, &record.image_id]);
+    (h % count.max(1) as u64) as u32
 }

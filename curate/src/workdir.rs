@@ -14,6 +14,9 @@ use crate::store::{StampedHash, StoreError, stamped_hash, write_atomic};
 pub const ITEM_RECORD: &str = "item.json";
 /// `source.json`: the source image's content hash, cached by size and mtime.
 pub const SOURCE_RECORD: &str = "source.json";
+/// `labels-color/`: colour previews of the labels, outside `labels/` so that nothing
+/// globbing the label tree picks them up.
+pub const PREVIEWS_DIR: &str = "labels-color";
 
 /// The work directory layout.
 #[derive(Debug, Clone)]
@@ -85,10 +88,20 @@ impl WorkDir {
         self.root.join("config.toml")
     }
 
-    /// An item's label file relative to `--out`: `labels/<dataset>/<scene>/<image>.<suffix>`
-    /// (`png`, `color.png`).
+    /// An item's label file relative to `--out`: `labels/<dataset>/<scene>/<image>.<suffix>`.
     pub fn label_rel(key: &ItemKey, suffix: &str) -> String {
         format!("labels/{}/{}/{}.{suffix}", key.dataset, key.scene, key.image)
+    }
+
+    /// An item's colour preview relative to `--out`:
+    /// `labels-color/<dataset>/<scene>/<image>.png`.
+    pub fn preview_rel(key: &ItemKey) -> String {
+        format!("{PREVIEWS_DIR}/{}/{}/{}.png", key.dataset, key.scene, key.image)
+    }
+
+    /// `labels-color/`.
+    pub fn previews_dir(&self) -> PathBuf {
+        self.root.join(PREVIEWS_DIR)
     }
 
     /// `labels/classes.json`.

@@ -253,7 +253,9 @@ fn labels_of_items_that_left_the_manifest_leave_labels_too() {
     let w = t.path().join("W");
     let input = fixture("synth");
     Curate::fixtures_run(&input, &w).arg("--no-sam3").set("export.color_preview=true").expect(0);
-    assert_eq!(tree(&w.join("labels")).keys().filter(|k| k.ends_with(".color.png")).count(), 6);
+    // Previews live in their own tree: nothing globbing labels/ picks one up.
+    assert_eq!(tree(&w.join("labels-color")).len(), 6);
+    assert!(tree(&w.join("labels")).keys().all(|k| !k.contains("color")));
     // Turn previews off and rerun one scene: its previews go; the manifest then lists only
     // that scene's items (the others' exports are stale), and their label files go with them.
     let o = Curate::fixtures_run(&input, &w)
@@ -273,6 +275,11 @@ fn labels_of_items_that_left_the_manifest_leave_labels_too() {
             "synth/scene_0001/pano_01.png"
         ],
         "labels/ holds exactly what the manifest lists"
+    );
+    let previews: Vec<String> = tree(&w.join("labels-color")).into_keys().collect();
+    assert!(
+        previews.is_empty(),
+        "previews switched off or of stale exports are gone: {previews:?}"
     );
 }
 

@@ -190,7 +190,7 @@ fn a_new_tau_reruns_match_and_export_only_and_labels_are_well_formed() {
         "{} instances for {labelled} kept masks",
         class_of_instance.len()
     );
-    assert!(w.join("labels/synth/scene_0000/pano_00.color.png").exists());
+    assert!(w.join("labels-color/synth/scene_0000/pano_00.png").exists());
     // Switching the preview off removes it (no stale files in labels/).
     let o = pipeline(
         &w,
@@ -198,7 +198,7 @@ fn a_new_tau_reruns_match_and_export_only_and_labels_are_well_formed() {
         &["--set", "match.iou_threshold=0.6", "--set", "export.format=panoptic"],
     );
     assert_eq!(code(&o), 0);
-    assert!(!w.join("labels/synth/scene_0000/pano_00.color.png").exists());
+    assert!(!w.join("labels-color/synth/scene_0000/pano_00.png").exists());
 }
 
 #[test]

@@ -32,6 +32,9 @@ pub enum AppError {
     /// `review` (exit 1; nothing was written).
     #[error(transparent)]
     Review(#[from] crate::review::ReviewError),
+    /// `pack` (exit 1 for the request, 2 for a failed write).
+    #[error(transparent)]
+    Pack(#[from] crate::pack::PackError),
     /// Another usage problem, said in words (exit 1).
     #[error("{0}")]
     Usage(String),
@@ -51,6 +54,7 @@ impl AppError {
     pub fn exit_code(&self) -> u8 {
         match self {
             AppError::Load(e) => e.exit_code(),
+            AppError::Pack(e) => e.exit_code(),
             AppError::Fatal { .. } => 2,
             _ => 1,
         }
@@ -169,6 +173,57 @@ pub fn main(cli: Cli) -> Result<u8, AppError> {
                 Ok(0)
             }
         },
+        Command::Pack {
+            out: dir,
+            to,
+            format,
+            val_fraction,
+            images,
+            stage,
+            jpeg_quality,
+            stuff,
+            config,
+            json,
+        } => {
+            let work = WorkDir::new(&dir);
+            let cfg = work_config(&work, &config)?;
+            let opts = crate::pack::PackOptions {
+                to,
+                format,
+                val_fraction,
+                images,
+                stage,
+                jpeg_quality,
+                stuff,
+            };
+            let report = crate::pack::pack(&work, &cfg, &opts)?;
+            if json {
+                print_json(&report)?;
+            } else {
+                let n = |m: &std::collections::BTreeMap<&str, usize>, k: &str| {
+                    m.get(k).copied().unwrap_or(0)
+                };
+                let left: usize = report.left_out.values().sum();
+                crate::say!(
+                    "wrote {} ({}, {} labels): train {} panoramas / {} scenes, val {} / {}{}",
+                    report.to.display(),
+                    format.name(),
+                    report.label_source,
+                    n(&report.items, "train"),
+                    n(&report.scenes, "train"),
+                    n(&report.items, "val"),
+                    n(&report.scenes, "val"),
+                    if left == 0 {
+                        String::new()
+                    } else {
+                        let why: Vec<String> =
+                            report.left_out.iter().map(|(k, c)| format!("{c} × {k}")).collect();
+                        format!("; left out {left} (map not fresh: {})", why.join(", "))
+                    }
+                );
+            }
+            Ok(0)
+        }
         Command::Synth { out, scenes, panos, width, seed, format } => {
             let opts = crate::synth::SynthOptions { scenes, panos, width, seed, format };
             let n = crate::synth::write_dataset(&out, &opts)

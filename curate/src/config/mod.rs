@@ -442,7 +442,7 @@ impl Default for RuntimeConfig {
 pub struct ExportConfig {
     /// `semantic` or `panoptic`.
     pub format: ExportFormat,
-    /// Also write `<image>.color.png` previews.
+    /// Also write colour previews to `labels-color/<dataset>/<scene>/<image>.png`.
     pub color_preview: bool,
     /// Upsample labels (nearest) to the source resolution.
     pub original_size: bool,

@@ -4,7 +4,78 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
-use super::{Record, Skipped, components, file_name, is_image, parent, stem};
+use super::{Pose, PoseFrame, Record, Skipped, components, file_name, is_image, parent, stem};
+
+/// Reads a pose file with `parse`; a file that is there but unreadable is named in
+/// `skipped` (the panorama is kept, without a pose), never dropped silently.
+fn read_pose(
+    input: &Path,
+    rel: &str,
+    set: &BTreeSet<&str>,
+    skipped: &mut Vec<Skipped>,
+    parse: impl FnOnce(&str) -> Result<Pose, String>,
+) -> Option<Pose> {
+    if !set.contains(rel) {
+        return None;
+    }
+    let path = input.join(rel);
+    let parsed = std::fs::read_to_string(&path).map_err(|e| e.to_string()).and_then(|t| parse(&t));
+    match parsed {
+        Ok(mut pose) => {
+            pose.file = rel.to_string();
+            Some(pose)
+        }
+        Err(e) => {
+            skipped.push(Skipped {
+                path,
+                reason: format!(
+                    "pose file not readable ({e}); the panorama is used without a pose"
+                ),
+            });
+            None
+        }
+    }
+}
+
+/// Realsee3D `extrinsics.txt`: 16 numbers, a row-major 4×4 camera-to-world matrix.
+pub(super) fn parse_realsee_extrinsics(text: &str) -> Result<Pose, String> {
+    let v: Vec<f64> = text
+        .split_whitespace()
+        .map(|t| t.parse::<f64>().map_err(|_| format!("`{t}` is not a number")))
+        .collect::<Result<_, _>>()?;
+    if v.len() != 16 || v.iter().any(|x| !x.is_finite()) {
+        return Err(format!("expected 16 finite numbers (a 4×4 matrix), found {}", v.len()));
+    }
+    Ok(Pose {
+        frame: PoseFrame::CameraToWorld,
+        matrix: v.chunks(4).map(<[f64]>::to_vec).collect(),
+        location: Some([v[3], v[7], v[11]]),
+        file: String::new(),
+    })
+}
+
+/// Stanford2D3D `pano/pose/*_pose.json`: `camera_rt_matrix` (3×4 `[R | t]`, world to
+/// camera) and `camera_location`.
+pub(super) fn parse_stanford_pose(text: &str) -> Result<Pose, String> {
+    #[derive(serde::Deserialize)]
+    struct Raw {
+        camera_rt_matrix: Vec<Vec<f64>>,
+        #[serde(default)]
+        camera_location: Option<[f64; 3]>,
+    }
+    let raw: Raw = serde_json::from_str(text).map_err(|e| e.to_string())?;
+    let m = raw.camera_rt_matrix;
+    let shape_ok = (m.len() == 3 || m.len() == 4) && m.iter().all(|r| r.len() == 4);
+    if !shape_ok || m.iter().flatten().any(|x| !x.is_finite()) {
+        return Err("camera_rt_matrix is not a finite 3×4 (or 4×4) matrix".into());
+    }
+    Ok(Pose {
+        frame: PoseFrame::WorldToCamera,
+        matrix: m,
+        location: raw.camera_location,
+        file: String::new(),
+    })
+}
 
 pub(super) fn synth_records(
     input: &Path,
@@ -28,6 +99,7 @@ pub(super) fn synth_records(
                 rgb: input.join(f),
                 gt_label: set.contains(sem.as_str()).then(|| input.join(&sem)),
                 gt_codec: set.contains(sem.as_str()).then(|| "synth".into()),
+                pose: None,
             });
             claimed.insert(f.clone());
         }
@@ -40,6 +112,7 @@ pub(super) fn realsee_records(
     files: &[String],
     set: &BTreeSet<&str>,
     claimed: &mut BTreeSet<String>,
+    skipped: &mut Vec<Skipped>,
 ) -> Vec<Record> {
     // scene dir -> viewpoint -> chosen panorama file
     let mut scenes: BTreeMap<String, BTreeMap<String, String>> = BTreeMap::new();
@@ -95,6 +168,7 @@ pub(super) fn realsee_records(
         for vp in order {
             let f = &vps[&vp];
             let seg = format!("{}/segment.png", parent(f));
+            let ext = format!("{}/extrinsics.txt", parent(f));
             out.push(Record {
                 dataset: "realsee3d".into(),
                 scene_id: scene_id.clone(),
@@ -102,6 +176,7 @@ pub(super) fn realsee_records(
                 rgb: input.join(f),
                 gt_label: set.contains(seg.as_str()).then(|| input.join(&seg)),
                 gt_codec: set.contains(seg.as_str()).then(|| subset.into()),
+                pose: read_pose(input, &ext, set, skipped, parse_realsee_extrinsics),
             });
             claimed.insert(f.clone());
         }
@@ -148,6 +223,7 @@ pub(super) fn omniscenes_records(
                 rgb: input.join(&f),
                 gt_label: None,
                 gt_codec: None,
+                pose: None,
             });
             claimed.insert(f);
         }
@@ -160,6 +236,7 @@ pub(super) fn stanford_records(
     files: &[String],
     set: &BTreeSet<&str>,
     claimed: &mut BTreeSet<String>,
+    skipped: &mut Vec<Skipped>,
 ) -> Vec<Record> {
     let mut out = Vec::new();
     for f in files {
@@ -175,6 +252,7 @@ pub(super) fn stanford_records(
             let base = c[n - 1].trim_end_matches("rgb.png");
             let root = c[..n - 3].join("/");
             let sem = format!("{root}/pano/semantic/{base}semantic.png");
+            let pose = format!("{root}/pano/pose/{base}pose.json");
             out.push(Record {
                 dataset: "stanford2d3d".into(),
                 scene_id: area.into(),
@@ -182,6 +260,7 @@ pub(super) fn stanford_records(
                 rgb: input.join(f),
                 gt_label: set.contains(sem.as_str()).then(|| input.join(&sem)),
                 gt_codec: set.contains(sem.as_str()).then(|| "stanford2d3d".into()),
+                pose: read_pose(input, &pose, set, skipped, parse_stanford_pose),
             });
             claimed.insert(f.clone());
         }
@@ -212,6 +291,8 @@ pub(super) fn matterport_records(
                     rgb: input.join(f),
                     gt_label: Some(input.join(&sem)),
                     gt_codec: Some("mpcat40".into()),
+                    // 360FV-Matterport ships rgb/, depth/ and semantic/ only: no poses.
+                    pose: None,
                 });
                 claimed.insert(f.clone());
             }
@@ -298,6 +379,7 @@ pub(super) fn folder_records(
             rgb: input.join(f),
             gt_label: set.contains(label.as_str()).then(|| input.join(&label)),
             gt_codec: set.contains(label.as_str()).then(|| "folder".into()),
+            pose: None,
         });
     }
     out

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use crate::store::sanitize_component;
 
 /// One panorama to process.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Record {
     /// Dataset name (`synth`, `realsee3d`, `omniscenes`, `stanford2d3d`, `matterport3d`, `folder`).
     pub dataset: String,
@@ -25,6 +25,35 @@ pub struct Record {
     /// How `gt_label` is encoded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gt_codec: Option<String>,
+    /// The camera pose, where the dataset provides one (absent: `item.json` is as before).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose: Option<Pose>,
+}
+
+/// Which way a pose matrix maps points.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseFrame {
+    /// `p_world = M · [p_camera, 1]` (Realsee3D `extrinsics.txt`).
+    CameraToWorld,
+    /// `p_camera = M · [p_world, 1]` (Stanford2D3D `camera_rt_matrix`).
+    WorldToCamera,
+}
+
+/// A camera pose exactly as the dataset gives it: its matrix rows, which way it maps, and
+/// the file it came from. Nothing is converted: each dataset's camera axes differ, and
+/// `docs/datasets.md` names them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Pose {
+    /// Which way `matrix` maps.
+    pub frame: PoseFrame,
+    /// Row-major rows: 4×4 (Realsee3D) or 3×4 `[R | t]` (Stanford2D3D).
+    pub matrix: Vec<Vec<f64>>,
+    /// The camera centre in world coordinates, where the dataset states it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub location: Option<[f64; 3]>,
+    /// The pose file, relative to the input folder.
+    pub file: String,
 }
 
 impl Record {
@@ -324,7 +353,7 @@ pub fn discover(input: &Path, only: Option<&str>) -> Result<Discovery, DatasetEr
         add(&mut disc, "synth", SIGNATURES[0], records);
     }
     if wants("realsee3d") {
-        let records = realsee_records(input, &files, &set, &mut claimed);
+        let records = realsee_records(input, &files, &set, &mut claimed, &mut disc.skipped);
         add(&mut disc, "realsee3d", SIGNATURES[1], records);
     }
     if wants("omniscenes") {
@@ -332,7 +361,7 @@ pub fn discover(input: &Path, only: Option<&str>) -> Result<Discovery, DatasetEr
         add(&mut disc, "omniscenes", SIGNATURES[2], records);
     }
     if wants("stanford2d3d") {
-        let records = stanford_records(input, &files, &set, &mut claimed);
+        let records = stanford_records(input, &files, &set, &mut claimed, &mut disc.skipped);
         add(&mut disc, "stanford2d3d", SIGNATURES[3], records);
     }
     if wants("matterport3d") {

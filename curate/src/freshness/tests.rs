@@ -137,6 +137,7 @@ fn an_unreadable_source_fails_the_stage_and_blocks_the_rest() {
         rgb: tmp.path().join("gone.jpg"),
         gt_label: None,
         gt_codec: None,
+        pose: None,
     };
     let stages = vec![
         planned(StageId::Project, vec![], true, None),
@@ -162,6 +163,7 @@ fn evaluate_chains_fresh_fingerprints_down_the_pipeline() {
         rgb,
         gt_label: None,
         gt_codec: None,
+        pose: None,
     };
     let stages = vec![
         planned(StageId::Project, vec![], true, None),

@@ -119,7 +119,7 @@ enum Upsample {
 }
 
 /// What decides the exported labels: the export keys, which map is exported, the working
-/// size, and how labels are upsampled (only when they are).
+/// size, how labels are upsampled and where previews go (only when there are any).
 #[derive(Debug, Clone, Serialize)]
 struct ExportParams {
     export: ExportConfig,
@@ -127,6 +127,11 @@ struct ExportParams {
     erp: ErpConfig,
     #[serde(skip_serializing_if = "Option::is_none")]
     upsample: Option<Upsample>,
+    /// The preview folder: its own tree, so that a loader globbing `labels/**/*.png` never
+    /// picks a preview up. (Earlier exports wrote `<image>.color.png` beside the labels; the
+    /// changed parameter reruns those exports, and the rerun sweeps the old previews.)
+    #[serde(skip_serializing_if = "Option::is_none")]
+    previews: Option<&'static str>,
 }
 
 /// What `export` records per item; the manifest line is made from it.
@@ -175,6 +180,7 @@ pub fn spec(config: &Config) -> Result<StageSpec, LoadError> {
         source,
         erp: config.erp.clone(),
         upsample: e.original_size.then_some(Upsample::NearestCentres),
+        previews: e.color_preview.then_some(crate::workdir::PREVIEWS_DIR),
     };
     let upstream = match source {
         LabelSource::Verified => vec![StageId::Match, StageId::Verify],
@@ -246,24 +252,7 @@ impl StageRun for ExportStage {
             let inst: Vec<u16> = match (&inst, composed_inst) {
                 (_, Some(composed)) => composed,
                 (Some(a), None) => a.read(item, w, h)?,
-                // The raw map has no SAM3 masks: each connected component of a class is an
-                // instance.
-                (None, None) => {
-                    let mut ids = vec![0u16; (w * h) as usize];
-                    let mut next = 1u32;
-                    let present: std::collections::BTreeSet<u8> =
-                        sem.as_raw().iter().copied().filter(|&c| c != 255).collect();
-                    for c in present {
-                        let (lab, sizes) = components(&BitMask::from_labels(sem.as_raw(), w, h, c));
-                        for (i, &l) in lab.iter().enumerate() {
-                            if l != 0 {
-                                ids[i] = (next + l - 1).min(u16::MAX as u32) as u16;
-                            }
-                        }
-                        next += sizes.len() as u32;
-                    }
-                    ids
-                }
+                (None, None) => component_instances(sem.as_raw(), w, h),
             };
             let inst = if self.original_size { resize_nearest(&inst, w, h, ow, oh) } else { inst };
             // PanSt3R's training encoding: id = instance·256 + class, as RGB R + 256·G + 65536·B,
@@ -296,7 +285,7 @@ impl StageRun for ExportStage {
                     rgb.set_pixel(i as u32 % ow, i as u32 / ow, class_color(c as usize));
                 }
             }
-            let rel = WorkDir::label_rel(item.key, "color.png");
+            let rel = WorkDir::preview_rel(item.key);
             out.write_output(item.root(), &rel, &png_rgb(&rel, &rgb)?)?;
         }
         let labelled = labels.iter().filter(|&&c| c != 255).count();
@@ -334,6 +323,25 @@ fn compose_with(
     Ok(super::matching::core::compose(&refs, &labels, w, h))
 }
 
+/// Instances of a map without SAM3 masks (the raw map): each 8-connected component of a
+/// class is one, numbered from 1 class by class; 0 where unlabelled.
+pub fn component_instances(sem: &[u8], w: u32, h: u32) -> Vec<u16> {
+    let mut ids = vec![0u16; (w * h) as usize];
+    let mut next = 1u32;
+    let present: std::collections::BTreeSet<u8> =
+        sem.iter().copied().filter(|&c| c != 255).collect();
+    for c in present {
+        let (lab, sizes) = components(&BitMask::from_labels(sem, w, h, c));
+        for (i, &l) in lab.iter().enumerate() {
+            if l != 0 {
+                ids[i] = (next + l - 1).min(u16::MAX as u32) as u16;
+            }
+        }
+        next += sizes.len() as u32;
+    }
+    ids
+}
+
 /// One line of `manifest.jsonl`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ManifestLine {
@@ -359,6 +367,9 @@ pub struct ManifestLine {
     pub stats: BTreeMap<String, serde_json::Value>,
     /// Fingerprint of every stage that produced the labels.
     pub fingerprints: BTreeMap<String, String>,
+    /// The camera pose, where the dataset provides one (for multi-view sampling).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose: Option<crate::datasets::Pose>,
 }
 
 /// Why the manifest could not be written.
@@ -453,6 +464,7 @@ fn manifest_line(
         label_source: exp_out.label_source,
         stats,
         fingerprints: fps.clone(),
+        pose: record.pose.clone(),
     }))
 }
 
@@ -466,7 +478,11 @@ pub fn remove_labels(work: &WorkDir, record: &crate::datasets::Record) {
         if std::fs::remove_file(&path).is_ok() {
             let mut dir = path.parent();
             while let Some(d) = dir {
-                if d == work.labels_dir() || std::fs::remove_dir(d).is_err() {
+                if d == work.labels_dir()
+                    || d == work.previews_dir()
+                    || d == work.root()
+                    || std::fs::remove_dir(d).is_err()
+                {
                     break;
                 }
                 dir = d.parent();

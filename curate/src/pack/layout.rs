@@ -1,0 +1,287 @@
+//! The three layouts: where each file of a pack goes, and the index files each framework's
+//! own loader reads (`metadata.jsonl` and `id2label.json` for Hugging Face `imagefolder`;
+//! `panoptic_{train,val}.json` for COCO panoptic; MMSegmentation needs none).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::Serialize;
+
+use super::panoptic::{self, SegmentInfo, StuffClasses};
+use super::split::Split;
+use super::{Item, PackError, PackOptions, Written, json_bytes};
+use crate::stages::export::LabelSource;
+use crate::store::write_atomic;
+use crate::vocab::Vocabulary;
+
+/// A pack's layout.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PackFormat {
+    /// Hugging Face `datasets` imagefolder: `{train,validation}/{images,labels}/`,
+    /// `metadata.jsonl`.
+    Hf,
+    /// MMSegmentation: `img_dir/{train,val}/`, `ann_dir/{train,val}/`, identical stems.
+    Mmseg,
+    /// COCO panoptic: `{train,val}/`, `annotations/panoptic_{train,val}{.json,/}`.
+    CocoPanoptic,
+}
+
+impl std::str::FromStr for PackFormat {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "hf" => Ok(PackFormat::Hf),
+            "mmseg" => Ok(PackFormat::Mmseg),
+            "coco-panoptic" => Ok(PackFormat::CocoPanoptic),
+            _ => Err(format!("`{s}`: expected hf, mmseg or coco-panoptic")),
+        }
+    }
+}
+
+impl PackFormat {
+    /// `hf`, `mmseg`, `coco-panoptic`.
+    pub fn name(self) -> &'static str {
+        match self {
+            PackFormat::Hf => "hf",
+            PackFormat::Mmseg => "mmseg",
+            PackFormat::CocoPanoptic => "coco-panoptic",
+        }
+    }
+
+    /// The split's folder name: `datasets` infers the `validation` split from a folder of
+    /// that name; MMSegmentation and COCO say `val`.
+    pub fn split_dir(self, split: Split) -> &'static str {
+        match (self, split) {
+            (PackFormat::Hf, Split::Val) => "validation",
+            (_, s) => s.name(),
+        }
+    }
+
+    /// An item's image, relative to the pack.
+    pub fn image_rel(self, split: Split, name: &str, ext: &str) -> String {
+        let s = self.split_dir(split);
+        match self {
+            PackFormat::Hf => format!("{s}/images/{name}.{ext}"),
+            PackFormat::Mmseg => format!("img_dir/{s}/{name}.{ext}"),
+            PackFormat::CocoPanoptic => format!("{s}/{name}.{ext}"),
+        }
+    }
+
+    /// An item's semantic label PNG (uint8 class id, 255 = ignore), relative to the pack.
+    pub fn label_rel(self, split: Split, name: &str) -> String {
+        let s = self.split_dir(split);
+        match self {
+            PackFormat::Hf => format!("{s}/labels/{name}.png"),
+            PackFormat::Mmseg => format!("ann_dir/{s}/{name}.png"),
+            // Mask2Former's semantic companion of COCO panoptic.
+            PackFormat::CocoPanoptic => format!("annotations/panoptic_semseg_{s}/{name}.png"),
+        }
+    }
+
+    /// An item's panoptic PNG (COCO `rgb2id`), for `coco-panoptic`.
+    pub fn panoptic_rel(self, split: Split, name: &str) -> Option<String> {
+        (self == PackFormat::CocoPanoptic)
+            .then(|| format!("annotations/panoptic_{}/{name}.png", self.split_dir(split)))
+    }
+
+    /// Refuses image extensions the format's loader cannot take: MMSegmentation pairs by one
+    /// `img_suffix`, detectron2's COCO panoptic loader opens `<stem>.jpg`.
+    pub fn check_images(
+        self,
+        images: impl Iterator<Item = (String, &'static str)>,
+    ) -> Result<(), PackError> {
+        let mut by_ext: BTreeMap<&'static str, (usize, String)> = BTreeMap::new();
+        for (item, ext) in images {
+            by_ext.entry(ext).or_insert((0, item)).0 += 1;
+        }
+        let list = || {
+            by_ext
+                .iter()
+                .map(|(e, (n, first))| format!("{n} .{e} (e.g. {first})"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        match self {
+            PackFormat::Mmseg if by_ext.len() > 1 => Err(PackError::Usage(format!(
+                "--format mmseg: the images would mix extensions ({}), but MMSegmentation pairs \
+                 images and labels by one img_suffix; use --images jpeg",
+                list()
+            ))),
+            PackFormat::CocoPanoptic if by_ext.keys().any(|&e| e != "jpg") => {
+                Err(PackError::Usage(format!(
+                    "--format coco-panoptic: the images would be {}, but detectron2's COCO \
+                     panoptic loader opens <name>.jpg; use --images jpeg",
+                    list()
+                )))
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
+/// What the index files are made from.
+pub(super) struct IndexCtx<'a> {
+    pub items: &'a [Item],
+    pub written: &'a [Written],
+    pub vocab: &'a Vocabulary,
+    pub stuff: &'a StuffClasses,
+    pub source: LabelSource,
+    pub opts: &'a PackOptions,
+}
+
+/// One row of Hugging Face's `metadata.jsonl`: `file_name` becomes the `image` column and
+/// `label_file_name` the `label` column; the pose is JSON text ("" without one), so every
+/// row has the same schema.
+#[derive(Serialize)]
+struct HfRow<'a> {
+    file_name: String,
+    label_file_name: String,
+    dataset: &'a str,
+    scene_id: &'a str,
+    image_id: &'a str,
+    pose: String,
+}
+
+#[derive(Serialize)]
+struct CocoImage<'a> {
+    id: usize,
+    file_name: String,
+    width: u32,
+    height: u32,
+    dataset: &'a str,
+    scene_id: &'a str,
+    image_id: &'a str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pose: Option<&'a crate::datasets::Pose>,
+}
+
+#[derive(Serialize)]
+struct CocoAnnotation<'a> {
+    image_id: usize,
+    file_name: String,
+    segments_info: &'a [SegmentInfo],
+}
+
+#[derive(Serialize)]
+struct CocoInfo {
+    description: String,
+    version: &'static str,
+}
+
+#[derive(Serialize)]
+struct CocoPanoptic<'a> {
+    info: CocoInfo,
+    licenses: Vec<()>,
+    images: Vec<CocoImage<'a>>,
+    annotations: Vec<CocoAnnotation<'a>>,
+    categories: &'a [panoptic::Category],
+}
+
+/// Writes the format's own index files into `dir`.
+pub(super) fn write_format_index(dir: &Path, ctx: &IndexCtx<'_>) -> Result<(), PackError> {
+    let fmt = ctx.opts.format;
+    match fmt {
+        PackFormat::Hf => {
+            for split in Split::ALL {
+                let s = fmt.split_dir(split);
+                let mut text = String::new();
+                for item in ctx.items.iter().filter(|i| i.split == split) {
+                    let r = &item.states.record;
+                    let pose = match &r.pose {
+                        Some(p) => serde_json::to_string(p)
+                            .map_err(|source| PackError::Json { what: "a pose", source })?,
+                        None => String::new(),
+                    };
+                    let row = HfRow {
+                        file_name: format!("images/{}.{}", item.name, item.image.ext()),
+                        label_file_name: format!("labels/{}.png", item.name),
+                        dataset: &r.dataset,
+                        scene_id: &r.scene_id,
+                        image_id: &r.image_id,
+                        pose,
+                    };
+                    text.push_str(
+                        &serde_json::to_string(&row)
+                            .map_err(|source| PackError::Json { what: "metadata.jsonl", source })?,
+                    );
+                    text.push('\n');
+                }
+                // An empty split gets no folder: `datasets` then has no such split.
+                if !text.is_empty() {
+                    write_atomic(&dir.join(format!("{s}/metadata.jsonl")), text.as_bytes())?;
+                }
+            }
+            // transformers' `id2label`: string keys, written in id order (a sorted map of
+            // strings would put "10" before "2").
+            let mut text = String::from("{\n");
+            for (id, name) in ctx.vocab.names().iter().enumerate() {
+                let name = serde_json::to_string(name)
+                    .map_err(|source| PackError::Json { what: "id2label.json", source })?;
+                let comma = if id + 1 < ctx.vocab.len() { "," } else { "" };
+                text.push_str(&format!("  \"{id}\": {name}{comma}\n"));
+            }
+            text.push_str("}\n");
+            write_atomic(&dir.join("id2label.json"), text.as_bytes())?;
+        }
+        PackFormat::Mmseg => {}
+        PackFormat::CocoPanoptic => {
+            let categories = panoptic::categories(ctx.vocab, ctx.stuff);
+            for split in Split::ALL {
+                let s = fmt.split_dir(split);
+                let mut images = Vec::new();
+                let mut annotations = Vec::new();
+                let chosen = ctx.items.iter().zip(ctx.written).filter(|(i, _)| i.split == split);
+                for (n, (item, w)) in chosen.enumerate() {
+                    let r = &item.states.record;
+                    images.push(CocoImage {
+                        id: n + 1,
+                        file_name: format!("{}.{}", item.name, item.image.ext()),
+                        width: item.label_w,
+                        height: item.label_h,
+                        dataset: &r.dataset,
+                        scene_id: &r.scene_id,
+                        image_id: &r.image_id,
+                        pose: r.pose.as_ref(),
+                    });
+                    annotations.push(CocoAnnotation {
+                        image_id: n + 1,
+                        file_name: format!("{}.png", item.name),
+                        segments_info: &w.segments,
+                    });
+                }
+                let json = CocoPanoptic {
+                    info: CocoInfo {
+                        description: format!(
+                            "curate pack ({} labels), {s} split",
+                            ctx.source.name()
+                        ),
+                        version: crate::store::TOOL_VERSION,
+                    },
+                    licenses: Vec::new(),
+                    images,
+                    annotations,
+                    categories: &categories,
+                };
+                let rel = format!("annotations/panoptic_{s}.json");
+                write_atomic(&dir.join(&rel), &json_bytes("panoptic json", &json)?)?;
+                // The folders exist even for an empty split.
+                for d in [
+                    format!("annotations/panoptic_{s}"),
+                    format!("annotations/panoptic_semseg_{s}"),
+                    s.to_string(),
+                ] {
+                    std::fs::create_dir_all(dir.join(&d)).map_err(|source| {
+                        crate::store::StoreError {
+                            action: "creating directory",
+                            path: dir.join(&d),
+                            source,
+                        }
+                    })?;
+                }
+            }
+        }
+    }
+    Ok(())
+}

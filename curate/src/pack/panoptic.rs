@@ -1,0 +1,174 @@
+//! COCO panoptic segments from a semantic map and its instance map: segment ids 1.. per
+//! image in raster order of first appearance, stored as RGB with COCO's `rgb2id`
+//! (`id = R + 256·G + 65536·B`), void 0; one segment per instance of a thing class, one per
+//! stuff class; `segments_info` with id, category_id, area, bbox and iscrowd.
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+
+use crate::vocab::Vocabulary;
+
+/// Which classes are stuff (`isthing = 0`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StuffClasses {
+    stuff: Vec<bool>,
+}
+
+/// The built-in stuff list of the ScanNet++ top-100 vocabulary (with its rationale).
+pub const BUILTIN_STUFF: &str = include_str!("../../../configs/vocab/scannetpp_top100_stuff.txt");
+
+impl StuffClasses {
+    /// Reads a stuff list (one class name per line, `#` comments). With `strict`, every
+    /// name must be a class of `vocab` (a typo must not silently make a class a thing);
+    /// the built-in list is read leniently against a custom vocabulary.
+    pub fn parse(text: &str, vocab: &Vocabulary, strict: bool) -> Result<Self, String> {
+        let mut stuff = vec![false; vocab.len()];
+        for line in text.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with('#')) {
+            match vocab.id(line) {
+                Some(id) => stuff[id] = true,
+                None if strict => {
+                    return Err(format!("`{line}` is not a class of the vocabulary"));
+                }
+                None => {}
+            }
+        }
+        Ok(Self { stuff })
+    }
+
+    /// Whether class `id` is a thing.
+    pub fn is_thing(&self, id: usize) -> bool {
+        !self.stuff.get(id).copied().unwrap_or(false)
+    }
+}
+
+/// One entry of `segments_info`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct SegmentInfo {
+    /// The segment id (`rgb2id` of its PNG colour).
+    pub id: u32,
+    /// The class id.
+    pub category_id: usize,
+    /// Pixels.
+    pub area: u64,
+    /// `[x, y, width, height]` of its pixels.
+    pub bbox: [u32; 4],
+    /// 1 for thing pixels without an instance (a region of the class, not one object).
+    pub iscrowd: u8,
+}
+
+/// A panorama's panoptic PNG (RGB, row-major) and its segments.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Panoptic {
+    /// `rgb2id` colours, 3 bytes per pixel.
+    pub rgb: Vec<u8>,
+    /// Its segments, in id order.
+    pub segments: Vec<SegmentInfo>,
+}
+
+/// Builds the segments of a `width × height` map: `sem` class ids (255 = void), `inst`
+/// instance ids (0 = none).
+pub fn segments(sem: &[u8], inst: &[u16], width: u32, stuff: &StuffClasses) -> Panoptic {
+    let mut ids: BTreeMap<(u8, u16), u32> = BTreeMap::new();
+    let mut boxes: Vec<(u8, bool, u64, [u32; 4])> = Vec::new(); // class, crowd, area, x0 y0 x1 y1
+    let mut rgb = vec![0u8; sem.len() * 3];
+    for (i, (&c, &k)) in sem.iter().zip(inst).enumerate() {
+        if c == 255 {
+            continue;
+        }
+        let thing = stuff.is_thing(c as usize);
+        // Stuff: one segment per class; things: one per instance (0: the class's pixels
+        // that no instance holds).
+        let key = (c, if thing { k } else { 0 });
+        let next = boxes.len() as u32 + 1;
+        let id = *ids.entry(key).or_insert(next);
+        let (x, y) = (i as u32 % width, i as u32 / width);
+        if id == next {
+            boxes.push((c, thing && k == 0, 0, [x, y, x, y]));
+        }
+        let b = &mut boxes[id as usize - 1];
+        b.2 += 1;
+        b.3 = [b.3[0].min(x), b.3[1].min(y), b.3[2].max(x), b.3[3].max(y)];
+        rgb[i * 3] = (id & 0xFF) as u8;
+        rgb[i * 3 + 1] = ((id >> 8) & 0xFF) as u8;
+        rgb[i * 3 + 2] = ((id >> 16) & 0xFF) as u8;
+    }
+    let segments = boxes
+        .into_iter()
+        .enumerate()
+        .map(|(i, (c, crowd, area, [x0, y0, x1, y1]))| SegmentInfo {
+            id: i as u32 + 1,
+            category_id: c as usize,
+            area,
+            bbox: [x0, y0, x1 - x0 + 1, y1 - y0 + 1],
+            iscrowd: u8::from(crowd),
+        })
+        .collect();
+    Panoptic { rgb, segments }
+}
+
+/// One entry of `categories`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct Category {
+    /// The class id (the semantic label value).
+    pub id: usize,
+    /// Its name.
+    pub name: String,
+    /// `thing` or `stuff`.
+    pub supercategory: &'static str,
+    /// 1 for things, 0 for stuff.
+    pub isthing: u8,
+    /// Its colour in `classes.json`.
+    pub color: [u8; 3],
+}
+
+/// Every class of `vocab` as a COCO panoptic category.
+pub fn categories(vocab: &Vocabulary, stuff: &StuffClasses) -> Vec<Category> {
+    vocab
+        .names()
+        .iter()
+        .enumerate()
+        .map(|(id, name)| {
+            let thing = stuff.is_thing(id);
+            Category {
+                id,
+                name: name.clone(),
+                supercategory: if thing { "thing" } else { "stuff" },
+                isthing: u8::from(thing),
+                color: crate::stages::export::class_color(id),
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stuff_merges_things_stay_instances_and_ids_follow_raster_order() {
+        let v = Vocabulary::builtin();
+        let stuff = StuffClasses::parse(BUILTIN_STUFF, &v, true).unwrap();
+        assert!(!stuff.is_thing(0) && !stuff.is_thing(2) && stuff.is_thing(4), "wall, floor, door");
+        // 4×2: two wall masks (instances 1, 2) → one wall segment; two doors → two.
+        let sem = [0, 0, 4, 4, 0, 255, 4, 4];
+        let inst = [1, 2, 3, 3, 2, 0, 5, 0];
+        let p = segments(&sem, &inst, 4, &stuff);
+        let got: Vec<(u32, usize, u64, [u32; 4], u8)> =
+            p.segments.iter().map(|s| (s.id, s.category_id, s.area, s.bbox, s.iscrowd)).collect();
+        assert_eq!(
+            got,
+            vec![
+                (1, 0, 3, [0, 0, 2, 2], 0),
+                (2, 4, 2, [2, 0, 2, 1], 0),
+                (3, 4, 1, [2, 1, 1, 1], 0),
+                (4, 4, 1, [3, 1, 1, 1], 1),
+            ]
+        );
+        let id_at = |i: usize| {
+            p.rgb[i * 3] as u32 + 256 * p.rgb[i * 3 + 1] as u32 + 65536 * p.rgb[i * 3 + 2] as u32
+        };
+        assert_eq!((0..8).map(id_at).collect::<Vec<_>>(), vec![1, 1, 2, 2, 1, 0, 3, 4]);
+        assert!(StuffClasses::parse("wal\n", &v, true).unwrap_err().contains("wal"));
+    }
+}
