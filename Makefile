@@ -12,11 +12,14 @@ export CURATE_PYTHON ?= $(CURDIR)/$(VPY)
 CARGO ?= cargo
 DEMO_OUT ?= out/demo
 
-.PHONY: setup chromium test demo lint fmt bench bench-pipeline slurm-test fixtures clean
+TRAIN_VENV := .venv-train
 
-$(VENV)/.installed: tools/requirements.txt
+.PHONY: setup chromium test demo lint fmt bench bench-pipeline slurm-test fixtures clean train-example
+
+$(VENV)/.installed: tools/requirements.txt tools/requirements-nodeps.txt
 	$(PY) -m venv $(VENV)
 	$(VPY) -m pip install --quiet --disable-pip-version-check -r tools/requirements.txt
+	$(VPY) -m pip install --quiet --disable-pip-version-check --no-deps -r tools/requirements-nodeps.txt
 	@test -f "$(ORT_LIB)" || { echo "onnxruntime wheel did not provide $(ORT_LIB)"; exit 1; }
 	touch $@
 
@@ -68,6 +71,18 @@ bench-pipeline: setup
 	$(CARGO) build --release -p curate -p testkit
 	$(VPY) tools/bench/pipeline.py all
 
+## A 20-step PyTorch training run (examples/train_hf.py) on a `curate pack --format hf` of the
+## fixtures. torch comes from PyPI into its own venv (it pulls several GB of CUDA libraries),
+## never into `make test`'s.
+$(TRAIN_VENV)/.installed: tools/requirements-train.txt
+	$(PY) -m venv $(TRAIN_VENV)
+	$(TRAIN_VENV)/bin/python -m pip install --quiet --disable-pip-version-check -r tools/requirements-train.txt
+	touch $@
+
+train-example: $(TRAIN_VENV)/.installed
+	$(CARGO) build --release -p curate
+	./tools/train_example.sh out/train-example
+
 ## Regenerate the committed fixtures (synthetic scenes, then the fixture ONNX models).
 fixtures: setup
 	$(CARGO) build --release -p curate
@@ -77,4 +92,4 @@ fixtures: setup
 	$(VPY) tools/fixtures/make_gt_samples.py
 
 clean:
-	rm -rf out target $(VENV)
+	rm -rf out target $(VENV) $(TRAIN_VENV)

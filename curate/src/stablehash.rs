@@ -10,9 +10,10 @@ pub fn stable_hash64(parts: &[&str]) -> u64 {
     u64::from_le_bytes(b)
 }
 
-/// [`stable_hash64`] as a fraction in [0, 1): the hash divided by 2⁶⁴.
+/// [`stable_hash64`] as a fraction in [0, 1): its top 53 bits divided by 2⁵³ (`h / 2⁶⁴`
+/// exactly representable, so never rounded up to 1).
 pub fn stable_fraction(parts: &[&str]) -> f64 {
-    stable_hash64(parts) as f64 / 18_446_744_073_709_551_616.0
+    (stable_hash64(parts) >> 11) as f64 / (1u64 << 53) as f64
 }
 
 #[cfg(test)]

@@ -15,6 +15,7 @@ mod datasets;
 mod hardening;
 mod matching;
 mod models;
+mod pack;
 mod panst3r;
 mod project;
 mod runner;

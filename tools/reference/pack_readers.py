@@ -165,6 +165,13 @@ def coco(root):
         check(all(c["isthing"] in (0, 1) and c["name"] for c in cats.values()), "bad categories")
         check(any(c["isthing"] == 0 for c in cats.values()) and any(c["isthing"] == 1 for c in cats.values()),
               "no thing/stuff split")
+        if js["annotations"]:
+            try:
+                with contextlib.redirect_stdout(io.StringIO()):
+                    res = pq_compute(jf, jf, pan_dir, pan_dir)
+            except Exception as e:  # its sanity checks raise KeyError / Exception
+                fail(f"{split}: panopticapi pq_compute: {e}")
+            check(abs(res["All"]["pq"] - 1.0) < 1e-9, f"{split}: PQ of the pack against itself {res['All']}")
         images = {im["id"]: im for im in js["images"]}
         segments = 0
         for ann in js["annotations"]:
@@ -185,7 +192,7 @@ def coco(root):
             seg_ids = [s["id"] for s in ann["segments_info"]]
             check(len(set(seg_ids)) == len(seg_ids), f"{ann['file_name']}: duplicate segment ids")
             check(set(seg_ids) == set(area), f"{ann['file_name']}: PNG ids {sorted(area)} vs JSON {sorted(seg_ids)}")
-            check((sem == IGNORE).tolist() == (ids == 0).tolist(), f"{ann['file_name']}: void differs from 255")
+            check(np.array_equal(sem == IGNORE, ids == 0), f"{ann['file_name']}: void differs from 255")
             for s in ann["segments_info"]:
                 check(s["category_id"] in cats, f"unknown category {s['category_id']}")
                 check(s["area"] == area[s["id"]], f"{ann['file_name']} segment {s['id']}: area {s['area']} vs {area[s['id']]}")
@@ -198,10 +205,6 @@ def coco(root):
                 segments += 1
             stuff = [s["category_id"] for s in ann["segments_info"] if cats[s["category_id"]]["isthing"] == 0]
             check(len(stuff) == len(set(stuff)), f"{ann['file_name']}: a stuff class in several segments")
-        if js["annotations"]:
-            with contextlib.redirect_stdout(io.StringIO()):
-                res = pq_compute(jf, jf, pan_dir, pan_dir)
-            check(abs(res["All"]["pq"] - 1.0) < 1e-9, f"{split}: PQ of the pack against itself {res['All']}")
         out["splits"][split] = len(js["annotations"])
         out.setdefault("segments", 0)
         out["segments"] += segments

@@ -447,6 +447,35 @@ mod tests {
     }
 
     #[test]
+    fn poses_come_as_the_dataset_gives_them_and_absent_ones_change_nothing() {
+        let d = tempfile::tempdir().unwrap();
+        let r = d.path();
+        let vp = "real_world_data/scene_00008/viewpoints";
+        touch(r, &format!("{vp}/1/panoImage_1600.jpg"));
+        touch(r, &format!("{vp}/2/panoImage_1600.jpg"));
+        std::fs::write(
+            r.join(format!("{vp}/1/extrinsics.txt")),
+            "1 0 0 1.5\n0 1 0 0.25\n0 0 1 1.6\n0 0 0 1\n",
+        )
+        .unwrap();
+        std::fs::write(r.join(format!("{vp}/2/extrinsics.txt")), "1 0 0\n").unwrap();
+        let disc = discover(r, None).unwrap();
+        let pose = disc.records[0].pose.as_ref().unwrap();
+        assert_eq!(pose.frame, PoseFrame::CameraToWorld);
+        assert_eq!(pose.matrix[0], vec![1.0, 0.0, 0.0, 1.5]);
+        assert_eq!(pose.location, Some([1.5, 0.25, 1.6]));
+        assert_eq!(pose.file, format!("{vp}/1/extrinsics.txt"));
+        // A broken pose file keeps the panorama, without a pose, and says so.
+        assert!(disc.records[1].pose.is_none());
+        assert!(disc.skipped.iter().any(|s| s.reason.contains("pose file not readable")));
+        // A record without a pose serialises as before (item.json unchanged).
+        let mut rec = disc.records[1].clone();
+        rec.pose = None;
+        let text = serde_json::to_string(&rec).unwrap();
+        assert!(!text.contains("pose"), "{text}");
+    }
+
+    #[test]
     fn omniscenes_sorts_frames_numerically() {
         let d = tempfile::tempdir().unwrap();
         for n in [10, 2, 1] {

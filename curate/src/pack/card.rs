@@ -163,9 +163,9 @@ pub(super) fn card(
     let _ = writeln!(
         s,
         "By scene, never by panorama: every panorama of a scene is on the same side. A scene \
-         (`dataset`, `scene_id`) is in validation when `h / 2^64 < {}`, where `h` is the first 8 \
-         bytes, little-endian, of `blake3(dataset + \"\\0\" + scene_id)` — the hash `curate` \
-         shards by. In Python: `int.from_bytes(blake3.blake3(f\"{{dataset}}\\0{{scene_id}}\".encode()).digest()[:8], \"little\") / 2**64 < {}`. \
+         (`dataset`, `scene_id`) is in validation when `(h >> 11) / 2^53 < {}`, where `h` is the \
+         first 8 bytes, little-endian, of `blake3(dataset + \"\\0\" + scene_id)` — the hash \
+         `curate` shards by. In Python: `(int.from_bytes(blake3.blake3(f\"{{dataset}}\\0{{scene_id}}\".encode()).digest()[:8], \"little\") >> 11) / 2**53 < {}`. \
          `splits/train.txt` and `splits/val.txt` list the item names.\n",
         ctx.opts.val_fraction, ctx.opts.val_fraction
     );

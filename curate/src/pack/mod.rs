@@ -515,7 +515,7 @@ pub fn pack(work: &WorkDir, config: &Config, opts: &PackOptions) -> Result<PackR
     for s in states {
         match s.decision(needed) {
             Some(d) if d.is_fresh() => fresh.push(s),
-            Some(d) => *left_out.entry(format!("{needed} {}", d.describe())).or_default() += 1,
+            Some(d) => *left_out.entry(format!("{needed} {}", d.state().name())).or_default() += 1,
             None => *left_out.entry(format!("{needed} not in the pipeline")).or_default() += 1,
         }
     }

@@ -1,0 +1,313 @@
+//! `curate pack`: each format loaded by its framework's own reader (tools/reference/
+//! pack_readers.py: Hugging Face `datasets`, panopticapi, MMSegmentation's pairing rule),
+//! before and after the pack moves; splits by scene; statistics that add up; what is left
+//! out; images at the label size; poses and scene ids carried along.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+
+use crate::util::*;
+
+/// The fixtures through the pipeline (fixture models, no verifier, a coarse SAM3 grid).
+fn pipeline(w: &Path, input: &Path, extra: &[&str]) {
+    Curate::fixtures_run(input, w)
+        .set("sam3.points_per_side=8")
+        .set("sam3.points_per_side_y=4")
+        .args(extra)
+        .arg("--quiet")
+        .expect(0);
+}
+
+fn pack(w: &Path, to: &Path, format: &str, extra: &[&str]) -> Curate {
+    Curate::new("pack").out(w).arg("--to").arg(to).args(["--format", format]).args(extra)
+}
+
+/// Runs a reader of tools/reference/pack_readers.py; its exit code and JSON line.
+fn reader(kind: &str, dir: &Path, cache: &Path) -> (i32, serde_json::Value) {
+    let o = run(python()
+        .arg(root().join("tools/reference/pack_readers.py"))
+        .arg(kind)
+        .arg(dir)
+        .env("HF_DATASETS_CACHE", cache)
+        .env("HF_HUB_OFFLINE", "1"));
+    let line = text(&o.stdout).lines().last().unwrap_or("").to_string();
+    let v = serde_json::from_str(&line).unwrap_or(serde_json::Value::Null);
+    (code(&o), v)
+}
+
+fn manifest(dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(dir.join("manifest.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+/// Scenes per split, from the pack's manifest.
+fn scenes(dir: &Path) -> BTreeMap<String, BTreeSet<String>> {
+    let mut out: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+    for l in manifest(dir) {
+        let scene =
+            format!("{}/{}", l["dataset"].as_str().unwrap(), l["scene_id"].as_str().unwrap());
+        out.entry(l["split"].as_str().unwrap().to_string()).or_default().insert(scene);
+    }
+    out
+}
+
+/// The pixel count of every label value over the pack's label PNGs, decoded here.
+fn label_pixels(dir: &Path) -> (u64, BTreeMap<u8, u64>) {
+    let mut total = 0;
+    let mut per: BTreeMap<u8, u64> = BTreeMap::new();
+    for l in manifest(dir) {
+        let img = image::open(dir.join(l["label"].as_str().unwrap())).unwrap().into_luma8();
+        for &v in img.as_raw() {
+            *per.entry(v).or_default() += 1;
+            total += 1;
+        }
+    }
+    (total, per)
+}
+
+fn check_stats(dir: &Path) {
+    let stats = json(&dir.join("stats.json"));
+    let (total, per) = label_pixels(dir);
+    let t = &stats["total"];
+    assert_eq!(t["pixels"].as_u64(), Some(total), "stats.json counts every label pixel");
+    assert_eq!(t["unlabelled_pixels"].as_u64(), per.get(&255).copied().or(Some(0)));
+    let classes = t["classes"].as_array().unwrap();
+    let mut sum = t["unlabelled_pixels"].as_u64().unwrap();
+    for c in classes {
+        let id = c["id"].as_u64().unwrap() as u8;
+        assert_eq!(c["pixels"].as_u64(), Some(per.get(&id).copied().unwrap_or(0)), "class {id}");
+        sum += c["pixels"].as_u64().unwrap();
+    }
+    assert_eq!(sum, total, "classes + unlabelled = all label pixels");
+    let splits: u64 =
+        stats["splits"].as_object().unwrap().values().map(|s| s["pixels"].as_u64().unwrap()).sum();
+    assert_eq!(splits, total, "the splits add up to the total");
+}
+
+/// No file of the pack names a path outside it.
+fn no_absolute_paths(dir: &Path, outside: &Path) {
+    let needle = outside.to_string_lossy().into_owned();
+    for (rel, bytes) in tree(dir) {
+        if [".json", ".jsonl", ".txt", ".md"].iter().any(|e| rel.ends_with(e)) {
+            assert!(!text(&bytes).contains(&needle), "{rel} names a path under {needle}");
+        }
+    }
+}
+
+#[test]
+fn pack_formats_load_in_their_own_readers_even_after_the_pack_moves() {
+    let t = tmp();
+    let w = t.path().join("W");
+    let cache = t.path().join("hf-cache");
+    pipeline(&w, &fixture("synth"), &[]);
+    let formats =
+        [("hf", "link", "hf"), ("mmseg", "copy", "mmseg"), ("coco-panoptic", "copy", "coco")];
+    for (format, images, kind) in formats {
+        let to = t.path().join("packs").join(format);
+        let o = pack(&w, &to, format, &["--images", images, "--val-fraction", "0.2"]).expect(0);
+        assert!(o.stderr().contains("train 2 panoramas / 1 scenes, val 4 / 2"), "{}", o.stderr());
+        let (c, v) = reader(kind, &to, &cache);
+        assert_eq!(c, 0, "{format}: {v}");
+        // No scene on both sides; both sides hold something at this fraction.
+        let s = scenes(&to);
+        assert_eq!(s.len(), 2, "{s:?}");
+        assert!(s["train"].is_disjoint(&s["val"]), "a scene in both splits: {s:?}");
+        check_stats(&to);
+        no_absolute_paths(&to, t.path());
+        // Images at the label size, one per manifest line.
+        for l in manifest(&to) {
+            let img = image::open(to.join(l["image"].as_str().unwrap())).unwrap();
+            assert_eq!((img.width(), img.height()), (1024, 512), "{l}");
+        }
+    }
+    // hf packed with --images link: the images are the sources' own inodes.
+    {
+        use std::os::unix::fs::MetadataExt;
+        let l = &manifest(&t.path().join("packs/hf"))[0];
+        let img = std::fs::metadata(t.path().join("packs/hf").join(l["image"].as_str().unwrap()))
+            .unwrap();
+        let src = format!(
+            "{}/{}/rgb.jpg",
+            l["scene_id"].as_str().unwrap(),
+            l["image_id"].as_str().unwrap()
+        );
+        let src = std::fs::metadata(fixture("synth").join(src)).unwrap();
+        assert_eq!((img.ino(), img.dev()), (src.ino(), src.dev()), "a hard link of the source");
+    }
+    // Moved elsewhere, with the work directory gone: still loadable.
+    std::fs::remove_dir_all(&w).unwrap();
+    let moved = t.path().join("elsewhere/deeper");
+    std::fs::create_dir_all(moved.parent().unwrap()).unwrap();
+    std::fs::rename(t.path().join("packs"), &moved).unwrap();
+    for (format, _, kind) in formats {
+        let (c, v) = reader(kind, &moved.join(format), &cache);
+        assert_eq!(c, 0, "{format} after the move: {v}");
+    }
+    // Each reader fails on a broken pack: the checks can fail.
+    let hf = moved.join("hf/validation/metadata.jsonl");
+    let meta = std::fs::read_to_string(&hf).unwrap();
+    std::fs::write(&hf, meta.lines().skip(1).map(|l| format!("{l}\n")).collect::<String>())
+        .unwrap();
+    let (c, v) = reader("hf", &moved.join("hf"), &cache);
+    assert!(c != 0 && v["error"].as_str().unwrap().contains("rows"), "{v}");
+    let ann = std::fs::read_dir(moved.join("mmseg/ann_dir/val")).unwrap().next().unwrap().unwrap();
+    std::fs::remove_file(ann.path()).unwrap();
+    let (c, v) = reader("mmseg", &moved.join("mmseg"), &cache);
+    assert!(c != 0 && v["error"].as_str().unwrap().contains("no annotation"), "{v}");
+    let jf = moved.join("coco-panoptic/annotations/panoptic_val.json");
+    let original = std::fs::read(&jf).unwrap();
+    let mut js: serde_json::Value = serde_json::from_slice(&original).unwrap();
+    js["annotations"][0]["segments_info"].as_array_mut().unwrap().pop();
+    std::fs::write(&jf, serde_json::to_vec(&js).unwrap()).unwrap();
+    let (c, v) = reader("coco", &moved.join("coco-panoptic"), &cache);
+    let e = v["error"].as_str().unwrap_or_default();
+    assert!(c != 0 && e.contains("panopticapi") && e.contains("not presented in JSON"), "{v}");
+    let mut js: serde_json::Value = serde_json::from_slice(&original).unwrap();
+    let area = js["annotations"][0]["segments_info"][0]["area"].as_u64().unwrap();
+    js["annotations"][0]["segments_info"][0]["area"] = (area + 1).into();
+    std::fs::write(&jf, serde_json::to_vec(&js).unwrap()).unwrap();
+    // panopticapi keeps the JSON's ground-truth area, so PQ against itself drops below 1.
+    let (c, v) = reader("coco", &moved.join("coco-panoptic"), &cache);
+    let e = v["error"].as_str().unwrap_or_default();
+    assert!(c != 0 && (e.contains("PQ") || e.contains("area")), "{v}");
+}
+
+#[test]
+fn pack_leaves_out_what_is_not_fresh_and_writes_images_at_the_label_size() {
+    let t = tmp();
+    let w = t.path().join("W");
+    let cache = t.path().join("hf-cache");
+    // Labels at 512×256 while the sources are 1024×512.
+    pipeline(
+        &w,
+        &fixture("synth"),
+        &["--set", "erp.width=512", "--filter", "synth/scene_000[01]/*"],
+    );
+    let o = pack(&w, &t.path().join("link"), "hf", &["--images", "link"]).expect(1);
+    assert!(
+        o.stderr().contains("synth/scene_0000/pano_00")
+            && o.stderr().contains("1024x512")
+            && o.stderr().contains("export.original_size = true"),
+        "{}",
+        o.stderr()
+    );
+    assert!(!t.path().join("link").exists(), "a refused pack leaves nothing");
+    for (images, ext) in [("copy", "png"), ("jpeg", "jpg")] {
+        let to = t.path().join(images);
+        pack(&w, &to, "hf", &["--images", images, "--val-fraction", "0"]).expect(0);
+        for l in manifest(&to) {
+            let rel = l["image"].as_str().unwrap();
+            assert!(rel.ends_with(ext), "{rel}");
+            let img = image::open(to.join(rel)).unwrap();
+            assert_eq!((img.width(), img.height()), (512, 256), "resized to the label size");
+            assert_eq!(l["split"], "train");
+        }
+        // --val-fraction 0: everything in train, no validation folder, and datasets copes.
+        assert!(!to.join("validation").exists());
+        let (c, v) = reader("hf", &to, &cache);
+        assert_eq!(
+            (c, &v["splits"]),
+            (0, &serde_json::json!({"train": 4, "validation": 0})),
+            "{v}"
+        );
+    }
+    // Deterministic: the same pack twice is byte-identical (the card alone says when).
+    let again = t.path().join("again");
+    pack(&w, &again, "hf", &["--images", "copy", "--val-fraction", "0"]).expect(0);
+    let strip = |d: &Path| {
+        let mut m = tree(d);
+        m.remove("README.md");
+        m
+    };
+    assert_eq!(strip(&t.path().join("copy")), strip(&again));
+    // An item whose map is damaged is left out, counted in the output, the stats and the card.
+    std::fs::remove_file(w.join("work/synth/scene_0000/pano_00/match/semantic_matched.png"))
+        .unwrap();
+    let o = pack(&w, &again, "mmseg", &["--val-fraction", "0"]).expect(0);
+    assert!(o.stderr().contains("left out 1 (map not fresh: 1 × match damaged)"), "{}", o.stderr());
+    assert_eq!(manifest(&again).len(), 3);
+    assert_eq!(
+        json(&again.join("stats.json"))["left_out"],
+        serde_json::json!({"match damaged": 1})
+    );
+    let card = std::fs::read_to_string(again.join("README.md")).unwrap();
+    assert!(card.contains("left out: 1 panorama(s)"), "{card}");
+    assert!(!again.join("validation").exists(), "an earlier pack at --to is replaced whole");
+    // What cannot be served is refused with a reason.
+    let o = pack(&w, &t.path().join("v"), "hf", &["--stage", "verified"]).expect(1);
+    assert!(o.stderr().contains("verifier is not part"), "{}", o.stderr());
+    let busy = t.path().join("busy");
+    std::fs::create_dir_all(&busy).unwrap();
+    std::fs::write(busy.join("notes.txt"), "mine").unwrap();
+    let o = pack(&w, &busy, "hf", &[]).expect(1);
+    assert!(o.stderr().contains("neither empty nor a curate pack"), "{}", o.stderr());
+    assert!(busy.join("notes.txt").exists());
+    // export.original_size: labels at the source size, so the sources can be linked.
+    pipeline(
+        &w,
+        &fixture("synth"),
+        &[
+            "--set",
+            "erp.width=512",
+            "--set",
+            "export.original_size=true",
+            "--filter",
+            "synth/scene_000[01]/*",
+        ],
+    );
+    let to = t.path().join("linked");
+    pack(&w, &to, "mmseg", &["--images", "link", "--val-fraction", "0"]).expect(0);
+    for l in manifest(&to) {
+        assert_eq!((l["width"].as_u64(), l["height"].as_u64()), (Some(1024), Some(512)));
+        let lab = image::open(to.join(l["label"].as_str().unwrap())).unwrap();
+        assert_eq!((lab.width(), lab.height()), (1024, 512));
+    }
+    let (c, v) = reader("mmseg", &to, &cache);
+    assert_eq!(c, 0, "{v}");
+}
+
+#[test]
+fn pack_carries_poses_and_scene_ids_into_the_manifests() {
+    let t = tmp();
+    let input = t.path().join("in");
+    copy_dir(&fixture("gt/realsee3d"), &input.join("realsee3d"));
+    copy_dir(&fixture("gt/stanford2d3d"), &input.join("stanford"));
+    let w = t.path().join("W");
+    pipeline(&w, &input, &["--set", "input.min_width=64"]);
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(w.join("labels/manifest.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 3);
+    let by_id: BTreeMap<&str, &serde_json::Value> =
+        lines.iter().map(|l| (l["image_id"].as_str().unwrap(), l)).collect();
+    let rs = by_id["1757748400"];
+    assert_eq!(rs["scene_id"], "scene_00008");
+    assert_eq!(rs["pose"]["frame"], "camera_to_world");
+    assert_eq!(rs["pose"]["matrix"][0], serde_json::json!([1.0, 0.0, 0.0, 2.5]));
+    assert_eq!(rs["pose"]["file"], "realsee3d/scene_00008/viewpoints/1757748400/extrinsics.txt");
+    let sd =
+        by_id["camera_0a70cd8d4f2b48239aaa5db59719158a_office_12_frame_equirectangular_domain"];
+    assert_eq!(sd["scene_id"], "area_1");
+    assert_eq!(sd["pose"]["frame"], "world_to_camera");
+    assert_eq!(sd["pose"]["location"], serde_json::json!([12.5, -3.25, 1.5]));
+    assert_eq!(sd["pose"]["matrix"].as_array().unwrap().len(), 3, "3×4 as the dataset gives it");
+    // The pack's manifest and Hugging Face metadata carry them too.
+    let to = t.path().join("pack");
+    pack(&w, &to, "hf", &["--val-fraction", "0"]).expect(0);
+    for l in manifest(&to) {
+        assert!(l["pose"]["frame"].is_string(), "{l}");
+    }
+    let meta = std::fs::read_to_string(to.join("train/metadata.jsonl")).unwrap();
+    for line in meta.lines() {
+        let row: serde_json::Value = serde_json::from_str(line).unwrap();
+        let pose: serde_json::Value = serde_json::from_str(row["pose"].as_str().unwrap()).unwrap();
+        assert!(pose["matrix"].is_array() && row["scene_id"].is_string(), "{row}");
+    }
+    let (c, v) = reader("hf", &to, &t.path().join("hf-cache"));
+    assert_eq!(c, 0, "{v}");
+}
