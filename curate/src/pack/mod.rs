@@ -527,8 +527,10 @@ pub fn pack(work: &WorkDir, config: &Config, opts: &PackOptions) -> Result<PackR
             if why.is_empty() { "no items".to_string() } else { why.join(", ") }
         )));
     }
-    let mut items: Vec<Item> =
-        fresh.into_par_iter().map(|s| plan_item(s, config, opts)).collect::<Result<_, _>>()?;
+    // In item order, so that the error reported is the first item's, however threads ran.
+    let planned: Vec<Result<Item, PackError>> =
+        fresh.into_par_iter().map(|s| plan_item(s, config, opts)).collect();
+    let mut items: Vec<Item> = planned.into_iter().collect::<Result<_, _>>()?;
     items.sort_by(|a, b| a.name.cmp(&b.name));
     for pair in items.windows(2) {
         if pair[0].name == pair[1].name {
@@ -547,10 +549,11 @@ pub fn pack(work: &WorkDir, config: &Config, opts: &PackOptions) -> Result<PackR
     let _ = std::fs::remove_dir_all(&staging);
     std::fs::create_dir_all(&staging).map_err(io_err("creating directory", &staging))?;
     let result = (|| {
-        let written: Vec<Written> = items
+        let written: Vec<Result<Written, PackError>> = items
             .par_iter()
             .map(|item| write_item(item, &staging, source, config, opts, &vocab, &stuff))
-            .collect::<Result<_, _>>()?;
+            .collect();
+        let written: Vec<Written> = written.into_iter().collect::<Result<_, _>>()?;
         let ctx = layout::IndexCtx {
             items: &items,
             written: &written,
