@@ -14,8 +14,10 @@ measured by this script on the machine it runs on.
   memory       peak RSS for 10 and for N (default 1,000) images, cheap settings
   noop         a no-op rerun over 10,000 finished items (fabricated by hard-linking the
                artifacts of a real finished run, see `fabricate`)
+  pack         `curate pack --format hf --images link` over the same 10,000 fabricated
+               finished items: wall time and peak RSS (GNU time's maximum resident set size)
 
-usage: tools/bench/pipeline.py [throughput|memory|noop|all] [--copies 10] [--delay-ms 30]
+usage: tools/bench/pipeline.py [throughput|memory|noop|pack|all] [--copies 10] [--delay-ms 30]
        [--cheap] [--vlm-latency-ms 200] [--memory-images 1000] [--noop-items 10000] [--keep DIR]
 
 CURATE_BENCH_BIN (and CURATE_BENCH_VLM_BIN) point it at another build, e.g. a baseline, so a
@@ -230,10 +232,44 @@ def noop(tmp, a):
     print(f"curate status over the same: {status_wall:.2f} s")
 
 
+def pack(tmp, a):
+    inp = tmp / "in-pack"
+    make_input(inp, a.noop_items)
+    out = tmp / "pack-work"
+    vlm = Vlm(0)
+    try:
+        curate(["run", "--input", str(inp), "--out", str(out), "--filter", "synth/scene_00000/*",
+                *common(vlm), *CHEAP])
+        n = fabricate(out, inp)
+        # One run over everything so that config.toml and the manifest cover all items.
+        curate(["run", "--input", str(inp), "--out", str(out), *common(vlm), *CHEAP])
+    finally:
+        vlm.close()
+    results = []
+    for fmt in ("hf", "coco-panoptic"):
+        to = tmp / f"pack-{fmt}"
+        for _ in range(2):
+            t = time.perf_counter()
+            p = subprocess.run(["/usr/bin/time", "-f", "%M %e %U %S", str(BIN), "pack", "--out", str(out),
+                                "--to", str(to), "--format", fmt, "--images", "link"],
+                               capture_output=True, text=True)
+            wall = time.perf_counter() - t
+            if p.returncode != 0:
+                sys.exit(f"curate pack failed ({p.returncode}):\n{p.stderr[-3000:]}")
+            rss_kib, _, user, sys_s = p.stderr.strip().splitlines()[-1].split()
+            results.append((fmt, wall, int(rss_kib), float(user) + float(sys_s)))
+        lines = sum(1 for _ in open(to / "manifest.jsonl"))
+        if lines != n:
+            sys.exit(f"the {fmt} pack holds {lines} items, expected {n}")
+    print(f"## curate pack --images link over {n} finished items (verified labels, 1024×512)")
+    for fmt, wall, rss, cpu in results:
+        print(f"{fmt}: wall {wall:.2f} s, CPU {cpu:.2f} s, peak RSS {rss / 1024:.0f} MiB")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("what", nargs="?", default="all",
-                    choices=["throughput", "memory", "noop", "all"])
+                    choices=["throughput", "memory", "noop", "pack", "all"])
     ap.add_argument("--copies", type=int, default=10)
     ap.add_argument("--delay-ms", type=int, default=30)
     ap.add_argument("--vlm-latency-ms", type=int, default=200)
@@ -251,7 +287,7 @@ def main():
     print(f"# curate pipeline benchmarks, {time.strftime('%Y-%m-%d')}, "
           f"{os.cpu_count()} CPUs, {os.uname().machine}, in {tmp}")
     try:
-        for what, f in (("throughput", throughput), ("memory", memory), ("noop", noop)):
+        for what, f in (("throughput", throughput), ("memory", memory), ("noop", noop), ("pack", pack)):
             if a.what in (what, "all"):
                 f(tmp, a)
                 sys.stdout.flush()

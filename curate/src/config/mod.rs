@@ -538,6 +538,22 @@ mod tests {
     }
 
     #[test]
+    fn paper_toml_sets_every_export_key_with_its_default() {
+        let paper = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/paper.toml");
+        let c = Config::load(Some(&paper), &[]).unwrap();
+        assert_eq!(c.export, ExportConfig::default());
+        let text = std::fs::read_to_string(&paper).unwrap();
+        let section = text.split("[export]").nth(1).unwrap();
+        let keys = toml::Value::try_from(ExportConfig::default()).unwrap();
+        for key in keys.as_table().unwrap().keys() {
+            assert!(
+                section.lines().any(|l| l.starts_with(&format!("{key} ="))),
+                "configs/paper.toml does not set export.{key}"
+            );
+        }
+    }
+
+    #[test]
     fn unknown_keys_name_the_key_and_the_alternatives() {
         let dir = tempfile::tempdir().unwrap();
         let p = write(dir.path(), "[projection]\nveiws = 4\n");
