@@ -327,8 +327,25 @@ fn read_maps(
     panoptic: bool,
 ) -> Result<(Vec<u8>, Option<Vec<u16>>), PackError> {
     let (w, h) = (config.erp.width, config.erp.width / 2);
-    let sem = source.artifact().read(&item.states, w, h)?.as_raw().to_vec();
-    let inst = if panoptic {
+    let mut sem = source.artifact().read(&item.states, w, h)?.as_raw().to_vec();
+    // A curator's decisions (`curate review`) as the export applies them.
+    let key = item.key();
+    let overrides = crate::overrides::ItemOverrides::read(&item.states.dir)
+        .map_err(|e| PackError::Usage(format!("{key}: reading its overrides: {e}")))?;
+    let mut composed = None;
+    if let Some(ov) = &overrides {
+        if source == LabelSource::Matched && !ov.masks.is_empty() {
+            let (s, i) = crate::stages::export::compose_with(&item.states, ov)
+                .map_err(|e| PackError::Usage(format!("{key}: {}", e.chain())))?;
+            sem = s;
+            composed = Some(i);
+        }
+        ov.apply_pixels(&item.states.dir, &mut sem, w, h)
+            .map_err(|e| PackError::Usage(format!("{key}: {e}")))?;
+    }
+    let inst = if let (true, Some(i)) = (panoptic, composed) {
+        Some(i)
+    } else if panoptic {
         Some(match source {
             LabelSource::Raw => component_instances(&sem, w, h),
             LabelSource::Matched => artifacts::INSTANCES_MATCHED.read(&item.states, w, h)?,

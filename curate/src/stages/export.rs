@@ -307,8 +307,9 @@ impl StageRun for ExportStage {
 }
 
 /// The matched map recomposed with the curator's mask decisions: (classes, instances).
-fn compose_with(
-    item: &ItemCtx<'_>,
+/// (`curate pack` composes the same way, so a pack holds what the export writes.)
+pub fn compose_with(
+    item: &dyn crate::artifacts::ItemView,
     ov: &crate::overrides::ItemOverrides,
 ) -> Result<(Vec<u8>, Vec<u16>), StageError> {
     let records = artifacts::MASKS.read(item)?;
