@@ -446,7 +446,7 @@ impl Default for RuntimeConfig {
 pub struct ExportConfig {
     /// `semantic` or `panoptic`.
     pub format: ExportFormat,
-    /// Also write `<image>.color.png` previews.
+    /// Also write colour previews to `labels-color/<dataset>/<scene>/<image>.png`.
     pub color_preview: bool,
     /// Upsample labels (nearest) to the source resolution.
     pub original_size: bool,
@@ -539,6 +539,22 @@ mod tests {
         assert_eq!(c.projection.overlap_h, 85);
         assert_eq!(c.matching.iou_threshold, 0.7);
         assert_eq!(c.verify.concurrency, 32);
+    }
+
+    #[test]
+    fn paper_toml_sets_every_export_key_with_its_default() {
+        let paper = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/paper.toml");
+        let c = Config::load(Some(&paper), &[]).unwrap();
+        assert_eq!(c.export, ExportConfig::default());
+        let text = std::fs::read_to_string(&paper).unwrap();
+        let section = text.split("[export]").nth(1).unwrap();
+        let keys = toml::Value::try_from(ExportConfig::default()).unwrap();
+        for key in keys.as_table().unwrap().keys() {
+            assert!(
+                section.lines().any(|l| l.starts_with(&format!("{key} ="))),
+                "configs/paper.toml does not set export.{key}"
+            );
+        }
     }
 
     #[test]

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use crate::store::sanitize_component;
 
 /// One panorama to process.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Record {
     /// Dataset name (`synth`, `realsee3d`, `omniscenes`, `stanford2d3d`, `matterport3d`, `folder`).
     pub dataset: String,
@@ -25,6 +25,35 @@ pub struct Record {
     /// How `gt_label` is encoded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gt_codec: Option<String>,
+    /// The camera pose, where the dataset provides one (absent: `item.json` is as before).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose: Option<Pose>,
+}
+
+/// Which way a pose matrix maps points.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseFrame {
+    /// `p_world = M · [p_camera, 1]` (Realsee3D `extrinsics.txt`).
+    CameraToWorld,
+    /// `p_camera = M · [p_world, 1]` (Stanford2D3D `camera_rt_matrix`).
+    WorldToCamera,
+}
+
+/// A camera pose exactly as the dataset gives it: its matrix rows, which way it maps, and
+/// the file it came from. Nothing is converted: each dataset's camera axes differ, and
+/// `docs/datasets.md` names them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Pose {
+    /// Which way `matrix` maps.
+    pub frame: PoseFrame,
+    /// Row-major rows: 4×4 (Realsee3D) or 3×4 `[R | t]` (Stanford2D3D).
+    pub matrix: Vec<Vec<f64>>,
+    /// The camera centre in world coordinates, where the dataset states it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub location: Option<[f64; 3]>,
+    /// The pose file, relative to the input folder.
+    pub file: String,
 }
 
 impl Record {
@@ -324,7 +353,7 @@ pub fn discover(input: &Path, only: Option<&str>) -> Result<Discovery, DatasetEr
         add(&mut disc, "synth", SIGNATURES[0], records);
     }
     if wants("realsee3d") {
-        let records = realsee_records(input, &files, &set, &mut claimed);
+        let records = realsee_records(input, &files, &set, &mut claimed, &mut disc.skipped);
         add(&mut disc, "realsee3d", SIGNATURES[1], records);
     }
     if wants("omniscenes") {
@@ -332,7 +361,7 @@ pub fn discover(input: &Path, only: Option<&str>) -> Result<Discovery, DatasetEr
         add(&mut disc, "omniscenes", SIGNATURES[2], records);
     }
     if wants("stanford2d3d") {
-        let records = stanford_records(input, &files, &set, &mut claimed);
+        let records = stanford_records(input, &files, &set, &mut claimed, &mut disc.skipped);
         add(&mut disc, "stanford2d3d", SIGNATURES[3], records);
     }
     if wants("matterport3d") {
@@ -415,6 +444,35 @@ mod tests {
         let ids: Vec<_> = disc.records.iter().map(|x| x.image_id.as_str()).collect();
         assert_eq!(ids, ["1757748477", "1757748400"]);
         assert_eq!(disc.records[0].scene_id, "scene_00008");
+    }
+
+    #[test]
+    fn poses_come_as_the_dataset_gives_them_and_absent_ones_change_nothing() {
+        let d = tempfile::tempdir().unwrap();
+        let r = d.path();
+        let vp = "real_world_data/scene_00008/viewpoints";
+        touch(r, &format!("{vp}/1/panoImage_1600.jpg"));
+        touch(r, &format!("{vp}/2/panoImage_1600.jpg"));
+        std::fs::write(
+            r.join(format!("{vp}/1/extrinsics.txt")),
+            "1 0 0 1.5\n0 1 0 0.25\n0 0 1 1.6\n0 0 0 1\n",
+        )
+        .unwrap();
+        std::fs::write(r.join(format!("{vp}/2/extrinsics.txt")), "1 0 0\n").unwrap();
+        let disc = discover(r, None).unwrap();
+        let pose = disc.records[0].pose.as_ref().unwrap();
+        assert_eq!(pose.frame, PoseFrame::CameraToWorld);
+        assert_eq!(pose.matrix[0], vec![1.0, 0.0, 0.0, 1.5]);
+        assert_eq!(pose.location, Some([1.5, 0.25, 1.6]));
+        assert_eq!(pose.file, format!("{vp}/1/extrinsics.txt"));
+        // A broken pose file keeps the panorama, without a pose, and says so.
+        assert!(disc.records[1].pose.is_none());
+        assert!(disc.skipped.iter().any(|s| s.reason.contains("pose file not readable")));
+        // A record without a pose serialises as before (item.json unchanged).
+        let mut rec = disc.records[1].clone();
+        rec.pose = None;
+        let text = serde_json::to_string(&rec).unwrap();
+        assert!(!text.contains("pose"), "{text}");
     }
 
     #[test]
