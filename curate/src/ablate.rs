@@ -425,29 +425,44 @@ pub fn plot(a: &Ablation, path: &Path) -> Result<bool, AblateError> {
         ("matched", RGBColor(30, 110, 200)),
         ("verified", RGBColor(30, 160, 60)),
     ] {
-        let mut pts: Vec<(f64, f64)> = a
-            .settings
-            .iter()
-            .enumerate()
-            .filter_map(|(i, s)| {
-                a.scores
-                    .iter()
-                    .find(|x| x.setting == s.name && x.stage == stage)
-                    .map(|x| (x_of(s, i), 100.0 * x.miou))
-            })
-            .collect();
+        // One line per number of views (the paper's table has a row per V): 4x5 and 5x4
+        // share an x but not a line. Dashed: the smaller V.
+        let views = |s: &Setting| s.grid.as_deref().and_then(|g| g.split('x').next()?.parse::<u32>().ok());
+        let mut families: BTreeMap<Option<u32>, Vec<(f64, f64)>> = BTreeMap::new();
+        for (i, s) in a.settings.iter().enumerate() {
+            if let Some(x) = a.scores.iter().find(|x| x.setting == s.name && x.stage == stage) {
+                families.entry(views(s)).or_default().push((x_of(s, i), 100.0 * x.miou));
+            }
+        }
+        let n_families = families.len();
+        let mut pts = Vec::new();
+        for (k, (v, mut line)) in families.into_iter().enumerate() {
+            line.sort_by(|p, q| p.0.total_cmp(&q.0));
+            let dashed = n_families > 1 && k + 1 < n_families;
+            let style = color.stroke_width(2);
+            let series = if dashed {
+                chart.draw_series(DashedLineSeries::new(line.clone(), 8, 5, style))
+            } else {
+                chart.draw_series(LineSeries::new(line.clone(), style))
+            }
+            .map_err(|e| fail(e.to_string()))?;
+            if with_text {
+                let label = match v {
+                    Some(v) if n_families > 1 => format!("{stage}, {v} views"),
+                    _ => stage.to_string(),
+                };
+                series.label(label).legend(move |(x, y)| {
+                    if dashed {
+                        PathElement::new(vec![(x, y), (x + 8, y)], style)
+                    } else {
+                        PathElement::new(vec![(x, y), (x + 20, y)], style)
+                    }
+                });
+            }
+            pts.extend(line);
+        }
         if pts.is_empty() {
             continue;
-        }
-        // Grids of the same crop count (4x5 and 5x4) are kept side by side in x order.
-        pts.sort_by(|p, q| p.0.total_cmp(&q.0));
-        let series = chart
-            .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
-            .map_err(|e| fail(e.to_string()))?;
-        if with_text {
-            series.label(stage).legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-            });
         }
         chart
             .draw_series(pts.iter().map(|&p| Circle::new(p, 4, color.filled())))
