@@ -150,11 +150,12 @@ fn triage_shared(
                 done.insert(id, i.fingerprint.clone());
                 continue;
             }
-            Decision::Fresh(i) | Decision::Run { inputs: i, .. } => {
-                if share.find(id.name(), &i.fingerprint).is_some() {
-                    t.adopt.insert(id);
-                    done.insert(id, i.fingerprint.clone());
-                }
+            // Forced stages are computed again, never adopted.
+            Decision::Fresh(i) | Decision::Run { inputs: i, .. }
+                if !forced && share.find(id.name(), &i.fingerprint).is_some() =>
+            {
+                t.adopt.insert(id);
+                done.insert(id, i.fingerprint.clone());
             }
             _ => {}
         }
@@ -291,6 +292,7 @@ fn execute(
     let id = planned.id();
     let stage_dir = flow.dir.join(id.name());
     if let Some(share) = &ctx.share
+        && !ctx.selection.forced(id)
         && let Some(record) = share.adopt(id.name(), &inputs.fingerprint, &stage_dir)?
     {
         let mut stats = Stats::default();
