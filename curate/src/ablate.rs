@@ -89,7 +89,10 @@ fn split_values(v: &str) -> Vec<String> {
 /// Splits `--set` values into those for every setting and the sweeps (`key=a,b,c` whose
 /// value is not one TOML value: each comma-separated part is a setting; quote a part that
 /// holds a comma, `--set 'verify.prompt="Is this a {lbl}?","A {lbl}, or not?"'`).
-pub fn sweeps(sets: &[String]) -> Result<(Vec<String>, Vec<(String, Vec<String>)>), AblateError> {
+/// `--set`s for every setting, and the sweeps: (key, its values).
+pub type Sweeps = (Vec<String>, Vec<(String, Vec<String>)>);
+
+pub fn sweeps(sets: &[String]) -> Result<Sweeps, AblateError> {
     let (mut fixed, mut swept) = (Vec::new(), Vec::new());
     for s in sets {
         let (k, v) = s
@@ -427,7 +430,8 @@ pub fn plot(a: &Ablation, path: &Path) -> Result<bool, AblateError> {
     ] {
         // One line per number of views (the paper's table has a row per V): 4x5 and 5x4
         // share an x but not a line. Dashed: the smaller V.
-        let views = |s: &Setting| s.grid.as_deref().and_then(|g| g.split('x').next()?.parse::<u32>().ok());
+        let views =
+            |s: &Setting| s.grid.as_deref().and_then(|g| g.split('x').next()?.parse::<u32>().ok());
         let mut families: BTreeMap<Option<u32>, Vec<(f64, f64)>> = BTreeMap::new();
         for (i, s) in a.settings.iter().enumerate() {
             if let Some(x) = a.scores.iter().find(|x| x.setting == s.name && x.stage == stage) {

@@ -73,8 +73,7 @@ pub(super) fn ablate(o: AblateOptions) -> Result<u8, AppError> {
     let vocab =
         crate::vocab::Vocabulary::load(&configs[0].vocabulary.classes).map_err(AppError::Usage)?;
     // The class space and subset too: a typo in --classes is found now, not after hours.
-    crate::eval::gt::ClassSpace::load(&o.dataset, &vocab, o.gt_classes.as_deref())
-        .map_err(crate::eval::EvalError::from)?;
+    crate::eval::gt::ClassSpace::load(&o.dataset, &vocab, o.gt_classes.as_deref())?;
     let mut work: BTreeMap<String, Work> = BTreeMap::new();
     let mut code = 0u8;
     for (i, (s, config)) in settings.iter().zip(&configs).enumerate() {
