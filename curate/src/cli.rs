@@ -93,6 +93,30 @@ pub enum ReviewCommand {
         #[command(flatten)]
         config: ConfigArgs,
     },
+    /// Turns masks corrected in an annotation tool back into overrides: a `curate pack
+    /// --format voc` folder edited in CVAT (exported as "Segmentation mask 1.1") or by any
+    /// tool; each item's changed pixels become its pixel override.
+    Import {
+        /// The annotation format (voc).
+        #[arg(long, value_parser = ["voc"])]
+        format: String,
+        /// The folder with labelmap.txt and SegmentationClass/.
+        dir: PathBuf,
+        /// Work directory.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Who corrected the masks.
+        #[arg(long)]
+        who: Option<String>,
+        /// Why.
+        #[arg(long)]
+        why: Option<String>,
+        #[command(flatten)]
+        config: ConfigArgs,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// The commands.

@@ -7,6 +7,7 @@
 mod util;
 
 mod verify;
+mod voc;
 
 mod profiles;
 

@@ -18,7 +18,16 @@ what a trainer relies on. Test equipment for tests/cli/pack.rs; prints one JSON 
               detectron2's rule (`load_coco_panoptic_json`: `<image_root>/<stem>.jpg` of each
               annotation's `file_name`), and the semantic PNGs against the segments.
 
-usage: pack_readers.py hf|mmseg|coco DIR
+  voc DIR     Pascal VOC segmentation as CVAT's "Segmentation mask 1.1" importer reads it
+              through Datumaro's `voc` format, transcribed (openvinotoolkit/datumaro @ 3d533b9,
+              plugins/data_formats/voc/format.py `parse_label_map`, base.py `_parse_masks`,
+              util/mask_tools.py `unpaint_mask`; Datumaro pulls in too much for the test venv):
+              labelmap.txt lines of exactly four `:` fields, `#` comments, unique names; every
+              `SegmentationClass/<id>.png` decoded as colour, each colour looked up in the label
+              map ("Undeclared color" otherwise); ids from `ImageSets/Segmentation/*.txt`, each
+              with `JPEGImages/<id>.jpg` of the mask's size.
+
+usage: pack_readers.py hf|mmseg|coco|voc DIR
 """
 import contextlib
 import io
@@ -211,7 +220,49 @@ def coco(root):
     print(json.dumps(out))
 
 
+def voc(root):
+    label_map = {}
+    with open(os.path.join(root, "labelmap.txt"), encoding="utf-8") as f:
+        for line in f:
+            line = line.strip()
+            if not line or line[0] == "#":
+                continue
+            desc = line.split(":")
+            check(len(desc) == 4, f"labelmap.txt: {len(desc)} fields in {line!r}, expected 4")
+            check(desc[0] not in label_map, f"labelmap.txt: label {desc[0]!r} twice")
+            color = tuple(int(c) for c in desc[1].split(",")) if desc[1] else None
+            check(color is None or len(color) == 3, f"labelmap.txt: {desc[0]!r} colour {desc[1]!r}")
+            label_map[desc[0]] = color
+    inverse = {c: i for i, (name, c) in enumerate(label_map.items()) if c is not None}
+    check(len(inverse) == len(label_map), "labelmap.txt: labels without a colour, or shared colours")
+    sets = os.path.join(root, "ImageSets", "Segmentation")
+    ids = []
+    for name in sorted(os.listdir(sets)):
+        with open(os.path.join(sets, name)) as f:
+            ids += [l.strip() for l in f if l.strip()]
+    check(ids, "ImageSets/Segmentation lists no image")
+    masks = 0
+    pixels = {}
+    for item in ids:
+        seg = os.path.join(root, "SegmentationClass", item + ".png")
+        img = os.path.join(root, "JPEGImages", item + ".jpg")
+        check(os.path.isfile(seg), f"no mask {seg}")
+        check(os.path.isfile(img), f"no image {img}")
+        painted = np.asarray(Image.open(seg).convert("RGB")).astype(np.int64)
+        check(Image.open(img).size == (painted.shape[1], painted.shape[0]), f"{item}: image and mask sizes differ")
+        packed = painted[:, :, 0] << 16 | painted[:, :, 1] << 8 | painted[:, :, 2]
+        for v in np.unique(packed):
+            c = (int(v >> 16) & 255, int(v >> 8) & 255, int(v) & 255)
+            check(c in inverse, f"{seg}: Undeclared color {c}")
+            name = list(label_map)[inverse[c]]
+            pixels[name] = pixels.get(name, 0) + int((packed == v).sum())
+        masks += 1
+    on_disk = {os.path.splitext(f)[0] for f in os.listdir(os.path.join(root, "SegmentationClass"))}
+    check(on_disk == set(ids), "SegmentationClass/ and ImageSets/Segmentation/ list different ids")
+    print(json.dumps({"ok": True, "labels": len(label_map), "masks": masks, "pixels": pixels}))
+
+
 if __name__ == "__main__":
-    if len(sys.argv) != 3 or sys.argv[1] not in ("hf", "mmseg", "coco"):
+    if len(sys.argv) != 3 or sys.argv[1] not in ("hf", "mmseg", "coco", "voc"):
         sys.exit(__doc__)
-    {"hf": hf, "mmseg": mmseg, "coco": coco}[sys.argv[1]](sys.argv[2])
+    {"hf": hf, "mmseg": mmseg, "coco": coco, "voc": voc}[sys.argv[1]](sys.argv[2])

@@ -200,6 +200,39 @@ pub fn main(cli: Cli) -> Result<u8, AppError> {
                 );
                 Ok(0)
             }
+            crate::cli::ReviewCommand::Import { format: _, dir, out, who, why, config, json } => {
+                let work = WorkDir::new(&out);
+                let cfg = work_config(&work, &config)?;
+                let note = std::path::absolute(&dir).unwrap_or_else(|_| dir.clone());
+                let r = crate::pack::voc::import(
+                    &work,
+                    &cfg,
+                    &dir,
+                    Some(&note.display().to_string()),
+                    who.as_deref(),
+                    why.as_deref(),
+                )?;
+                if json {
+                    print_json(&r)?;
+                } else {
+                    crate::say!(
+                        "read {} mask(s) from {}: {} pixel(s) differ from curate's labels; {} panorama(s) changed: `curate run` re-exports them",
+                        r.files,
+                        dir.join("SegmentationClass").display(),
+                        r.pixels,
+                        r.items_changed
+                    );
+                }
+                if !r.unmatched.is_empty() {
+                    crate::say!(
+                        "{} file(s) name no item of {} and were left alone, e.g. {}",
+                        r.unmatched.len(),
+                        out.display(),
+                        r.unmatched[0]
+                    );
+                }
+                Ok(0)
+            }
         },
         Command::Pack {
             out: dir,

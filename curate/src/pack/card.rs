@@ -68,7 +68,7 @@ pub(super) fn card(
             PackFormat::Hf =>
                 " and in each `metadata.jsonl` (`pose`, JSON text, empty without one)",
             PackFormat::CocoPanoptic => " and in each image entry of the panoptic JSON",
-            PackFormat::Mmseg => "",
+            PackFormat::Mmseg | PackFormat::Voc => "",
         }
     );
 
@@ -187,6 +187,7 @@ pub(super) fn card(
                     " `img_dir/val` and `ann_dir/val` do not exist: configure no val dataloader.",
                 PackFormat::CocoPanoptic =>
                     " `panoptic_val.json` has no images: do not register it (detectron2's loader asserts at least one).",
+                PackFormat::Voc => " `ImageSets/Segmentation/val.txt` is empty.",
             }
         );
     }
@@ -274,6 +275,23 @@ register_coco_panoptic("curate_train", meta, "PACK/train",
 `panopticapi` reads the same JSON and PNGs (`rgb2id`). Mask2Former's semantic companion
 `annotations/panoptic_semseg_{{train,val}}/` holds the class-id PNGs (255 = ignore,
 {classes} classes).
+"#
+        ),
+        PackFormat::Voc => format!(
+            r#"Pascal VOC segmentation, as CVAT imports it ("Segmentation mask 1.1", a zip of this
+folder) and Datumaro reads it (`datum import -f voc PACK`):
+
+- `JPEGImages/<name>.jpg`, `SegmentationClass/<name>.png` (RGB, each pixel painted with its
+  label's colour from `labelmap.txt`), `ImageSets/Segmentation/{{train,val}}.txt`.
+- `labelmap.txt`: `background:0,0,0::` first — curate's unlabelled / ignore pixels (255 in the
+  other formats) are painted black, the colour CVAT reads as "no annotation" — then the
+  {classes} classes in id order, `name:r,g,b::` (the colours of `classes.json`).
+
+In CVAT: create a task with these labels (or a project), upload `JPEGImages/`, then
+Actions → Upload annotations → "Segmentation mask 1.1" with a zip of `labelmap.txt`,
+`SegmentationClass/` and `ImageSets/`. Correct the masks, export them in the same format,
+unzip, and bring the corrections back with
+`curate review import --format voc UNZIPPED --out WORK`, then `curate run`.
 "#
         ),
     }

@@ -25,6 +25,9 @@ pub enum PackFormat {
     Mmseg,
     /// COCO panoptic: `{train,val}/`, `annotations/panoptic_{train,val}{.json,/}`.
     CocoPanoptic,
+    /// Pascal VOC segmentation (CVAT's "Segmentation mask 1.1"): `JPEGImages/`,
+    /// `SegmentationClass/` painted with `labelmap.txt`'s colours, `ImageSets/Segmentation/`.
+    Voc,
 }
 
 impl std::str::FromStr for PackFormat {
@@ -35,7 +38,8 @@ impl std::str::FromStr for PackFormat {
             "hf" => Ok(PackFormat::Hf),
             "mmseg" => Ok(PackFormat::Mmseg),
             "coco-panoptic" => Ok(PackFormat::CocoPanoptic),
-            _ => Err(format!("`{s}`: expected hf, mmseg or coco-panoptic")),
+            "voc" => Ok(PackFormat::Voc),
+            _ => Err(format!("`{s}`: expected hf, mmseg, coco-panoptic or voc")),
         }
     }
 }
@@ -47,6 +51,7 @@ impl PackFormat {
             PackFormat::Hf => "hf",
             PackFormat::Mmseg => "mmseg",
             PackFormat::CocoPanoptic => "coco-panoptic",
+            PackFormat::Voc => "voc",
         }
     }
 
@@ -66,6 +71,8 @@ impl PackFormat {
             PackFormat::Hf => format!("{s}/images/{name}.{ext}"),
             PackFormat::Mmseg => format!("img_dir/{s}/{name}.{ext}"),
             PackFormat::CocoPanoptic => format!("{s}/{name}.{ext}"),
+            // VOC keeps one image folder; the split is in `ImageSets/Segmentation/`.
+            PackFormat::Voc => format!("JPEGImages/{name}.{ext}"),
         }
     }
 
@@ -77,6 +84,8 @@ impl PackFormat {
             PackFormat::Mmseg => format!("ann_dir/{s}/{name}.png"),
             // Mask2Former's semantic companion of COCO panoptic.
             PackFormat::CocoPanoptic => format!("annotations/panoptic_semseg_{s}/{name}.png"),
+            // RGB, painted with the colours of `labelmap.txt` (see `voc`).
+            PackFormat::Voc => format!("SegmentationClass/{name}.png"),
         }
     }
 
@@ -109,6 +118,13 @@ impl PackFormat {
                  images and labels by one img_suffix; use --images jpeg",
                 list()
             ))),
+            PackFormat::Voc if by_ext.keys().any(|&e| e != "jpg") => {
+                Err(PackError::Usage(format!(
+                    "--format voc: the images would be {}, but VOC's JPEGImages/ holds <name>.jpg; \
+                 use --images jpeg",
+                    list()
+                )))
+            }
             PackFormat::CocoPanoptic if by_ext.keys().any(|&e| e != "jpg") => {
                 Err(PackError::Usage(format!(
                     "--format coco-panoptic: the images would be {}, but detectron2's COCO \
@@ -226,6 +242,7 @@ pub(super) fn write_format_index(dir: &Path, ctx: &IndexCtx<'_>) -> Result<(), P
             write_atomic(&dir.join("id2label.json"), text.as_bytes())?;
         }
         PackFormat::Mmseg => {}
+        PackFormat::Voc => super::voc::write_index(dir, ctx.items, ctx.vocab)?,
         PackFormat::CocoPanoptic => {
             let categories = panoptic::categories(ctx.vocab, ctx.stuff);
             for split in Split::ALL {

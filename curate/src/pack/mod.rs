@@ -9,6 +9,7 @@ mod layout;
 pub mod panoptic;
 pub mod split;
 pub mod stats;
+pub mod voc;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -319,6 +320,47 @@ fn plan_item(states: ItemStates, config: &Config, opts: &PackOptions) -> Result<
     Ok(Item { states, name, split, label_w, label_h, source_w, source_h, image })
 }
 
+/// The map of `source` at the working size with a curator's decisions (`curate review`)
+/// applied as the export applies them — the pixel patch only `with_pixels` — and, where the
+/// mask decisions recomposed it, its instances.
+fn composed_map(
+    states: &ItemStates,
+    source: LabelSource,
+    config: &Config,
+    with_pixels: bool,
+) -> Result<(Vec<u8>, Option<Vec<u16>>), PackError> {
+    let (w, h) = (config.erp.width, config.erp.width / 2);
+    let mut sem = source.artifact().read(states, w, h)?.as_raw().to_vec();
+    let key = states.record.key().as_path();
+    let overrides = crate::overrides::ItemOverrides::read(&states.dir)
+        .map_err(|e| PackError::Usage(format!("{key}: reading its overrides: {e}")))?;
+    let mut composed = None;
+    if let Some(ov) = &overrides {
+        if source == LabelSource::Matched && !ov.masks.is_empty() {
+            let (s, i) = crate::stages::export::compose_with(states, ov)
+                .map_err(|e| PackError::Usage(format!("{key}: {}", e.chain())))?;
+            sem = s;
+            composed = Some(i);
+        }
+        if with_pixels {
+            ov.apply_pixels(&states.dir, &mut sem, w, h)
+                .map_err(|e| PackError::Usage(format!("{key}: {e}")))?;
+        }
+    }
+    Ok((sem, composed))
+}
+
+/// The map of `source` at the working size as the export composes it, without the pixel
+/// patch of an earlier `review import` unless `with_pixels`.
+pub(crate) fn working_map(
+    states: &ItemStates,
+    source: LabelSource,
+    config: &Config,
+    with_pixels: bool,
+) -> Result<Vec<u8>, PackError> {
+    Ok(composed_map(states, source, config, with_pixels)?.0)
+}
+
 /// The map of `source` and, for panoptic packs, its instances, at the label size.
 fn read_maps(
     item: &Item,
@@ -327,22 +369,7 @@ fn read_maps(
     panoptic: bool,
 ) -> Result<(Vec<u8>, Option<Vec<u16>>), PackError> {
     let (w, h) = (config.erp.width, config.erp.width / 2);
-    let mut sem = source.artifact().read(&item.states, w, h)?.as_raw().to_vec();
-    // A curator's decisions (`curate review`) as the export applies them.
-    let key = item.key();
-    let overrides = crate::overrides::ItemOverrides::read(&item.states.dir)
-        .map_err(|e| PackError::Usage(format!("{key}: reading its overrides: {e}")))?;
-    let mut composed = None;
-    if let Some(ov) = &overrides {
-        if source == LabelSource::Matched && !ov.masks.is_empty() {
-            let (s, i) = crate::stages::export::compose_with(&item.states, ov)
-                .map_err(|e| PackError::Usage(format!("{key}: {}", e.chain())))?;
-            sem = s;
-            composed = Some(i);
-        }
-        ov.apply_pixels(&item.states.dir, &mut sem, w, h)
-            .map_err(|e| PackError::Usage(format!("{key}: {e}")))?;
-    }
+    let (sem, composed) = composed_map(&item.states, source, config, true)?;
     let inst = if let (true, Some(i)) = (panoptic, composed) {
         Some(i)
     } else if panoptic {
@@ -391,9 +418,15 @@ fn write_item(
     }
     let (w, h) = (item.label_w, item.label_h);
     let label_rel = fmt.label_rel(item.split, &item.name);
-    let gray = projection::Gray8::from_raw(w, h, sem.clone())
-        .map_err(|e| PackError::Usage(format!("{key}: the label map: {e}")))?;
-    write_atomic(&dir.join(&label_rel), &png_gray(&label_rel, &gray).map_err(image_err)?)?;
+    if fmt == PackFormat::Voc {
+        let rgb = projection::Rgb8::from_raw(w, h, voc::paint(&sem))
+            .map_err(|e| PackError::Usage(format!("{key}: the label map: {e}")))?;
+        write_atomic(&dir.join(&label_rel), &png_rgb(&label_rel, &rgb).map_err(image_err)?)?;
+    } else {
+        let gray = projection::Gray8::from_raw(w, h, sem.clone())
+            .map_err(|e| PackError::Usage(format!("{key}: the label map: {e}")))?;
+        write_atomic(&dir.join(&label_rel), &png_gray(&label_rel, &gray).map_err(image_err)?)?;
+    }
     let mut segments = Vec::new();
     if let (Some(inst), Some(rel)) = (inst, fmt.panoptic_rel(item.split, &item.name)) {
         let p = panoptic::segments(&sem, &inst, w, stuff);
