@@ -10,6 +10,7 @@ pub mod panoptic;
 pub mod split;
 pub mod stats;
 pub mod voc;
+mod write;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -33,6 +34,8 @@ pub use layout::PackFormat;
 use panoptic::StuffClasses;
 use split::{Split, split_of};
 use stats::{Counts, Tally};
+pub(crate) use write::working_map;
+use write::write_item;
 
 /// The marker file of a pack: a folder holding it may be replaced by a new pack.
 pub const PACK_MARKER: &str = ".curate-pack";
@@ -318,166 +321,6 @@ fn plan_item(states: ItemStates, config: &Config, opts: &PackOptions) -> Result<
     let name = format!("{}__{}__{}", key.dataset, key.scene, key.image);
     let split = split_of(&record.dataset, &record.scene_id, opts.val_fraction);
     Ok(Item { states, name, split, label_w, label_h, source_w, source_h, image })
-}
-
-/// The map of `source` at the working size with a curator's decisions (`curate review`)
-/// applied as the export applies them — the pixel patch only `with_pixels` — and, where the
-/// mask decisions recomposed it, its instances.
-fn composed_map(
-    states: &ItemStates,
-    source: LabelSource,
-    config: &Config,
-    with_pixels: bool,
-) -> Result<(Vec<u8>, Option<Vec<u16>>), PackError> {
-    let (w, h) = (config.erp.width, config.erp.width / 2);
-    let mut sem = source.artifact().read(states, w, h)?.as_raw().to_vec();
-    let key = states.record.key().as_path();
-    let overrides = crate::overrides::ItemOverrides::read(&states.dir)
-        .map_err(|e| PackError::Usage(format!("{key}: reading its overrides: {e}")))?;
-    let mut composed = None;
-    if let Some(ov) = &overrides {
-        if source == LabelSource::Matched && !ov.masks.is_empty() {
-            let (s, i) = crate::stages::export::compose_with(states, ov)
-                .map_err(|e| PackError::Usage(format!("{key}: {}", e.chain())))?;
-            sem = s;
-            composed = Some(i);
-        }
-        if with_pixels {
-            ov.apply_pixels(&states.dir, &mut sem, w, h)
-                .map_err(|e| PackError::Usage(format!("{key}: {e}")))?;
-        }
-    }
-    Ok((sem, composed))
-}
-
-/// The map of `source` at the working size as the export composes it, without the pixel
-/// patch of an earlier `review import` unless `with_pixels`.
-pub(crate) fn working_map(
-    states: &ItemStates,
-    source: LabelSource,
-    config: &Config,
-    with_pixels: bool,
-) -> Result<Vec<u8>, PackError> {
-    Ok(composed_map(states, source, config, with_pixels)?.0)
-}
-
-/// The map of `source` and, for panoptic packs, its instances, at the label size.
-fn read_maps(
-    item: &Item,
-    source: LabelSource,
-    config: &Config,
-    panoptic: bool,
-) -> Result<(Vec<u8>, Option<Vec<u16>>), PackError> {
-    let (w, h) = (config.erp.width, config.erp.width / 2);
-    let (sem, composed) = composed_map(&item.states, source, config, true)?;
-    let inst = if let (true, Some(i)) = (panoptic, composed) {
-        Some(i)
-    } else if panoptic {
-        Some(match source {
-            LabelSource::Raw => component_instances(&sem, w, h),
-            LabelSource::Matched => artifacts::INSTANCES_MATCHED.read(&item.states, w, h)?,
-            LabelSource::Verified => artifacts::INSTANCES_VERIFIED.read(&item.states, w, h)?,
-        })
-    } else {
-        None
-    };
-    if (item.label_w, item.label_h) == (w, h) {
-        return Ok((sem, inst));
-    }
-    // `export.original_size`: the labels the export writes, nearest neighbour on centres.
-    let (lw, lh) = (item.label_w, item.label_h);
-    let sem = projection::resize_nearest(&sem, w, h, lw, lh);
-    let inst = inst.map(|i| projection::resize_nearest(&i, w, h, lw, lh));
-    Ok((sem, inst))
-}
-
-/// Writes one item's files under `stage_dir` (the pack being built).
-#[allow(clippy::too_many_arguments)]
-fn write_item(
-    item: &Item,
-    dir: &Path,
-    source: LabelSource,
-    config: &Config,
-    opts: &PackOptions,
-    vocab: &Vocabulary,
-    stuff: &StuffClasses,
-) -> Result<Written, PackError> {
-    let key = item.key();
-    let image_err = |source| PackError::Image { item: key.clone(), source };
-    let fmt = opts.format;
-    let panoptic = fmt == PackFormat::CocoPanoptic;
-    let (sem, inst) = read_maps(item, source, config, panoptic)?;
-    let counts = Counts::of(&sem);
-    if let Some(value) = counts.foreign_value(vocab.len()) {
-        return Err(PackError::ForeignLabel {
-            item: key,
-            stage: source,
-            value,
-            classes: vocab.len(),
-        });
-    }
-    let (w, h) = (item.label_w, item.label_h);
-    let label_rel = fmt.label_rel(item.split, &item.name);
-    if fmt == PackFormat::Voc {
-        let rgb = projection::Rgb8::from_raw(w, h, voc::paint(&sem))
-            .map_err(|e| PackError::Usage(format!("{key}: the label map: {e}")))?;
-        write_atomic(&dir.join(&label_rel), &png_rgb(&label_rel, &rgb).map_err(image_err)?)?;
-    } else {
-        let gray = projection::Gray8::from_raw(w, h, sem.clone())
-            .map_err(|e| PackError::Usage(format!("{key}: the label map: {e}")))?;
-        write_atomic(&dir.join(&label_rel), &png_gray(&label_rel, &gray).map_err(image_err)?)?;
-    }
-    let mut segments = Vec::new();
-    if let (Some(inst), Some(rel)) = (inst, fmt.panoptic_rel(item.split, &item.name)) {
-        let p = panoptic::segments(&sem, &inst, w, stuff);
-        let rgb = projection::Rgb8::from_raw(w, h, p.rgb)
-            .map_err(|e| PackError::Usage(format!("{key}: the panoptic map: {e}")))?;
-        write_atomic(&dir.join(&rel), &png_rgb(&rel, &rgb).map_err(image_err)?)?;
-        segments = p.segments;
-    }
-    let rgb_path = &item.states.record.rgb;
-    let image_rel = fmt.image_rel(item.split, &item.name, item.image.ext());
-    let image_path = dir.join(&image_rel);
-    if let Some(parent) = image_path.parent() {
-        std::fs::create_dir_all(parent).map_err(io_err("creating directory", parent))?;
-    }
-    match item.image {
-        ImagePlan::Copy(_) => {
-            std::fs::copy(rgb_path, &image_path)
-                .map_err(io_err("copying the source to", &image_path))?;
-        }
-        ImagePlan::Link(_) => {
-            std::fs::hard_link(rgb_path, &image_path).map_err(|source| PackError::Link {
-                item: key.clone(),
-                from: rgb_path.clone(),
-                to: image_path.clone(),
-                source,
-            })?;
-        }
-        ImagePlan::Png | ImagePlan::Jpeg => {
-            // The image the labels were computed on: the pipeline's own area resize.
-            let rgb = decode_rgb(rgb_path).map_err(image_err)?;
-            let rgb = if (rgb.width(), rgb.height()) == (w, h) {
-                rgb
-            } else {
-                projection::resize_area(&rgb, w, h)
-            };
-            let bytes = if item.image == ImagePlan::Png {
-                png_rgb(&image_rel, &rgb)
-            } else {
-                jpeg_rgb(&image_rel, &rgb, opts.jpeg_quality)
-            }
-            .map_err(image_err)?;
-            write_atomic(&image_path, &bytes)?;
-        }
-    }
-    let verify = if source == LabelSource::Verified {
-        let dir = item.states.dir.join(StageId::Verify.name());
-        StageRecord::read(&dir).ok().flatten().and_then(|r| r.output::<VerifyRecord>().ok())
-    } else {
-        None
-    };
-    Ok(Written { counts, segments, verify })
 }
 
 /// Checks that `to` may receive a pack: absent, empty, or an earlier pack.
