@@ -17,7 +17,10 @@ measured by this script on the machine it runs on.
   pack         `curate pack --format hf --images link` over the same 10,000 fabricated
                finished items: wall time and peak RSS (GNU time's maximum resident set size)
 
-usage: tools/bench/pipeline.py [throughput|memory|noop|pack|all] [--copies 10] [--delay-ms 30]
+  audit        `curate audit` over the same 10,000 fabricated finished items: wall time,
+               peak RSS, report and index size, load time of pages in headless chromium
+
+usage: tools/bench/pipeline.py [throughput|memory|noop|pack|audit|all] [--copies 10] [--delay-ms 30]
        [--cheap] [--vlm-latency-ms 200] [--memory-images 1000] [--noop-items 10000] [--keep DIR]
 
 CURATE_BENCH_BIN (and CURATE_BENCH_VLM_BIN) point it at another build, e.g. a baseline, so a
@@ -232,10 +235,11 @@ def noop(tmp, a):
     print(f"curate status over the same: {status_wall:.2f} s")
 
 
-def pack(tmp, a):
-    inp = tmp / "in-pack"
+def fabricated_work(tmp, a, name):
+    """A work directory of a.noop_items finished items (verified labels), fabricated."""
+    inp = tmp / f"in-{name}"
     make_input(inp, a.noop_items)
-    out = tmp / "pack-work"
+    out = tmp / f"{name}-work"
     vlm = Vlm(0)
     try:
         curate(["run", "--input", str(inp), "--out", str(out), "--filter", "synth/scene_00000/*",
@@ -245,6 +249,11 @@ def pack(tmp, a):
         curate(["run", "--input", str(inp), "--out", str(out), *common(vlm), *CHEAP])
     finally:
         vlm.close()
+    return out, n
+
+
+def pack(tmp, a):
+    out, n = fabricated_work(tmp, a, "pack")
     results = []
     for fmt in ("hf", "coco-panoptic"):
         to = tmp / f"pack-{fmt}"
@@ -266,10 +275,53 @@ def pack(tmp, a):
         print(f"{fmt}: wall {wall:.2f} s, CPU {cpu:.2f} s, peak RSS {rss / 1024:.0f} MiB")
 
 
+def audit(tmp, a):
+    out, n = fabricated_work(tmp, a, "audit")
+    t = time.perf_counter()
+    p = subprocess.run(["/usr/bin/time", "-f", "%M %e %U %S", str(BIN), "audit", "--out", str(out)],
+                       capture_output=True, text=True)
+    wall = time.perf_counter() - t
+    if p.returncode != 0:
+        sys.exit(f"curate audit failed ({p.returncode}):\n{p.stderr[-3000:]}")
+    rss_kib = int(p.stderr.strip().splitlines()[-1].split()[0])
+    report = out / "audit"
+    files = [f for f in report.rglob("*") if f.is_file()]
+    index = report / "index.html"
+    lists = sorted((report / "lists").rglob("*.html"))
+    print(f"## curate audit over {n} finished items")
+    print(f"curate audit: wall {wall:.1f} s, peak RSS {rss_kib / 1024:.0f} MiB; report {len(files)} files, "
+          f"{sum(f.stat().st_size for f in files) / 2**20:.0f} MiB; index.html {index.stat().st_size / 1024:.1f} KiB; "
+          f"{len(lists)} list pages, the largest {max(f.stat().st_size for f in lists) / 1024:.1f} KiB")
+    from selenium import webdriver
+    from selenium.webdriver.chrome.options import Options
+    from selenium.webdriver.chrome.service import Service
+    opts = Options()
+    for arg in ["--headless=new", "--no-sandbox", "--disable-gpu", "--window-size=1400,1800"]:
+        opts.add_argument(arg)
+    opts.binary_location = os.environ.get("CHROMIUM", "/usr/bin/chromium")
+    d = webdriver.Chrome(service=Service(os.environ.get("CHROMEDRIVER", "/usr/bin/chromedriver")), options=opts)
+    try:
+        pages = [("index.html", index)] + [(str(f.relative_to(report)), f) for f in lists[:1]]
+        pano = sorted((report / "pano").glob("*.html"))[:1]
+        pages += [(str(f.relative_to(report)), f) for f in pano]
+        for name, f in pages:
+            times = []
+            for _ in range(3):
+                d.get("about:blank")
+                d.get(f.as_uri())
+                ms = d.execute_script(
+                    "const t = performance.getEntriesByType('navigation')[0]; return t.loadEventEnd - t.startTime;")
+                times.append(ms)
+            rows = d.execute_script("return document.querySelectorAll('tr').length;")
+            print(f"headless chromium, {name}: load {statistics.median(times):.0f} ms (median of 3), {rows} table rows")
+    finally:
+        d.quit()
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("what", nargs="?", default="all",
-                    choices=["throughput", "memory", "noop", "pack", "all"])
+                    choices=["throughput", "memory", "noop", "pack", "audit", "all"])
     ap.add_argument("--copies", type=int, default=10)
     ap.add_argument("--delay-ms", type=int, default=30)
     ap.add_argument("--vlm-latency-ms", type=int, default=200)
@@ -287,7 +339,7 @@ def main():
     print(f"# curate pipeline benchmarks, {time.strftime('%Y-%m-%d')}, "
           f"{os.cpu_count()} CPUs, {os.uname().machine}, in {tmp}")
     try:
-        for what, f in (("throughput", throughput), ("memory", memory), ("noop", noop), ("pack", pack)):
+        for what, f in (("throughput", throughput), ("memory", memory), ("noop", noop), ("pack", pack), ("audit", audit)):
             if a.what in (what, "all"):
                 f(tmp, a)
                 sys.stdout.flush()
