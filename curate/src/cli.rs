@@ -29,6 +29,49 @@ pub struct ConfigArgs {
     pub sets: Vec<String>,
 }
 
+/// Options of `ablate`.
+#[derive(Debug, Args)]
+pub struct AblateArgs {
+    /// Input folder (as for `run`).
+    #[arg(long, value_name = "DIR")]
+    pub input: PathBuf,
+    /// Ground-truth root (as for `eval`; usually the input folder).
+    #[arg(long, value_name = "DIR")]
+    pub gt: PathBuf,
+    /// Class space to score in: synth, stanford2d3d, matterport3d, tof360, or a mapping file.
+    #[arg(long, value_name = "NAME")]
+    pub dataset: String,
+    /// Folder for the ablation (the settings go to OUT/ablate/<setting>/).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Crop grids: `all` (the paper's eight), or a list such as `5x3,4x2`. Default: all
+    /// eight, unless a swept `--set` is given (then the configuration's own grid).
+    #[arg(long, value_name = "GRIDS")]
+    pub grids: Option<String>,
+    /// All classes, or a named subset of the mapping (shared7, shared9).
+    #[arg(long, default_value = "all")]
+    pub classes: String,
+    /// Class table of a plain-folder ground truth (as for `eval`).
+    #[arg(long, value_name = "FILE")]
+    pub gt_classes: Option<PathBuf>,
+    /// Leave the verifier out (no VLM server needed; no `verified` column).
+    #[arg(long)]
+    pub no_verify: bool,
+    /// `--config` for every setting; `--set key=value` for every setting, and
+    /// `--set key=a,b,c` a sweep: one setting per value.
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Images processed in parallel (default: number of CPUs).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
+    pub jobs: Option<u32>,
+    /// No progress output from the runs.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Machine-readable output.
+    #[arg(long)]
+    pub json: bool,
+}
+
 /// Options of `run` and `stage`.
 #[derive(Debug, Clone, Args)]
 pub struct RunArgs {
@@ -223,46 +266,7 @@ pub enum Command {
     /// The paper's ablation tables in one command: a work directory per setting (crop grids,
     /// `--set key=a,b,c` sweeps) under OUT/ablate/, stages shared by fingerprint, each scored
     /// raw / matched / verified; a Markdown table, `--json`, and OUT/ablate/ablation.png.
-    Ablate {
-        /// Input folder (as for `run`).
-        #[arg(long, value_name = "DIR")]
-        input: PathBuf,
-        /// Ground-truth root (as for `eval`; usually the input folder).
-        #[arg(long, value_name = "DIR")]
-        gt: PathBuf,
-        /// Class space to score in: synth, stanford2d3d, matterport3d, tof360, or a mapping file.
-        #[arg(long, value_name = "NAME")]
-        dataset: String,
-        /// Folder for the ablation (the settings go to OUT/ablate/<setting>/).
-        #[arg(long, value_name = "DIR")]
-        out: PathBuf,
-        /// Crop grids: `all` (the paper's eight), or a list such as `5x3,4x2`. Default: all
-        /// eight, unless a swept `--set` is given (then the configuration's own grid).
-        #[arg(long, value_name = "GRIDS")]
-        grids: Option<String>,
-        /// All classes, or a named subset of the mapping (shared7, shared9).
-        #[arg(long, default_value = "all")]
-        classes: String,
-        /// Class table of a plain-folder ground truth (as for `eval`).
-        #[arg(long, value_name = "FILE")]
-        gt_classes: Option<PathBuf>,
-        /// Leave the verifier out (no VLM server needed; no `verified` column).
-        #[arg(long)]
-        no_verify: bool,
-        /// `--config` for every setting; `--set key=value` for every setting, and
-        /// `--set key=a,b,c` a sweep: one setting per value.
-        #[command(flatten)]
-        config: ConfigArgs,
-        /// Images processed in parallel (default: number of CPUs).
-        #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
-        jobs: Option<u32>,
-        /// No progress output from the runs.
-        #[arg(long)]
-        quiet: bool,
-        /// Machine-readable output.
-        #[arg(long)]
-        json: bool,
-    },
+    Ablate(AblateArgs),
     /// A curator's decisions back into a work directory (they win over the verifier).
     Review {
         /// What to take in.

@@ -39,6 +39,15 @@ pub struct Override {
     /// Its id in the vocabulary.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub label_id: Option<u32>,
+    /// Who, why, when, from where.
+    #[serde(flatten)]
+    pub by: Provenance,
+}
+
+/// Who made a decision, why, when and where it came from: the log keeps it; it never joins
+/// a fingerprint.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Provenance {
     /// Who decided.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub who: Option<String>,
@@ -63,18 +72,9 @@ pub struct PixelPatch {
     pub hash: String,
     /// Pixels it changes.
     pub pixels: u64,
-    /// Who made it.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub who: Option<String>,
-    /// Why.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub why: Option<String>,
-    /// When it was imported (ISO 8601).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub when: Option<String>,
-    /// The folder it was imported from.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub source: Option<String>,
+    /// Who, why, when (the import), from where (the folder).
+    #[serde(flatten)]
+    pub by: Provenance,
 }
 
 /// Value of a patch pixel that leaves the label as it is.
@@ -203,10 +203,7 @@ mod tests {
             action,
             label: None,
             label_id,
-            who: Some("ann".into()),
-            why: None,
-            when: None,
-            source: None,
+            by: Provenance { who: Some("ann".into()), ..Default::default() },
         }
     }
 
@@ -224,7 +221,7 @@ mod tests {
         assert_eq!(labels, [Some(4), None, Some(6), Some(7)]);
         let fp = ov.fingerprint();
         let mut other = ov.clone();
-        other.masks.get_mut(&1).unwrap().who = Some("bob".into());
+        other.masks.get_mut(&1).unwrap().by.who = Some("bob".into());
         assert_eq!(other.fingerprint(), fp, "who decided does not change the labels");
         other.masks.get_mut(&3).unwrap().label_id = Some(8);
         assert_ne!(other.fingerprint(), fp);

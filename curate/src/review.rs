@@ -11,7 +11,7 @@ use serde::Deserialize;
 use crate::artifacts;
 use crate::config::Config;
 use crate::datasets::ItemKey;
-use crate::overrides::{Action, ItemOverrides, Override, OverrideError, append_log};
+use crate::overrides::{Action, ItemOverrides, Override, OverrideError, Provenance, append_log};
 use crate::vocab::Vocabulary;
 use crate::workdir::WorkDir;
 
@@ -167,10 +167,12 @@ pub fn apply(
             action: d.action,
             label: label_id.map(|_| d.label.clone().unwrap_or_default()),
             label_id,
-            who: d.who.clone().or_else(|| who.map(str::to_string)),
-            why: d.why.clone().or_else(|| why.map(str::to_string)),
-            when: d.when.clone().or_else(|| parsed.saved.clone()).or_else(|| Some(now.clone())),
-            source: source.clone(),
+            by: Provenance {
+                who: d.who.clone().or_else(|| who.map(str::to_string)),
+                why: d.why.clone().or_else(|| why.map(str::to_string)),
+                when: d.when.clone().or_else(|| parsed.saved.clone()).or_else(|| Some(now.clone())),
+                source: source.clone(),
+            },
         });
     }
     let applied = crate::lock::with_manifest_lock(out, || record(&work, &checked))

@@ -9,7 +9,6 @@ use std::path::{Path, PathBuf};
 use super::AppError;
 use crate::ablate::{Ablation, Score, Setting, Work};
 use crate::args::{RunRequest, Shard};
-use crate::cli::ConfigArgs;
 use crate::config::Config;
 use crate::progress::ProgressMode;
 use crate::runner::Selection;
@@ -17,22 +16,7 @@ use crate::stages::export::LabelSource;
 use crate::summary::RunSummary;
 use crate::workdir::WorkDir;
 
-/// `curate ablate`'s options.
-#[derive(Debug)]
-pub(super) struct AblateOptions {
-    pub input: PathBuf,
-    pub gt: PathBuf,
-    pub dataset: String,
-    pub out: PathBuf,
-    pub grids: Option<String>,
-    pub classes: String,
-    pub gt_classes: Option<PathBuf>,
-    pub no_verify: bool,
-    pub config: ConfigArgs,
-    pub jobs: Option<u32>,
-    pub quiet: bool,
-    pub json: bool,
-}
+type AblateOptions = crate::cli::AblateArgs;
 
 /// Where the settings and the shared store live.
 pub fn ablate_dir(out: &Path) -> PathBuf {

@@ -158,33 +158,7 @@ pub fn main(cli: Cli) -> Result<u8, AppError> {
             }
             Ok(0)
         }
-        Command::Ablate {
-            input,
-            gt,
-            dataset,
-            out,
-            grids,
-            classes,
-            gt_classes,
-            no_verify,
-            config,
-            jobs,
-            quiet,
-            json,
-        } => ablate::ablate(ablate::AblateOptions {
-            input,
-            gt,
-            dataset,
-            out,
-            grids,
-            classes,
-            gt_classes,
-            no_verify,
-            config,
-            jobs,
-            quiet,
-            json,
-        }),
+        Command::Ablate(args) => ablate::ablate(args),
         Command::Review { action } => match action {
             crate::cli::ReviewCommand::Apply { file, out: dir, who, why, config } => {
                 let cfg = work_config(&WorkDir::new(&dir), &config)?;

@@ -21,7 +21,7 @@ use super::split::Split;
 use super::{Item, PackError};
 use crate::config::Config;
 use crate::freshness::ItemStates;
-use crate::overrides::{ItemOverrides, KEEP, PixelPatch};
+use crate::overrides::{ItemOverrides, KEEP, PixelPatch, Provenance};
 use crate::pipeline::{Mode, plan};
 use crate::stages::StageId;
 use crate::stages::export::{LabelSource, class_color, label_source};
@@ -257,10 +257,12 @@ pub fn import(
                         file: PATCH_FILE.into(),
                         hash,
                         pixels: p.pixels,
-                        who: who.map(str::to_string),
-                        why: why.map(str::to_string),
-                        when: Some(when.clone()),
-                        source: source_note.map(str::to_string),
+                        by: Provenance {
+                            who: who.map(str::to_string),
+                            why: why.map(str::to_string),
+                            when: Some(when.clone()),
+                            source: source_note.map(str::to_string),
+                        },
                     });
                 }
             }
