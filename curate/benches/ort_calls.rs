@@ -50,7 +50,8 @@ fn bench(c: &mut Criterion) {
                 ("image_embeddings.1", Input::F32Ref(vec![1, 64, 144, 144], &emb1)),
                 ("image_embeddings.2", Input::F32Ref(vec![1, 256, 72, 72], &emb2)),
             ];
-            black_box(decoder.run_with(inputs, |o| o[1].1.len()).unwrap_or(0))
+            let outs = ["iou_scores", "pred_masks", "object_score_logits"];
+            black_box(decoder.run_with(inputs, &outs, |o| o[1].1.len()).unwrap_or(0))
         })
     });
     let images = pattern(15 * 3 * 192 * 256, 0.25);
@@ -61,7 +62,8 @@ fn bench(c: &mut Criterion) {
                 ("images", Input::F32Ref(vec![1, 15, 3, 192, 256], &images)),
                 ("class_emb", Input::F32Ref(vec![100, 768], &emb)),
             ];
-            black_box(panst3r.run_with(inputs, |o| o[1].1.len()).unwrap_or(0))
+            let outs = ["pred_logits", "pred_masks"];
+            black_box(panst3r.run_with(inputs, &outs, |o| o[1].1.len()).unwrap_or(0))
         })
     });
     g.finish();

@@ -320,6 +320,12 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Look at model graphs.
+    Models {
+        /// What to do.
+        #[command(subcommand)]
+        command: ModelsCommand,
+    },
     /// Write deterministic synthetic test scenes with exact ground truth.
     Synth {
         /// Output folder.
@@ -349,4 +355,24 @@ fn parse_pack_stage(s: &str) -> Result<LabelSource, String> {
         "verified" => Ok(LabelSource::Verified),
         _ => Err(format!("`{s}`: expected matched or verified")),
     }
+}
+
+/// `curate models …`.
+#[derive(Debug, Subcommand)]
+pub enum ModelsCommand {
+    /// A graph's inputs and outputs (names, types, shapes with symbolic dimensions) and which
+    /// contract curate knows it fits — SAM3 vision encoder, SAM3 prompt encoder/mask decoder,
+    /// PanSt3R — or, when it fits none, what is wrong for the closest. Exit 1 when it fits
+    /// none.
+    Inspect {
+        /// The .onnx file.
+        file: PathBuf,
+        /// Configuration for the runtime (runtime.onnxruntime, runtime.providers) and the
+        /// crop size PanSt3R graphs are checked against.
+        #[command(flatten)]
+        config: ConfigArgs,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+    },
 }

@@ -352,3 +352,162 @@ fn kill_9_during_the_model_stages_then_rerun_gives_byte_identical_artifacts() {
         assert!(b[k] == *v, "{k} differs after resume");
     }
 }
+
+/// `masks.json` of `sam3` on one panorama with the given extra settings.
+fn sam3_masks(w: &Path, extra: &[&str]) -> Vec<u8> {
+    let o = run_models(w, "synth/scene_0000/pano_00", &[&["--only", "sam3"], extra].concat());
+    assert_eq!(code(&o), 0, "{}", text(&o.stderr));
+    std::fs::read(w.join("work/synth/scene_0000/pano_00/sam3/masks.json")).unwrap()
+}
+
+#[test]
+fn the_graph_variants_give_masks_identical_to_the_standard_fixtures() {
+    let t = tmp();
+    let standard = sam3_masks(&t.path().join("standard"), &[]);
+    assert!(standard.len() > 1000, "some masks");
+    // The encoder declares its outputs as .2, image_hw (int64), .0, .1: bound by name, the
+    // extra output never read.
+    let reordered = fixture("models/sam3_variants/vision_encoder_reordered.onnx");
+    let enc = format!("sam3.encoder={}", s(&reordered));
+    assert!(standard == sam3_masks(&t.path().join("reordered"), &["--set", &enc]));
+    // The decoder takes exactly 16 prompts per call: batches of 40 split into 16 + 16 + 8
+    // (padded), and the grid's last batch (288 = 7 · 40 + 8) is one padded call.
+    let p16 = fixture("models/sam3_variants/prompt_encoder_mask_decoder_p16.onnx");
+    let dec = format!("sam3.decoder={}", s(&p16));
+    let w = t.path().join("p16");
+    let masks = sam3_masks(&w, &["--set", &dec, "--set", "sam3.points_per_batch=40"]);
+    assert!(standard == masks, "fixed prompt axis: same masks");
+    let rec = json(&w.join("work/synth/scene_0000/pano_00/sam3/stage.json"));
+    assert!(rec["inputs"]["file:sam3.decoder"].is_string());
+}
+
+fn inspect(file: &Path, extra: &[&str]) -> std::process::Output {
+    let mut args = vec!["models", "inspect", s(file)];
+    args.extend_from_slice(extra);
+    curate_out(&args)
+}
+
+#[test]
+fn models_inspect_names_the_contract_each_fixture_graph_fits() {
+    let cases: [(&str, &str, &[&str]); 6] = [
+        (
+            "sam3/vision_encoder.onnx",
+            "SAM3 vision encoder",
+            &["pixel_values", "f32  [1, 3, 1008, 1008]", "input images 1008×1008"],
+        ),
+        (
+            "sam3/prompt_encoder_mask_decoder.onnx",
+            "SAM3 prompt encoder/mask decoder",
+            &[
+                "input_labels",
+                "i64  [1, num_points, points_per_prompt]",
+                "prompt axis dynamic ([1, num_points, points_per_prompt, 2])",
+                "mask logits [1, num_points, 3, 288, 288]",
+            ],
+        ),
+        (
+            "sam3_variants/vision_encoder_reordered.onnx",
+            "SAM3 vision encoder",
+            &["image_hw", "i64  [2]", "outputs not read (ignored): image_hw"],
+        ),
+        (
+            "sam3_variants/prompt_encoder_mask_decoder_p16.onnx",
+            "SAM3 prompt encoder/mask decoder",
+            &["f32  [1, 16, points_per_prompt, 2]", "prompt axis fixed at 16"],
+        ),
+        (
+            "panst3r/panst3r.onnx",
+            "PanSt3R",
+            &[
+                "f32  [1, views, 3, height, width]",
+                "takes class embeddings",
+                "takes the 256×192 crops as they are",
+            ],
+        ),
+        ("panst3r/panst3r_baked.onnx", "PanSt3R", &["class embeddings baked in"]),
+    ];
+    for (file, contract, needles) in cases {
+        let o = inspect(&fixture(&format!("models/{file}")), &[]);
+        assert_eq!(code(&o), 0, "{file}: {}", text(&o.stderr));
+        let stdout = text(&o.stdout);
+        assert!(stdout.contains(&format!("fits: {contract}\n")), "{file}: {stdout}");
+        assert_eq!(stdout.matches("fits: ").count(), 1, "{file} fits one contract: {stdout}");
+        for n in needles {
+            assert!(stdout.contains(n), "{file}: {n:?} not in {stdout}");
+        }
+        let o = inspect(&fixture(&format!("models/{file}")), &["--json"]);
+        assert_eq!(code(&o), 0);
+        let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(r["fits"], serde_json::json!([contract]), "{file}");
+        assert!(r["closest"].is_null());
+        assert!(r["runtime"].as_str().unwrap().starts_with("ORT Build Info"), "{r}");
+        assert!(
+            r["runtime_library"].as_str().unwrap().ends_with("libonnxruntime.so.1.31.1"),
+            "{r}"
+        );
+        let trials = r["contracts"].as_array().unwrap();
+        assert_eq!(trials.len(), 3);
+        for t in trials {
+            assert_eq!(t["fits"] == true, t["contract"] == contract, "{file}: {t}");
+            assert_eq!(t["fits"] == true, t["problems"].as_array().unwrap().is_empty(), "{t}");
+        }
+    }
+    // Shapes are the session's: the symbolic dimensions keep their names in JSON too.
+    let o =
+        inspect(&fixture("models/sam3_variants/prompt_encoder_mask_decoder_p16.onnx"), &["--json"]);
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(r["inputs"][0]["name"], "input_points");
+    assert_eq!(r["inputs"][0]["shape"], serde_json::json!([1, 16, -1, 2]));
+    assert_eq!(r["inputs"][0]["dims"], "[1, 16, points_per_prompt, 2]");
+}
+
+#[test]
+fn models_inspect_says_what_is_wrong_with_a_graph_that_fits_nothing() {
+    let wrong = fixture("models/sam3_variants/prompt_encoder_mask_decoder_wrong.onnx");
+    let o = inspect(&wrong, &[]);
+    assert_eq!(code(&o), 1, "{}", text(&o.stderr));
+    let stdout = text(&o.stdout);
+    for n in [
+        "fits no contract curate knows; closest: SAM3 prompt encoder/mask decoder",
+        "input expected `input_labels i64[?,?,?]`, found `input_labels f32[1,?,?]`",
+        "output expected `pred_masks f32[?,?,3,?,?]`, found `pred_masks f32[1,1,288,288]`",
+        "missing output `object_score_logits f32[?,?,1]`",
+        "does not fit: SAM3 vision encoder (",
+    ] {
+        assert!(stdout.contains(n), "{n:?} not in {stdout}");
+    }
+    assert!(!stdout.contains("fits: "), "{stdout}");
+    let o = inspect(&wrong, &["--json"]);
+    assert_eq!(code(&o), 1);
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(r["fits"], serde_json::json!([]));
+    assert_eq!(r["closest"], "SAM3 prompt encoder/mask decoder");
+    // The same check as a run: the stage refuses this decoder with the same lines.
+    let t = tmp();
+    let dec = format!("sam3.decoder={}", s(&wrong));
+    let o = run_models(
+        &t.path().join("W"),
+        "synth/scene_0000/pano_00",
+        &["--only", "sam3", "--set", &dec],
+    );
+    assert_eq!(code(&o), 1);
+    assert!(
+        text(&o.stderr).contains("missing output `object_score_logits f32[?,?,1]`"),
+        "{}",
+        text(&o.stderr)
+    );
+    // Not a graph, and no file: ONNX Runtime's refusal and the run's messages.
+    let o = inspect(&fixture("models/panst3r/class_emb.npy"), &[]);
+    assert_eq!(code(&o), 2);
+    assert!(text(&o.stderr).contains("loading ONNX model"), "{}", text(&o.stderr));
+    let o = inspect(Path::new("/nonexistent/graph.onnx"), &[]);
+    assert_eq!(code(&o), 2);
+    assert!(text(&o.stderr).contains("ONNX model not found at /nonexistent/graph.onnx"));
+    let o = curate()
+        .args(["models", "inspect", s(&wrong)])
+        .env("ORT_DYLIB_PATH", "/nonexistent/libonnxruntime.so")
+        .output()
+        .unwrap();
+    assert_eq!(code(&o), 2);
+    assert!(text(&o.stderr).contains("ORT_DYLIB_PATH points at /nonexistent/libonnxruntime.so"));
+}

@@ -285,7 +285,8 @@ fn a_huge_reply_is_a_failed_request_and_nothing_large_is_written() {
     // Memory stays flat: a reply 20 times larger does not raise the run's peak RSS (a client
     // that read whole replies would hold 200 MB per request in flight).
     let peak = |w: &Path| {
-        let run = std::fs::read_dir(w.join("runs")).unwrap().map(|e| e.unwrap().path()).max().unwrap();
+        let run =
+            std::fs::read_dir(w.join("runs")).unwrap().map(|e| e.unwrap().path()).max().unwrap();
         json(&run)["peak_rss_kib"].as_u64().unwrap()
     };
     srv.set_rules(vec![Rule::parse("huge:bytes=200000000:label=door").unwrap()]);
@@ -294,5 +295,8 @@ fn a_huge_reply_is_a_failed_request_and_nothing_large_is_written() {
     assert_eq!(code(&o), 3, "{}", text(&o.stderr));
     let (small, large) = (peak(&w), peak(&w2));
     eprintln!("peak RSS: {small} KiB (10 MB replies), {large} KiB (200 MB replies)");
-    assert!(large < small + 64 * 1024, "peak RSS {small} KiB with 10 MB replies, {large} KiB with 200 MB");
+    assert!(
+        large < small + 64 * 1024,
+        "peak RSS {small} KiB with 10 MB replies, {large} KiB with 200 MB"
+    );
 }

@@ -2,11 +2,12 @@
 
 mod ablate;
 mod explain;
+mod models;
 mod run;
 mod status;
 
 use crate::args::{ArgsError, RunRequest, load_config, work_config};
-use crate::cli::{Cli, Command};
+use crate::cli::{Cli, Command, ModelsCommand};
 use crate::runner::Selection;
 use crate::stages::LoadError;
 use crate::workdir::WorkDir;
@@ -258,6 +259,9 @@ pub fn main(cli: Cli) -> Result<u8, AppError> {
                 );
             }
             Ok(0)
+        }
+        Command::Models { command: ModelsCommand::Inspect { file, config, json } } => {
+            models::inspect(&file, &load_config(&config, &[])?, json)
         }
         Command::Synth { out, scenes, panos, width, seed, format } => {
             let opts = crate::synth::SynthOptions { scenes, panos, width, seed, format };

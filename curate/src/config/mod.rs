@@ -206,8 +206,16 @@ pub struct Sam3Generator {
     pub crop_n_points_downscale_factor: u32,
     /// Remove islands and fill holes smaller than this (pixels at the ERP working size).
     pub min_mask_region_area: u32,
-    /// Drop masks whose object-score logit is at or below this.
-    pub object_score_thresh: f64,
+    /// Fill holes of at most this many cells in the 288² low-resolution logits before
+    /// scoring (SAM3's image predictor: 256; 0 = off, as SAM2's generator by default).
+    pub max_hole_area: u32,
+    /// Clear specks of at most this many low-resolution cells before scoring (SAM3's
+    /// image predictor: 0 = off).
+    pub max_sprinkle_area: u32,
+    /// Drop a prompt's masks when its object-score logit is at or below this. Unset (the
+    /// default): no gate, as upstream's image mode (only the video tracker gates, at 0).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub object_score_thresh: Option<f64>,
     /// Panorama seam handling: `roll` runs a second pass rolled by W/2 and merges, `none` does not.
     pub seam: Seam,
 }
@@ -228,7 +236,9 @@ impl Default for Sam3Generator {
             crop_overlap_ratio: 512.0 / 1500.0,
             crop_n_points_downscale_factor: 1,
             min_mask_region_area: 0,
-            object_score_thresh: 0.0,
+            max_hole_area: 256,
+            max_sprinkle_area: 0,
+            object_score_thresh: None,
             seam: Seam::Roll,
         }
     }

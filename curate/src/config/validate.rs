@@ -92,6 +92,28 @@ impl Config {
                 "must be ≥ 0",
             ));
         }
+        // Areas in cells of the decoder's 288 × 288 low-resolution masks.
+        for (key, area) in [
+            ("sam3.max_hole_area", s.max_hole_area),
+            ("sam3.max_sprinkle_area", s.max_sprinkle_area),
+        ] {
+            if area > 288 * 288 {
+                return Err(range(
+                    key,
+                    area.to_string(),
+                    "must be between 0 and 82944 (cells of the 288×288 low-resolution mask; 0 = off)",
+                ));
+            }
+        }
+        if let Some(t) = s.object_score_thresh
+            && !t.is_finite()
+        {
+            return Err(range(
+                "sam3.object_score_thresh",
+                t.to_string(),
+                "must be a finite logit (leave it unset for no object-score gate)",
+            ));
+        }
         let q = &self.panst3r;
         unit("panst3r.score_thresh", q.score_thresh)?;
         unit("panst3r.mask_threshold", q.mask_threshold)?;

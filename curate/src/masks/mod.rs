@@ -60,8 +60,78 @@ impl BitMask {
 
     /// Sets pixels `x0..x1` of row `y`.
     pub fn set_run(&mut self, y: u32, x0: u32, x1: u32) {
-        for x in x0..x1.min(self.width) {
-            self.set(x, y);
+        let x1 = x1.min(self.width);
+        if x0 >= x1 {
+            return;
+        }
+        let row = y as usize * self.stride;
+        let (w0, w1) = ((x0 >> 6) as usize, ((x1 - 1) >> 6) as usize);
+        // Bits x0 & 63 .. of the first word, up to bit (x1 − 1) & 63 of the last.
+        let head = u64::MAX << (x0 & 63);
+        let tail = u64::MAX >> (63 - ((x1 - 1) & 63));
+        if w0 == w1 {
+            self.words[row + w0] |= head & tail;
+        } else {
+            self.words[row + w0] |= head;
+            for w in &mut self.words[row + w0 + 1..row + w1] {
+                *w = u64::MAX;
+            }
+            self.words[row + w1] |= tail;
+        }
+    }
+
+    /// Clears rows `y0..=y1`.
+    pub fn clear_rows(&mut self, y0: u32, y1: u32) {
+        let (a, b) = (y0 as usize * self.stride, (y1 as usize + 1).min(self.height as usize));
+        if a < b * self.stride {
+            self.words[a..b * self.stride].fill(0);
+        }
+    }
+
+    /// The part of the mask inside the inclusive box `b`, as a mask of the box's size.
+    pub fn crop(&self, b: PixelBox) -> BitMask {
+        let (w, h) = (b[2] + 1 - b[0], b[3] + 1 - b[1]);
+        let mut out = BitMask::new(w, h);
+        let shift = b[0] & 63;
+        for y in 0..h {
+            let src = self.row(b[1] + y);
+            let at = |i: usize| src.get(i).copied().unwrap_or(0);
+            let first = (b[0] >> 6) as usize;
+            for k in 0..out.stride {
+                let lo = at(first + k) >> shift;
+                let hi = if shift == 0 { 0 } else { at(first + k + 1) << (64 - shift) };
+                out.words[y as usize * out.stride + k] = lo | hi;
+            }
+            // Nothing beyond the box's width.
+            if w & 63 != 0 {
+                out.words[y as usize * out.stride + out.stride - 1] &= u64::MAX >> (64 - (w & 63));
+            }
+        }
+        out
+    }
+
+    /// Sets every pixel of `src` placed with its top-left corner at `(x0, y0)` (pixels
+    /// falling outside are dropped).
+    pub fn paste(&mut self, src: &BitMask, x0: u32, y0: u32) {
+        let shift = x0 & 63;
+        for y in 0..src.height.min(self.height.saturating_sub(y0)) {
+            let row = (y0 + y) as usize * self.stride;
+            for (k, &w) in src.row(y).iter().enumerate() {
+                if w == 0 {
+                    continue;
+                }
+                let dw = (x0 >> 6) as usize + k;
+                if dw < self.stride {
+                    self.words[row + dw] |= w << shift;
+                }
+                if shift != 0 && dw + 1 < self.stride {
+                    self.words[row + dw + 1] |= w >> (64 - shift);
+                }
+            }
+            // Nothing beyond the width.
+            if self.width & 63 != 0 {
+                self.words[row + self.stride - 1] &= u64::MAX >> (64 - (self.width & 63));
+            }
         }
     }
 
@@ -386,5 +456,33 @@ mod tests {
         assert!(changed && filled.get(1, 1) && filled.get(3, 3));
         let (same, changed) = fill_small(&ring, 1, true);
         assert!(!changed && same == ring);
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn runs_crops_and_pastes_agree_with_pixels(
+            w in 1u32..200, h in 1u32..6,
+            runs in proptest::collection::vec((0u32..6, 0u32..200, 0u32..90), 0..12),
+        ) {
+            let mut fast = BitMask::new(w, h);
+            let mut slow = BitMask::new(w, h);
+            for &(y, x0, len) in &runs {
+                let y = y % h;
+                fast.set_run(y, x0, x0 + len);
+                for x in x0..(x0 + len).min(w) {
+                    slow.set(x, y);
+                }
+            }
+            proptest::prop_assert_eq!(&fast, &slow);
+            if let Some(b) = slow.bbox() {
+                let c = slow.crop(b);
+                proptest::prop_assert_eq!(c.area(), slow.area());
+                let mut back = BitMask::new(w, h);
+                back.paste(&c, b[0], b[1]);
+                proptest::prop_assert_eq!(&back, &slow);
+                back.clear_rows(b[1], b[3]);
+                proptest::prop_assert!(back.is_empty());
+            }
+        }
     }
 }

@@ -184,6 +184,26 @@ pub struct TensorSpec {
     pub dtype: String,
     /// Dimensions, −1 when dynamic.
     pub shape: Vec<i64>,
+    /// The graph's symbolic name of each dimension (empty when it has none).
+    pub symbols: Vec<String>,
+}
+
+impl TensorSpec {
+    /// The shape with symbolic dimensions by name, e.g. `[1, num_points, 3]` (`?` for a
+    /// dynamic dimension without a name).
+    pub fn shape_text(&self) -> String {
+        let dims: Vec<String> = self
+            .shape
+            .iter()
+            .enumerate()
+            .map(|(i, d)| match (d, self.symbols.get(i).filter(|s| !s.is_empty())) {
+                (d, _) if *d >= 0 => d.to_string(),
+                (_, Some(sym)) => sym.clone(),
+                _ => "?".into(),
+            })
+            .collect();
+        format!("[{}]", dims.join(", "))
+    }
 }
 
 impl std::fmt::Display for TensorSpec {
@@ -205,6 +225,13 @@ pub struct Expect {
     pub dims: Vec<Option<i64>>,
 }
 
+impl Expect {
+    /// An `f32` tensor.
+    pub fn f32(name: &'static str, dims: Vec<Option<i64>>) -> Self {
+        Self { name, dtype: "f32", dims }
+    }
+}
+
 impl std::fmt::Display for Expect {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let dims: Vec<String> =
@@ -213,9 +240,59 @@ impl std::fmt::Display for Expect {
     }
 }
 
-fn dtype_name(t: &ValueType) -> (String, Vec<i64>) {
+/// A graph interface curate knows: the tensors a stage binds by name. Outputs beyond these
+/// are allowed (never read); inputs beyond these and the optional ones are not (a run could
+/// not feed them).
+#[derive(Debug, Clone)]
+pub struct Contract {
+    /// Which graph, e.g. "SAM3 vision encoder".
+    pub what: &'static str,
+    /// Required inputs.
+    pub inputs: Vec<Expect>,
+    /// Required outputs.
+    pub outputs: Vec<Expect>,
+    /// Inputs the stage feeds when the graph declares them.
+    pub optional_inputs: Vec<&'static str>,
+}
+
+impl Contract {
+    /// What keeps a graph with these tensors from fitting, one line each (empty: it fits).
+    pub fn problems(&self, inputs: &[TensorSpec], outputs: &[TensorSpec]) -> Vec<String> {
+        let mut problems = Vec::new();
+        for (kind, expected, found) in
+            [("input", &self.inputs, inputs), ("output", &self.outputs, outputs)]
+        {
+            for e in expected {
+                match found.iter().find(|f| f.name == e.name) {
+                    None => problems.push(format!("missing {kind} `{e}`")),
+                    Some(f) => {
+                        let rank_ok = f.shape.len() == e.dims.len();
+                        let dims_ok = rank_ok
+                            && e.dims
+                                .iter()
+                                .zip(&f.shape)
+                                .all(|(want, got)| want.is_none_or(|w| *got < 0 || *got == w));
+                        if f.dtype != e.dtype || !dims_ok {
+                            problems.push(format!("{kind} expected `{e}`, found `{f}`"));
+                        }
+                    }
+                }
+            }
+        }
+        for f in inputs {
+            if !self.inputs.iter().any(|e| e.name == f.name)
+                && !self.optional_inputs.contains(&f.name.as_str())
+            {
+                problems.push(format!("unexpected input `{f}`"));
+            }
+        }
+        problems
+    }
+}
+
+fn dtype_name(t: &ValueType) -> (String, Vec<i64>, Vec<String>) {
     match t {
-        ValueType::Tensor { ty, shape, .. } => {
+        ValueType::Tensor { ty, shape, dimension_symbols } => {
             let name = match format!("{ty:?}").as_str() {
                 "Float32" => "f32".to_string(),
                 "Float16" => "f16".to_string(),
@@ -225,9 +302,9 @@ fn dtype_name(t: &ValueType) -> (String, Vec<i64>) {
                 "Bool" => "bool".to_string(),
                 other => other.to_lowercase(),
             };
-            (name, shape.iter().copied().collect())
+            (name, shape.iter().copied().collect(), dimension_symbols.iter().cloned().collect())
         }
-        other => (format!("{other:?}"), Vec::new()),
+        other => (format!("{other:?}"), Vec::new(), Vec::new()),
     }
 }
 
@@ -248,16 +325,26 @@ pub struct Model {
 }
 
 impl Model {
-    /// Runs the graph with named inputs; returns every output as `(shape, f32 data)`.
-    pub fn run(&self, inputs: Vec<(&str, Input<'_>)>) -> Result<Vec<OwnedTensor>, ModelError> {
-        self.run_with(inputs, |outs| outs.iter().map(|(s, d)| (s.to_vec(), d.to_vec())).collect())
+    /// Runs the graph with named inputs; returns the outputs named in `outputs`, in that
+    /// order, as `(shape, f32 data)` copies.
+    pub fn run(
+        &self,
+        inputs: Vec<(&str, Input<'_>)>,
+        outputs: &[&str],
+    ) -> Result<Vec<OwnedTensor>, ModelError> {
+        self.run_with(inputs, outputs, |outs| {
+            outs.iter().map(|(s, d)| (s.to_vec(), d.to_vec())).collect()
+        })
     }
 
-    /// Runs the graph and hands the outputs (in declared order, borrowed from ONNX Runtime,
-    /// no copy) to `f`. The session stays locked while `f` runs: keep it short.
+    /// Runs the graph, computing only the outputs named in `outputs` (bound by name, so
+    /// their declared order and any other outputs, of any type, do not matter), and hands
+    /// them to `f` in the order asked, as `f32` borrowed from ONNX Runtime (no copy). The
+    /// session stays locked while `f` runs: keep it short.
     pub fn run_with<R>(
         &self,
         inputs: Vec<(&str, Input<'_>)>,
+        outputs: &[&str],
         f: impl FnOnce(&[(&[i64], &[f32])]) -> R,
     ) -> Result<R, ModelError> {
         let err = |detail: String| ModelError::Run { what: self.what.clone(), detail };
@@ -278,82 +365,61 @@ impl Model {
             };
             values.push((name.to_string(), v));
         }
+        for name in outputs {
+            if !self.outputs.iter().any(|t| t.name == *name) {
+                return Err(err(format!("the graph has no output {name}")));
+            }
+        }
+        let selector = outputs
+            .iter()
+            .fold(ort::session::OutputSelector::no_default(), |s, name| s.with(*name));
+        let options = ort::session::RunOptions::new()
+            .map_err(|e| err(format!("run options: {e}")))?
+            .with_outputs(selector);
         let mut session = self.session.lock().map_err(|_| err("session lock poisoned".into()))?;
         // Pipeline benchmarks only: emulate a slower accelerator by holding the session.
         if let Some(ms) = bench_delay() {
             std::thread::sleep(std::time::Duration::from_millis(ms));
         }
         let cpu_before = thread_cpu_ns();
-        let outputs = session.run(values).map_err(|e| err(e.to_string()))?;
+        let results = session.run_with_options(values, &options).map_err(|e| err(e.to_string()))?;
         if let (Some(a), Some(b)) = (cpu_before, thread_cpu_ns()) {
             MODEL_THREAD_CPU_NS.fetch_add(b.saturating_sub(a), Ordering::Relaxed);
         }
-        let mut views: Vec<(&[i64], &[f32])> = Vec::new();
-        for spec in &self.outputs {
-            let value = outputs
-                .get(spec.name.as_str())
-                .ok_or_else(|| err(format!("output {} missing", spec.name)))?;
+        let mut views: Vec<(&[i64], &[f32])> = Vec::with_capacity(outputs.len());
+        for name in outputs {
+            let value = results.get(*name).ok_or_else(|| err(format!("output {name} missing")))?;
             let (shape, data) = value
                 .try_extract_tensor::<f32>()
-                .map_err(|e| err(format!("output {}: {e}", spec.name)))?;
+                .map_err(|e| err(format!("output {name}: {e}")))?;
             views.push((&**shape, data));
         }
         Ok(f(&views))
     }
 
     /// Checks the graph against the contract; the error names expected and found tensors.
-    pub fn check(
-        &self,
-        inputs: &[Expect],
-        outputs: &[Expect],
-        optional_inputs: &[&str],
-    ) -> Result<(), ModelError> {
-        let mut problems = Vec::new();
-        for (kind, expected, found) in
-            [("input", inputs, &self.inputs), ("output", outputs, &self.outputs)]
-        {
-            for e in expected {
-                match found.iter().find(|f| f.name == e.name) {
-                    None => problems.push(format!("missing {kind} `{e}`")),
-                    Some(f) => {
-                        let rank_ok = f.shape.len() == e.dims.len();
-                        let dims_ok = rank_ok
-                            && e.dims
-                                .iter()
-                                .zip(&f.shape)
-                                .all(|(want, got)| want.is_none_or(|w| *got < 0 || *got == w));
-                        if f.dtype != e.dtype || !dims_ok {
-                            problems.push(format!("{kind} expected `{e}`, found `{f}`"));
-                        }
-                    }
-                }
-            }
-            if kind == "input" {
-                for f in found {
-                    if !expected.iter().any(|e| e.name == f.name)
-                        && !optional_inputs.contains(&f.name.as_str())
-                    {
-                        problems.push(format!("unexpected input `{f}`"));
-                    }
-                }
-            }
-        }
+    pub fn check(&self, contract: &Contract) -> Result<(), ModelError> {
+        let problems = contract.problems(&self.inputs, &self.outputs);
         if problems.is_empty() {
-            Ok(())
-        } else {
-            let list =
-                |v: &[TensorSpec]| v.iter().map(|t| t.to_string()).collect::<Vec<_>>().join(", ");
-            Err(ModelError::Contract {
-                what: self.what.clone(),
-                path: self.path.clone(),
-                detail: format!(
-                    "{}. The graph has inputs [{}] and outputs [{}]",
-                    problems.join("; "),
-                    list(&self.inputs),
-                    list(&self.outputs)
-                ),
-            })
+            return Ok(());
         }
+        let list =
+            |v: &[TensorSpec]| v.iter().map(|t| t.to_string()).collect::<Vec<_>>().join(", ");
+        Err(ModelError::Contract {
+            what: self.what.clone(),
+            path: self.path.clone(),
+            detail: format!(
+                "{}. The graph has inputs [{}] and outputs [{}]",
+                problems.join("; "),
+                list(&self.inputs),
+                list(&self.outputs)
+            ),
+        })
+    }
+
+    /// The declared output named `name`.
+    pub fn output(&self, name: &str) -> Option<&TensorSpec> {
+        self.outputs.iter().find(|t| t.name == name)
     }
 
     /// The declared input named `name`.
@@ -457,8 +523,8 @@ pub fn load(cfg: &RuntimeConfig, what: &str, path: &Path, hint: &str) -> Result<
         Err(e) => return Err(load_err(e)),
     };
     let spec = |o: &ort::value::Outlet| {
-        let (dtype, shape) = dtype_name(o.dtype());
-        TensorSpec { name: o.name().to_string(), dtype, shape }
+        let (dtype, shape, symbols) = dtype_name(o.dtype());
+        TensorSpec { name: o.name().to_string(), dtype, shape, symbols }
     };
     let inputs = session.inputs().iter().map(spec).collect();
     let outputs = session.outputs().iter().map(spec).collect();

@@ -18,7 +18,7 @@ use crate::config::{Config, Regions as RegionMode};
 use crate::imageio::{png_gray, png_gray16};
 use crate::masks::{BitMask, components};
 use crate::models::preprocess::resize_normalize_chw;
-use crate::models::{Expect, Input, Model, ModelError};
+use crate::models::{Contract, Expect, Input, Model, ModelError};
 use crate::store::StageWriter;
 use crate::vocab::Vocabulary;
 use projection::Gray8;
@@ -27,6 +27,20 @@ use projection::Gray8;
 pub const PANST3R_HINT: &str = "No public ONNX export of PanSt3R exists: export one with tools/export/panst3r_to_onnx.py \
      (needs the PanSt3R code and checkpoint; see docs/models.md) and set panst3r.model. For tests, \
      configs/fixtures.toml points at the fixture stand-in";
+
+/// The PanSt3R graph's contract: all crops in one call → class logits per query and masks
+/// per view and query; `class_emb` when the embeddings are not baked in.
+pub fn contract() -> Contract {
+    Contract {
+        what: "PanSt3R",
+        inputs: vec![Expect::f32("images", vec![Some(1), None, Some(3), None, None])],
+        outputs: vec![
+            Expect::f32("pred_logits", vec![Some(1), None, None]),
+            Expect::f32("pred_masks", vec![Some(1), None, None, None, None]),
+        ],
+        optional_inputs: vec!["class_emb"],
+    }
+}
 
 /// The PanSt3R graph and, when it takes them as input, the class embeddings.
 pub struct Panst3rModel {
@@ -41,15 +55,7 @@ impl Panst3rModel {
     pub fn load(config: &Config, vocab: &Vocabulary) -> Result<Self, ModelError> {
         let path = &config.panst3r.model;
         let model = crate::models::load(&config.runtime, "PanSt3R", path, PANST3R_HINT)?;
-        let f = |name, dims: Vec<Option<i64>>| Expect { name, dtype: "f32", dims };
-        model.check(
-            &[f("images", vec![Some(1), None, Some(3), None, None])],
-            &[
-                f("pred_logits", vec![Some(1), None, None]),
-                f("pred_masks", vec![Some(1), None, None, None, None]),
-            ],
-            &["class_emb"],
-        )?;
+        model.check(&contract())?;
         let contract = |detail: String| ModelError::Contract {
             what: "PanSt3R".into(),
             path: path.clone(),
@@ -325,19 +331,12 @@ impl StageRun for Panst3rStage {
         }
         let outputs = m
             .model
-            .run(inputs)
+            .run(inputs, &["pred_logits", "pred_masks"])
             .map_err(|e| StageError::fatal_from("PanSt3R inference failed", e))?;
         let model_ms = t.elapsed().as_secs_f64() * 1e3;
-        let pick = |name: &str| {
-            m.model
-                .outputs
-                .iter()
-                .position(|t| t.name == name)
-                .map(|i| &outputs[i])
-                .ok_or_else(|| StageError::fatal(format!("PanSt3R output {name} missing")))
+        let [(ls, logits), (ms, masks)] = &outputs[..] else {
+            return Err(StageError::fatal("PanSt3R returned fewer outputs than asked"));
         };
-        let (ls, logits) = pick("pred_logits")?;
-        let (ms, masks) = pick("pred_masks")?;
         let bad = |what: String| {
             StageError::fatal(format!(
                 "PanSt3R returned {what}; the graph does not fit the contract"

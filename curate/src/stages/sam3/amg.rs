@@ -1,9 +1,15 @@
-//! SAM's automatic mask generator on a point-prompt model: point grid → batched prompts →
-//! predicted-IoU and stability filters → boxes → box NMS → upsampling of survivors → crop
-//! layers with their own NMS → optional small-region cleanup. Ported from the SAM/SAM2
-//! `automatic_mask_generator.py` algorithm (`reference/sam3-onnx.md` §3.2); filters run on
-//! the model's low-resolution logits and only NMS survivors are upsampled, the usual speed
-//! trade-off (boxes are therefore known to within one low-resolution cell).
+//! SAM's automatic mask generator on a point-prompt model, as upstream runs it through
+//! SAM3's image predictor: point grid → batched prompts → per mask: predicted-IoU filter,
+//! hole filling on the low-resolution logits, stability score on the logits upsampled to
+//! the crop, binarisation and box at crop resolution, near-crop-edge filter → box NMS per
+//! crop → crop layers with their own NMS → optional small-region cleanup. SAM2's
+//! `automatic_mask_generator.py` with SAM3's `SAM2Transforms.postprocess_masks`; each step
+//! names its upstream source in `docs/models.md`.
+//!
+//! Upsampling every mask to the crop would cost a bilinear interpolation per pixel; the
+//! counts and the binary mask are computed exactly without most of them: inside a
+//! low-resolution quad whose four taps are all above a threshold (or all at or below it)
+//! every interpolated pixel is too, so only quads straddling a threshold are interpolated.
 
 use crate::masks::{BitMask, PixelBox};
 use projection::Rgb8;
@@ -17,9 +23,9 @@ pub struct AmgParams {
     pub points_y: u32,
     /// Prompts per model call.
     pub batch: usize,
-    /// Keep when predicted IoU > this.
+    /// Keep when predicted IoU > this (no filter when ≤ 0, as upstream).
     pub pred_iou_thresh: f32,
-    /// Keep when stability ≥ this.
+    /// Keep when stability ≥ this (no filter when ≤ 0, as upstream).
     pub stability_thresh: f32,
     /// Stability offset on the logits.
     pub stability_offset: f32,
@@ -35,22 +41,30 @@ pub struct AmgParams {
     pub crop_overlap_ratio: f64,
     /// Point downscale per layer.
     pub crop_points_downscale: u32,
-    /// Small-region cleanup area (0 = off).
+    /// Small-region cleanup area at full resolution (0 = off).
     pub min_region_area: u32,
-    /// Keep when the object-score logit > this.
-    pub object_score_thresh: f32,
+    /// Fill background components of the low-resolution logits of at most this many cells
+    /// (0 = off).
+    pub max_hole_area: u32,
+    /// Clear foreground components of the low-resolution logits of at most this many cells
+    /// (0 = off).
+    pub max_sprinkle_area: u32,
+    /// Drop a prompt's masks when its object-score logit is ≤ this; `None` = no gate.
+    pub object_score_thresh: Option<f32>,
 }
 
-/// Low-resolution output of one batch of prompts, borrowed from the model.
+/// Low-resolution output of some prompts of a batch, borrowed from the model.
 #[derive(Debug, Clone, Copy)]
 pub struct Prediction<'a> {
-    /// Predicted IoU, `P · 3`.
+    /// Index, in the points passed to [`Predictor::predict`], of the first prompt here.
+    pub first: usize,
+    /// Predicted IoU, `n · 3` for `n` prompts.
     pub iou: &'a [f32],
     /// Object-score logit per prompt.
     pub object: &'a [f32],
     /// Side of the square low-resolution logits.
     pub side: usize,
-    /// `P · 3 · side²` logits, prompt-major.
+    /// `n · 3 · side²` logits, prompt-major.
     pub logits: &'a [f32],
 }
 
@@ -59,7 +73,7 @@ pub trait Predictor {
     /// Encodes a window of the image (stretched to the model's input size).
     fn set_image(&mut self, window: &Rgb8) -> Result<(), String>;
     /// Predicts three masks per point (points in window pixel coordinates) and hands the
-    /// result to `sink` without copying it.
+    /// result to `sink` without copying it, in one or more consecutive parts.
     fn predict(
         &mut self,
         points: &[[f64; 2]],
@@ -84,27 +98,28 @@ pub struct GeneratedMask {
     pub crop_box: [u32; 4],
 }
 
-/// Stability score: `#(logit > t + offset) / #(logit > t − offset)`.
+/// SAM's `calculate_stability_score`: `#(logit > t + offset) / #(logit > t − offset)` in
+/// `f32`; NaN when nothing is above `t − offset` (0/0, which no threshold keeps).
 pub fn stability_score(logits: &[f32], threshold: f32, offset: f32) -> f32 {
     let hi = logits.iter().filter(|&&l| l > threshold + offset).count();
     let lo = logits.iter().filter(|&&l| l > threshold - offset).count();
-    if lo == 0 { 0.0 } else { hi as f32 / lo as f32 }
+    hi as f32 / lo as f32
 }
 
-/// IoU of two inclusive boxes, with areas as torchvision computes them for SAM's inclusive
-/// boxes: `(x1 − x0) · (y1 − y0)`.
-pub fn box_iou(a: &[f64; 4], b: &[f64; 4]) -> f64 {
-    let area = |r: &[f64; 4]| (r[2] - r[0]).max(0.0) * (r[3] - r[1]).max(0.0);
+/// IoU of two boxes as torchvision's `nms` computes it for SAM's inclusive boxes: in `f32`,
+/// areas `(x1 − x0) · (y1 − y0)`.
+pub fn box_iou(a: &[f32; 4], b: &[f32; 4]) -> f32 {
+    let area = |r: &[f32; 4]| (r[2] - r[0]) * (r[3] - r[1]);
     let iw = (a[2].min(b[2]) - a[0].max(b[0])).max(0.0);
     let ih = (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
     let inter = iw * ih;
-    let union = area(a) + area(b) - inter;
-    if union <= 0.0 { 0.0 } else { inter / union }
+    inter / (area(a) + area(b) - inter)
 }
 
-/// Greedy NMS: indices kept, highest score first (ties: lower index first), suppressing
-/// every later box whose IoU with a kept one is above `thresh` (torchvision semantics).
-pub fn nms(boxes: &[[f64; 4]], scores: &[f64], thresh: f64) -> Vec<usize> {
+/// torchvision's `batched_nms` with one class: indices kept, highest score first (a stable
+/// sort: ties keep the lower index first), suppressing every later box whose `f32` IoU with
+/// a kept one is above `thresh`.
+pub fn nms(boxes: &[[f32; 4]], scores: &[f32], thresh: f64) -> Vec<usize> {
     let mut order: Vec<usize> = (0..boxes.len()).collect();
     order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]).then(a.cmp(&b)));
     let mut keep: Vec<usize> = Vec::new();
@@ -115,7 +130,7 @@ pub fn nms(boxes: &[[f64; 4]], scores: &[f64], thresh: f64) -> Vec<usize> {
         }
         keep.push(i);
         for &j in &order[pos + 1..] {
-            if !removed[j] && box_iou(&boxes[i], &boxes[j]) > thresh {
+            if !removed[j] && f64::from(box_iou(&boxes[i], &boxes[j])) > thresh {
                 removed[j] = true;
             }
         }
@@ -123,7 +138,8 @@ pub fn nms(boxes: &[[f64; 4]], scores: &[f64], thresh: f64) -> Vec<usize> {
     keep
 }
 
-/// Crop windows `[x0, y0, x1, y1)` with their layer, as SAM's `generate_crop_boxes`.
+/// Crop windows `[x0, y0, x1, y1)` with their layer, as SAM's `generate_crop_boxes`
+/// (x-major within a layer: `product(x0s, y0s)`).
 pub fn crop_boxes(
     width: u32,
     height: u32,
@@ -138,8 +154,8 @@ pub fn crop_boxes(
         let cw = ((overlap * (n - 1)) as f64 + width as f64) / n as f64;
         let ch = ((overlap * (n - 1)) as f64 + height as f64) / n as f64;
         let (cw, ch) = (cw.ceil() as u32, ch.ceil() as u32);
-        for iy in 0..n {
-            for ix in 0..n {
+        for ix in 0..n {
+            for iy in 0..n {
                 let x0 = (cw - overlap) * ix;
                 let y0 = (ch - overlap) * iy;
                 out.push(([x0, y0, (x0 + cw).min(width), (y0 + ch).min(height)], layer + 1));
@@ -149,21 +165,733 @@ pub fn crop_boxes(
     out
 }
 
-/// A candidate before upsampling: low-resolution logits kept around its positive cells.
+/// SAM3's low-resolution post-processing (`SAM2Transforms.postprocess_masks` before its
+/// upsampling) of one mask's `side × side` logits: every 8-connected component of cells
+/// `≤ threshold` with at most `max_hole_area` cells (border-touching ones too) becomes
+/// `threshold + 10`; then every 8-connected component of cells `> threshold` in the
+/// original logits with at most `max_sprinkle_area` cells becomes `threshold − 10`. Returns
+/// `None` when nothing changes, else the new logits, written into `out`.
+pub fn fill_holes<'a>(
+    logits: &[f32],
+    side: usize,
+    threshold: f32,
+    max_hole_area: u32,
+    max_sprinkle_area: u32,
+    out: &'a mut Vec<f32>,
+) -> Option<&'a [f32]> {
+    let mut scan = Scan::default();
+    scan.run(logits, side, threshold, threshold);
+    let mut runs = RunLabels::default();
+    let (h, s) = (max_hole_area, max_sprinkle_area);
+    fill_small_cells(logits, side, threshold, scan.above_hi, h, s, &mut runs, out)
+        .0
+        .then_some(out.as_slice())
+}
+
+/// [`fill_holes`] with the box of cells above the threshold known (`fg`): whether `out`
+/// holds changed logits, and the box of the cells filled as holes.
+#[allow(clippy::too_many_arguments)]
+fn fill_small_cells(
+    logits: &[f32],
+    side: usize,
+    t: f32,
+    fg: Option<Region>,
+    max_hole_area: u32,
+    max_sprinkle_area: u32,
+    runs: &mut RunLabels,
+    out: &mut Vec<f32>,
+) -> (bool, Option<Region>) {
+    let mut changed = false;
+    let mut filled: Option<Region> = None;
+    let mut write = |out: &mut Vec<f32>, row: usize, x0: usize, x1: usize, value: f32| {
+        if !changed {
+            out.clear();
+            out.extend_from_slice(logits);
+            changed = true;
+        }
+        out[row * side + x0..row * side + x1].fill(value);
+        if value > t {
+            let b = filled.get_or_insert([x0, row, x1 - 1, row]);
+            *b = [b[0].min(x0), b[1].min(row), b[2].max(x1 - 1), b[3].max(row)];
+        }
+    };
+    let all = [0, 0, side - 1, side - 1];
+    if max_hole_area > 0 {
+        let area = u64::from(max_hole_area);
+        match fg {
+            // All background: one component of side² cells.
+            None if (side * side) as u64 <= area => {
+                for row in 0..side {
+                    write(out, row, 0, side, t + 10.0);
+                }
+            }
+            None => {}
+            Some(f) => {
+                // Every cell outside the box of foreground cells is background, and each
+                // connected piece of that outside belongs to one component. When every
+                // piece is larger than a hole, components reaching it are not holes and
+                // only the box (plus a ring of one cell, for connectivity) needs labelling.
+                let pieces = outside_pieces(f, side);
+                let window = if pieces.iter().all(|&p| p == 0 || p > area) {
+                    [
+                        f[0].saturating_sub(1),
+                        f[1].saturating_sub(1),
+                        (f[2] + 1).min(side - 1),
+                        (f[3] + 1).min(side - 1),
+                    ]
+                } else {
+                    all
+                };
+                runs.label(logits, side, t, true, window, if window == all { all } else { f });
+                for r in 0..runs.runs.len() {
+                    let root = runs.find(r as u32) as usize;
+                    if !runs.outside[root] && runs.area[root] <= area {
+                        let (row, x0, x1) = runs.runs[r];
+                        write(out, row as usize, x0 as usize, x1 as usize, t + 10.0);
+                    }
+                }
+            }
+        }
+    }
+    if max_sprinkle_area > 0
+        && let Some(f) = fg
+    {
+        // Foreground components lie inside its box; labelled on the original logits.
+        runs.label(logits, side, t, false, f, f);
+        for r in 0..runs.runs.len() {
+            let root = runs.find(r as u32) as usize;
+            if runs.area[root] <= u64::from(max_sprinkle_area) {
+                let (row, x0, x1) = runs.runs[r];
+                write(out, row as usize, x0 as usize, x1 as usize, t - 10.0);
+            }
+        }
+    }
+    (changed, filled)
+}
+
+/// Areas of the connected pieces of the cells outside the box `f` (8-connected): the top
+/// and bottom strips are apart when the box spans the full width, the left and right ones
+/// when it spans the full height; otherwise all is one ring. Zero = no piece.
+fn outside_pieces(f: Region, side: usize) -> [u64; 2] {
+    let s = side as u64;
+    let [c0, r0, c1, r1] = f.map(|v| v as u64);
+    let (left, right, top, bottom) = (c0, s - 1 - c1, r0, s - 1 - r1);
+    if left == 0 && right == 0 {
+        [top * s, bottom * s]
+    } else if top == 0 && bottom == 0 {
+        [left * s, right * s]
+    } else {
+        [s * s - (c1 - c0 + 1) * (r1 - r0 + 1), 0]
+    }
+}
+
+/// 8-connected components of the cells on one side of a threshold, as runs per row.
+#[derive(Default)]
+struct RunLabels {
+    /// `(row, x0, x1)`, `x0..x1`, row-major.
+    runs: Vec<(u32, u32, u32)>,
+    parent: Vec<u32>,
+    /// Cells per component, at the root run.
+    area: Vec<u64>,
+    /// Whether the component reaches a cell outside the inner box, at the root run.
+    outside: Vec<bool>,
+}
+
+impl RunLabels {
+    fn find(&mut self, mut r: u32) -> u32 {
+        while self.parent[r as usize] != r {
+            let p = self.parent[self.parent[r as usize] as usize];
+            self.parent[r as usize] = p;
+            r = p;
+        }
+        r
+    }
+
+    /// Labels the cells `≤ t` (`background`) or `> t` of `logits` inside `window`
+    /// (inclusive `[c0, r0, c1, r1]`), marking components that reach a cell outside
+    /// `inner` (inside the window).
+    fn label(
+        &mut self,
+        logits: &[f32],
+        side: usize,
+        t: f32,
+        background: bool,
+        window: Region,
+        inner: Region,
+    ) {
+        self.runs.clear();
+        self.parent.clear();
+        self.area.clear();
+        self.outside.clear();
+        let [wc0, wr0, wc1, wr1] = window;
+        let mut prev = 0..0;
+        for y in wr0..=wr1 {
+            let row = &logits[y * side + wc0..=y * side + wc1];
+            let start = self.runs.len();
+            // A plain count vectorises; rows on one side only are one run or none.
+            let above = row.iter().map(|&v| u32::from(v > t)).sum::<u32>() as usize;
+            let inside = if background { row.len() - above } else { above };
+            let off = wc0 as u32;
+            if inside == row.len() {
+                self.runs.push((y as u32, off, off + row.len() as u32));
+            } else if inside > 0 {
+                let mut x = 0;
+                while x < row.len() {
+                    while x < row.len() && ((row[x] > t) == background) {
+                        x += 1;
+                    }
+                    let x0 = x;
+                    while x < row.len() && ((row[x] > t) != background) {
+                        x += 1;
+                    }
+                    if x > x0 {
+                        self.runs.push((y as u32, off + x0 as u32, off + x as u32));
+                    }
+                }
+            }
+            let cur = start..self.runs.len();
+            let ring_row = y < inner[1] || y > inner[3];
+            for r in cur.clone() {
+                self.parent.push(r as u32);
+                let (_, a0, a1) = self.runs[r];
+                self.area.push(u64::from(a1 - a0));
+                self.outside
+                    .push(ring_row || (a0 as usize) < inner[0] || (a1 as usize) > inner[2] + 1);
+            }
+            // Runs of adjacent rows touch (8-connected) when their column ranges, one
+            // widened by a cell on each side, overlap.
+            let (mut i, mut j) = (prev.start, cur.start);
+            while i < prev.end && j < cur.end {
+                let (_, p0, p1) = self.runs[i];
+                let (_, c0, c1) = self.runs[j];
+                if p0 <= c1 && c0 <= p1 {
+                    let (a, b) = (self.find(i as u32), self.find(j as u32));
+                    if a != b {
+                        let (lo, hi) = (a.min(b), a.max(b));
+                        self.parent[hi as usize] = lo;
+                        self.area[lo as usize] += self.area[hi as usize];
+                        self.outside[lo as usize] |= self.outside[hi as usize];
+                    }
+                }
+                if p1 < c1 {
+                    i += 1;
+                } else {
+                    j += 1;
+                }
+            }
+            prev = cur;
+        }
+    }
+}
+
+/// One pass over a mask's logits: the boxes of the cells above two thresholds.
+#[derive(Default)]
+struct Scan {
+    col_max: Vec<f32>,
+    /// Cells `> hi`.
+    above_hi: Option<Region>,
+    /// Cells `> lo`.
+    above_lo: Option<Region>,
+}
+
+impl Scan {
+    fn run(&mut self, logits: &[f32], side: usize, hi: f32, lo: f32) {
+        self.col_max.clear();
+        self.col_max.resize(side, f32::NEG_INFINITY);
+        let (mut rows_hi, mut rows_lo) = (None::<(usize, usize)>, None::<(usize, usize)>);
+        for (r, row) in logits.chunks_exact(side).enumerate() {
+            // Counts and an element-wise maximum vectorise; the box comes from row counts
+            // and column maxima.
+            let (mut n_hi, mut n_lo) = (0u32, 0u32);
+            for (m, &v) in self.col_max.iter_mut().zip(row) {
+                n_hi += u32::from(v > hi);
+                n_lo += u32::from(v > lo);
+                *m = if v > *m { v } else { *m };
+            }
+            if n_hi > 0 {
+                rows_hi = Some((rows_hi.map_or(r, |(a, _)| a), r));
+            }
+            if n_lo > 0 {
+                rows_lo = Some((rows_lo.map_or(r, |(a, _)| a), r));
+            }
+        }
+        let cols = |t: f32| {
+            let first = self.col_max.iter().position(|&m| m > t)?;
+            let last = self.col_max.iter().rposition(|&m| m > t)?;
+            Some((first, last))
+        };
+        let boxed = |rows: Option<(usize, usize)>, cols: Option<(usize, usize)>| {
+            let ((r0, r1), (c0, c1)) = (rows?, cols?);
+            Some([c0, r0, c1, r1])
+        };
+        self.above_hi = boxed(rows_hi, cols(hi));
+        self.above_lo = boxed(rows_lo, cols(lo));
+    }
+}
+
+/// One axis of `F.interpolate(mode="bilinear", align_corners=False)` from `side` cells to
+/// `out` pixels, with PyTorch's `f32` source index and weights.
+#[derive(Debug, Clone)]
+struct Axis {
+    /// Pixels whose first tap is cell `i`: `start[i]..start[i + 1]`.
+    start: Vec<u32>,
+    /// Weight of the first tap, per pixel.
+    w0: Vec<f32>,
+    /// Weight of the second tap (cell `min(i + 1, side − 1)`), per pixel.
+    w1: Vec<f32>,
+    /// Pixels per cell: `start[i + 1] − start[i]`.
+    width: Vec<u32>,
+}
+
+impl Axis {
+    fn new(side: usize, out: u32) -> Self {
+        let scale = side as f32 / out as f32;
+        let mut start = vec![out; side + 1];
+        let (mut w0, mut w1) = (Vec::with_capacity(out as usize), Vec::with_capacity(out as usize));
+        for x in (0..out).rev() {
+            let src = (scale * (x as f32 + 0.5) - 0.5).max(0.0);
+            let i0 = (src.floor() as usize).min(side - 1);
+            let l1 = (src - i0 as f32).clamp(0.0, 1.0);
+            start[i0] = x;
+            w0.push(1.0 - l1);
+            w1.push(l1);
+        }
+        w0.reverse();
+        w1.reverse();
+        // Cells no pixel starts at (downsampling) own an empty range.
+        for i in (0..side).rev() {
+            start[i] = start[i].min(start[i + 1]);
+        }
+        let width = start.windows(2).map(|w| w[1] - w[0]).collect();
+        Self { start, w0, w1, width }
+    }
+
+    fn range(&self, i: usize) -> std::ops::Range<u32> {
+        self.start[i]..self.start[i + 1]
+    }
+}
+
+/// Bilinear upsampling of `side²` logits to a `w × h` crop, evaluated only where a
+/// threshold is straddled.
+#[derive(Debug, Clone)]
+pub struct Resampler {
+    side: usize,
+    width: u32,
+    height: u32,
+    cols: Axis,
+    rows: Axis,
+}
+
+/// Cells `[c0, r0, c1, r1]` (inclusive) outside which every logit is at or below a threshold.
+type Region = [usize; 4];
+
+impl Resampler {
+    /// For `side × side` logits and a `width × height` crop.
+    pub fn new(side: usize, width: u32, height: u32) -> Self {
+        Self { side, width, height, cols: Axis::new(side, width), rows: Axis::new(side, height) }
+    }
+
+    /// Every upsampled value, row-major (the reference the other methods agree with).
+    pub fn upsample(&self, logits: &[f32]) -> Vec<f32> {
+        let s = self.side;
+        let mut out = Vec::with_capacity(self.width as usize * self.height as usize);
+        for j in 0..s {
+            let j1 = (j + 1).min(s - 1);
+            for y in self.rows.range(j) {
+                let (wy0, wy1) = (self.rows.w0[y as usize], self.rows.w1[y as usize]);
+                for i in 0..s {
+                    let i1 = (i + 1).min(s - 1);
+                    let q = [
+                        logits[j * s + i],
+                        logits[j * s + i1],
+                        logits[j1 * s + i],
+                        logits[j1 * s + i1],
+                    ];
+                    for x in self.cols.range(i) {
+                        out.push(self.value(q, x, wy0, wy1));
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    #[inline]
+    fn value(&self, q: [f32; 4], x: u32, wy0: f32, wy1: f32) -> f32 {
+        let (wx0, wx1) = (self.cols.w0[x as usize], self.cols.w1[x as usize]);
+        (q[0] * wx0 + q[1] * wx1) * wy0 + (q[2] * wx0 + q[3] * wx1) * wy1
+    }
+
+    /// For the row pair `j`, `j + 1` and the quads `qx`: each quad's smallest and largest
+    /// tap, into `qmin`/`qmax` (index 0 = the first quad of `qx`).
+    fn quad_bounds(&self, logits: &[f32], j: usize, qx: (usize, usize), b: &mut QuadBuf) {
+        let s = self.side;
+        let j1 = (j + 1).min(s - 1);
+        let (q0, q1) = qx;
+        let (ra, rb) = (&logits[j * s..(j + 1) * s], &logits[j1 * s..(j1 + 1) * s]);
+        let n = q1 - q0 + 1;
+        // Quads with a second tap to their right; the one at the last column (if any) has
+        // both taps there.
+        let pairs = n.min(s - 1 - q0);
+        b.qmin.clear();
+        b.qmax.clear();
+        // Four shifted slices of equal length: the loops vectorise.
+        let (a0, a1) = (&ra[q0..q0 + pairs], &ra[q0 + 1..q0 + pairs + 1]);
+        let (c0, c1) = (&rb[q0..q0 + pairs], &rb[q0 + 1..q0 + pairs + 1]);
+        let taps = a0.iter().zip(a1).zip(c0.iter().zip(c1));
+        b.qmin.extend(taps.clone().map(|((&p, &q), (&r, &t))| min4(p, q, r, t)));
+        b.qmax.extend(taps.map(|((&p, &q), (&r, &t))| max4(p, q, r, t)));
+        if pairs < n {
+            let (p, r) = (ra[s - 1], rb[s - 1]);
+            b.qmin.push(min4(p, p, r, r));
+            b.qmax.push(max4(p, p, r, r));
+        }
+    }
+
+    /// The quad at cells `(i, j)` interpolated along x, for each of its pixel columns:
+    /// `h0 = a·w0 + b·w1` (row `j`) and `h1` (row `j + 1`), so that a pixel is
+    /// `h0·wy0 + h1·wy1`, the operations of [`Resampler::upsample`] in its order.
+    fn rows_of_quad(
+        &self,
+        logits: &[f32],
+        j: usize,
+        i: usize,
+        h0: &mut Vec<f32>,
+        h1: &mut Vec<f32>,
+    ) {
+        let s = self.side;
+        let (i1, j1) = ((i + 1).min(s - 1), (j + 1).min(s - 1));
+        let q = [logits[j * s + i], logits[j * s + i1], logits[j1 * s + i], logits[j1 * s + i1]];
+        let xs = self.cols.range(i);
+        let (w0, w1) = (
+            &self.cols.w0[xs.start as usize..xs.end as usize],
+            &self.cols.w1[xs.start as usize..xs.end as usize],
+        );
+        h0.extend(w0.iter().zip(w1).map(|(&u, &v)| q[0] * u + q[1] * v));
+        h1.extend(w0.iter().zip(w1).map(|(&u, &v)| q[2] * u + q[3] * v));
+    }
+
+    /// The quads (by first cell) that can hold an upsampled value above the threshold of
+    /// `region`: columns and rows, inclusive.
+    fn quads(&self, region: Region) -> ((usize, usize), (usize, usize)) {
+        let [c0, r0, c1, r1] = region;
+        ((c0.saturating_sub(1), c1), (r0.saturating_sub(1), r1))
+    }
+
+    /// `(#(> hi), #(> lo))` over the upsampled crop, `lo ≤ hi`; `region` bounds the cells
+    /// above `lo`.
+    pub fn counts(&self, logits: &[f32], region: Region, hi: f32, lo: f32) -> (u64, u64) {
+        self.counts_with(logits, region, hi, lo, &mut QuadBuf::default())
+    }
+
+    fn counts_with(
+        &self,
+        logits: &[f32],
+        region: Region,
+        hi: f32,
+        lo: f32,
+        b: &mut QuadBuf,
+    ) -> (u64, u64) {
+        let (qx, qy) = self.quads(region);
+        let widths = &self.cols.width[qx.0..=qx.1];
+        let (mut n_hi, mut n_lo) = (0u64, 0u64);
+        for j in qy.0..=qy.1 {
+            let ys = self.rows.range(j);
+            if ys.is_empty() {
+                continue;
+            }
+            // Quads with all four taps above a threshold count whole; those straddling a
+            // threshold are flagged. One pass over four shifted slices: it vectorises.
+            let s = self.side;
+            let j1 = (j + 1).min(s - 1);
+            let (ra, rb) = (&logits[j * s..(j + 1) * s], &logits[j1 * s..(j1 + 1) * s]);
+            let (q0, n) = (qx.0, qx.1 - qx.0 + 1);
+            let pairs = n.min(s - 1 - q0);
+            b.flags.clear();
+            b.flags.resize(n, 0);
+            let classify = |mn: f32, mx: f32, w: u32, f: &mut u8| {
+                let mixed_lo = (mn <= lo) & (mx > lo);
+                let mixed_hi = (mn <= hi) & (mx > hi);
+                *f = u8::from(mixed_lo) | (u8::from(mixed_hi) << 1);
+                (w * u32::from(mn > hi), w * u32::from(mn > lo))
+            };
+            let taps = ra[q0..q0 + pairs]
+                .iter()
+                .zip(&ra[q0 + 1..q0 + pairs + 1])
+                .zip(rb[q0..q0 + pairs].iter().zip(&rb[q0 + 1..q0 + pairs + 1]));
+            let (mut full_hi, mut full_lo) = (0u32, 0u32);
+            for ((((&p, &q), (&r, &t)), &w), f) in taps.zip(widths).zip(b.flags.iter_mut()) {
+                let (h, l) = classify(min4(p, q, r, t), max4(p, q, r, t), w, f);
+                full_hi += h;
+                full_lo += l;
+            }
+            if pairs < n {
+                let (p, r) = (ra[s - 1], rb[s - 1]);
+                let (h, l) = classify(
+                    min4(p, p, r, r),
+                    max4(p, p, r, r),
+                    widths[n - 1],
+                    &mut b.flags[n - 1],
+                );
+                full_hi += h;
+                full_lo += l;
+            }
+            let rows = u64::from(ys.end - ys.start);
+            n_hi += u64::from(full_hi) * rows;
+            n_lo += u64::from(full_lo) * rows;
+            // Quads straddling a threshold: every pixel interpolated.
+            for (k, &f) in b.flags.iter().enumerate() {
+                if f == 0 {
+                    continue;
+                }
+                let (mixed_lo, mixed_hi) = (f & 1 != 0, f & 2 != 0);
+                let i = qx.0 + k;
+                b.h0.clear();
+                b.h1.clear();
+                self.rows_of_quad(logits, j, i, &mut b.h0, &mut b.h1);
+                for y in ys.clone() {
+                    let (wy0, wy1) = (self.rows.w0[y as usize], self.rows.w1[y as usize]);
+                    for (&h0, &h1) in b.h0.iter().zip(&b.h1) {
+                        let v = h0 * wy0 + h1 * wy1;
+                        n_lo += u64::from(mixed_lo & (v > lo));
+                        n_hi += u64::from(mixed_hi & (v > hi));
+                    }
+                }
+            }
+        }
+        (n_hi, n_lo)
+    }
+
+    /// The inclusive box (crop frame) of the upsampled pixels `> t`, `None` when there are
+    /// none; `region` bounds the cells above `t`. The box of [`Resampler::binarise`],
+    /// without writing the mask: each edge is searched from the outside in, one line of
+    /// quads at a time, so only the quads along the box's border are looked at.
+    pub fn mask_box(&self, logits: &[f32], region: Region, t: f32) -> Option<PixelBox> {
+        let (qx, qy) = self.quads(region);
+        let top = (qy.0..=qy.1).find_map(|j| self.extreme_in_quad_row(logits, j, qx, t, false))?;
+        let bottom =
+            (qy.0..=qy.1).rev().find_map(|j| self.extreme_in_quad_row(logits, j, qx, t, true))?;
+        let left = (qx.0..=qx.1).find_map(|i| self.extreme_in_quad_col(logits, i, qy, t, false))?;
+        let right =
+            (qx.0..=qx.1).rev().find_map(|i| self.extreme_in_quad_col(logits, i, qy, t, true))?;
+        Some([left, top, right, bottom])
+    }
+
+    /// The four taps of the quad whose first cell is `(i, j)`.
+    #[inline]
+    fn taps(&self, logits: &[f32], i: usize, j: usize) -> [f32; 4] {
+        let s = self.side;
+        let (i1, j1) = ((i + 1).min(s - 1), (j + 1).min(s - 1));
+        [logits[j * s + i], logits[j * s + i1], logits[j1 * s + i], logits[j1 * s + i1]]
+    }
+
+    /// In the quad row `j` (quads `qx`), the first (or, `last`, the last) pixel row holding
+    /// a pixel `> t`, as [`Resampler::binarise`] decides pixels: a quad with every tap above
+    /// `t` is above everywhere, a straddling one is interpolated.
+    fn extreme_in_quad_row(
+        &self,
+        logits: &[f32],
+        j: usize,
+        qx: (usize, usize),
+        t: f32,
+        last: bool,
+    ) -> Option<u32> {
+        let ys = self.rows.range(j);
+        if ys.is_empty() {
+            return None;
+        }
+        let mut mixed: Vec<([f32; 4], std::ops::Range<u32>)> = Vec::new();
+        for i in qx.0..=qx.1 {
+            let xs = self.cols.range(i);
+            if xs.is_empty() {
+                continue;
+            }
+            let q = self.taps(logits, i, j);
+            let (mn, mx) = (min4(q[0], q[1], q[2], q[3]), max4(q[0], q[1], q[2], q[3]));
+            if mn > t {
+                return Some(if last { ys.end - 1 } else { ys.start });
+            }
+            if mx > t {
+                mixed.push((q, xs));
+            }
+        }
+        let found = |y: u32| {
+            let (wy0, wy1) = (self.rows.w0[y as usize], self.rows.w1[y as usize]);
+            mixed.iter().any(|(q, xs)| xs.clone().any(|x| self.value(*q, x, wy0, wy1) > t))
+        };
+        if last { ys.rev().find(|&y| found(y)) } else { ys.clone().find(|&y| found(y)) }
+    }
+
+    /// In the quad column `i` (quads `qy`), the first (or, `last`, the last) pixel column
+    /// holding a pixel `> t`; see [`Resampler::extreme_in_quad_row`].
+    fn extreme_in_quad_col(
+        &self,
+        logits: &[f32],
+        i: usize,
+        qy: (usize, usize),
+        t: f32,
+        last: bool,
+    ) -> Option<u32> {
+        let xs = self.cols.range(i);
+        if xs.is_empty() {
+            return None;
+        }
+        let mut mixed: Vec<([f32; 4], std::ops::Range<u32>)> = Vec::new();
+        for j in qy.0..=qy.1 {
+            let ys = self.rows.range(j);
+            if ys.is_empty() {
+                continue;
+            }
+            let q = self.taps(logits, i, j);
+            let (mn, mx) = (min4(q[0], q[1], q[2], q[3]), max4(q[0], q[1], q[2], q[3]));
+            if mn > t {
+                return Some(if last { xs.end - 1 } else { xs.start });
+            }
+            if mx > t {
+                mixed.push((q, ys));
+            }
+        }
+        let found = |x: u32| {
+            mixed.iter().any(|(q, ys)| {
+                ys.clone().any(|y| {
+                    let (wy0, wy1) = (self.rows.w0[y as usize], self.rows.w1[y as usize]);
+                    self.value(*q, x, wy0, wy1) > t
+                })
+            })
+        };
+        if last { xs.rev().find(|&x| found(x)) } else { xs.clone().find(|&x| found(x)) }
+    }
+
+    /// The upsampled mask `> t` (crop frame) and its inclusive box, `None` when empty;
+    /// `region` bounds the cells above `t`. `scratch` is a crop-sized mask left empty.
+    pub fn binarise(
+        &self,
+        logits: &[f32],
+        region: Region,
+        t: f32,
+        scratch: &mut BitMask,
+    ) -> Option<(PixelBox, BitMask)> {
+        self.binarise_with(logits, region, t, scratch, &mut QuadBuf::default())
+    }
+
+    fn binarise_with(
+        &self,
+        logits: &[f32],
+        region: Region,
+        t: f32,
+        scratch: &mut BitMask,
+        b: &mut QuadBuf,
+    ) -> Option<(PixelBox, BitMask)> {
+        let (qx, qy) = self.quads(region);
+        let mut bx = [u32::MAX, u32::MAX, 0, 0];
+        for j in qy.0..=qy.1 {
+            let ys = self.rows.range(j);
+            if ys.is_empty() {
+                continue;
+            }
+            self.quad_bounds(logits, j, qx, b);
+            // Spans of consecutive full quads (pixels), and the quads straddling t.
+            b.spans.clear();
+            b.mixed.clear();
+            b.h0.clear();
+            b.h1.clear();
+            for (k, (&mn, &mx)) in b.qmin.iter().zip(&b.qmax).enumerate() {
+                let xs = self.cols.range(qx.0 + k);
+                if mn > t {
+                    match b.spans.last_mut() {
+                        Some(last) if last.1 == xs.start => last.1 = xs.end,
+                        _ => b.spans.push((xs.start, xs.end)),
+                    }
+                } else if mx > t {
+                    b.mixed.push((qx.0 + k, b.h0.len()));
+                    self.rows_of_quad(logits, j, qx.0 + k, &mut b.h0, &mut b.h1);
+                }
+            }
+            if b.spans.is_empty() && b.mixed.is_empty() {
+                continue;
+            }
+            for y in ys {
+                let (wy0, wy1) = (self.rows.w0[y as usize], self.rows.w1[y as usize]);
+                let (mut x0, mut x1) = (u32::MAX, 0u32);
+                for &(a, e) in &b.spans {
+                    if a < e {
+                        scratch.set_run(y, a, e);
+                        (x0, x1) = (x0.min(a), x1.max(e - 1));
+                    }
+                }
+                for &(i, at) in &b.mixed {
+                    let xs = self.cols.range(i);
+                    let (h0, h1) = (&b.h0[at..], &b.h1[at..]);
+                    for ((x, &h0), &h1) in xs.zip(h0).zip(h1) {
+                        if h0 * wy0 + h1 * wy1 > t {
+                            scratch.set(x, y);
+                            (x0, x1) = (x0.min(x), x1.max(x));
+                        }
+                    }
+                }
+                if x0 != u32::MAX {
+                    bx = [bx[0].min(x0), bx[1].min(y), bx[2].max(x1), bx[3].max(y)];
+                }
+            }
+        }
+        if bx[0] == u32::MAX {
+            return None;
+        }
+        let mask = scratch.crop(bx);
+        scratch.clear_rows(bx[1], bx[3]);
+        Some((bx, mask))
+    }
+}
+
+#[inline]
+fn min4(a: f32, b: f32, c: f32, d: f32) -> f32 {
+    let m = |x: f32, y: f32| if x < y { x } else { y };
+    m(m(a, b), m(c, d))
+}
+
+#[inline]
+fn max4(a: f32, b: f32, c: f32, d: f32) -> f32 {
+    let m = |x: f32, y: f32| if x > y { x } else { y };
+    m(m(a, b), m(c, d))
+}
+
+/// Reusable buffers of the quad passes.
+#[derive(Debug, Default)]
+struct QuadBuf {
+    qmin: Vec<f32>,
+    qmax: Vec<f32>,
+    flags: Vec<u8>,
+    /// One quad's interpolation along x of its top and bottom taps, per pixel column.
+    h0: Vec<f32>,
+    h1: Vec<f32>,
+    spans: Vec<(u32, u32)>,
+    /// Quads straddling the threshold, with where their columns start in `h0`, `h1`.
+    mixed: Vec<(usize, usize)>,
+}
+
+/// The cells above `t`, as an inclusive box, `None` when there are none.
+pub fn region_above(logits: &[f32], side: usize, t: f32) -> Option<Region> {
+    let mut scan = Scan::default();
+    scan.run(logits, side, t, t);
+    scan.above_lo
+}
+
+/// A mask that passed every per-mask filter: its box at crop resolution, and the
+/// low-resolution cells that decide its pixels (the mask is made only if NMS keeps it).
 struct Candidate {
     iou: f32,
     stability: f32,
     point: [f64; 2],
-    /// Box in window pixels (inclusive), from the low-resolution mask.
-    bbox: [f64; 4],
-    /// Region of stored cells `[c0, r0, c1, r1]` inclusive.
-    region: [usize; 4],
-    /// Logits of the region, quantised to 1/256.
-    logits: Vec<i16>,
-}
-
-fn quantise(l: f32) -> i16 {
-    (l * 256.0).round().clamp(i16::MIN as f32, i16::MAX as f32) as i16
+    /// Inclusive box, crop frame.
+    bbox: PixelBox,
+    /// Side of the low-resolution logits.
+    side: usize,
+    /// Bounds the cells above `t − offset`.
+    region: Region,
+    /// Cells `[c0, r0, c1, r1]` (inclusive) copied into `cells`, row-major: the region
+    /// with a one-cell border, every tap its quads read.
+    stored: Region,
+    cells: Vec<f32>,
 }
 
 /// Extracts one window of the image.
@@ -181,136 +909,120 @@ fn window_of(image: &Rgb8, b: [u32; 4]) -> Rgb8 {
     out
 }
 
-/// Upsamples a candidate's logits (bilinear, half-pixel centres as `F.interpolate` with
-/// `align_corners=False`) to the window and thresholds them into an image-sized mask.
-fn upsample(
-    c: &Candidate,
-    side: usize,
-    window: [u32; 4],
-    image_w: u32,
-    image_h: u32,
-    threshold: f32,
-) -> BitMask {
-    let (ww, wh) = ((window[2] - window[0]) as f64, (window[3] - window[1]) as f64);
-    let (sx, sy) = (side as f64 / ww, side as f64 / wh);
-    let [c0, r0, c1, r1] = c.region;
-    let rw = c1 - c0 + 1;
-    let at = |col: usize, row: usize| -> f32 {
-        if col < c0 || col > c1 || row < r0 || row > r1 {
-            return f32::NEG_INFINITY;
-        }
-        c.logits[(row - r0) * rw + (col - c0)] as f32 / 256.0
-    };
-    let mut mask = BitMask::new(image_w, image_h);
-    // Window pixels whose taps can reach a stored cell.
-    let px0 = (((c0 as f64) / sx).floor() as i64 - 1).max(0) as u32;
-    let px1 = ((((c1 + 1) as f64) / sx).ceil() as u32 + 1).min(ww as u32);
-    let py0 = (((r0 as f64) / sy).floor() as i64 - 1).max(0) as u32;
-    let py1 = ((((r1 + 1) as f64) / sy).ceil() as u32 + 1).min(wh as u32);
-    let tap = |dst: u32, scale: f64| {
-        let src = ((dst as f64 + 0.5) * scale - 0.5).max(0.0);
-        let i0 = (src.floor() as usize).min(side - 1);
-        let i1 = (i0 + 1).min(side - 1);
-        (i0, i1, (src - i0 as f64) as f32)
-    };
-    let cols: Vec<(usize, usize, f32)> = (px0..px1).map(|x| tap(x, sx)).collect();
-    for y in py0..py1 {
-        let (y0, y1, fy) = tap(y, sy);
-        for (k, &(x0, x1, fx)) in cols.iter().enumerate() {
-            let (a, b, cc, d) = (at(x0, y0), at(x1, y0), at(x0, y1), at(x1, y1));
-            if a == f32::NEG_INFINITY
-                && b == f32::NEG_INFINITY
-                && cc == f32::NEG_INFINITY
-                && d == f32::NEG_INFINITY
-            {
-                continue;
-            }
-            let lift = |v: f32| if v == f32::NEG_INFINITY { -1e4 } else { v };
-            let top = lift(a) * (1.0 - fx) + lift(b) * fx;
-            let bottom = lift(cc) * (1.0 - fx) + lift(d) * fx;
-            if top * (1.0 - fy) + bottom * fy > threshold {
-                mask.set(window[0] + px0 + k as u32, window[1] + y);
-            }
-        }
-    }
-    mask
+fn box_f32(b: PixelBox) -> [f32; 4] {
+    [b[0] as f32, b[1] as f32, b[2] as f32, b[3] as f32]
 }
 
-fn inclusive_box_f64(b: PixelBox) -> [f64; 4] {
-    [b[0] as f64, b[1] as f64, b[2] as f64, b[3] as f64]
-}
-
-/// SAM's `is_box_near_crop_edge`: near a crop edge (within `atol`) that is not an image edge.
-fn near_crop_edge(b: &[f64; 4], crop: [u32; 4], image: [u32; 2], atol: f64) -> bool {
-    let crop_f = [crop[0] as f64, crop[1] as f64, crop[2] as f64, crop[3] as f64];
-    let img = [0.0, 0.0, image[0] as f64, image[1] as f64];
+/// SAM's `is_box_near_crop_edge` for an inclusive box in image coordinates: within `atol`
+/// of a crop edge (`≤`, `torch.isclose`) that is not within `atol` of the image edge.
+pub fn near_crop_edge(b: &[f32; 4], crop: [u32; 4], image: [u32; 2], atol: f32) -> bool {
+    let crop_f = box_f32(crop);
+    let img = [0.0, 0.0, image[0] as f32, image[1] as f32];
     (0..4).any(|i| (b[i] - crop_f[i]).abs() <= atol && (b[i] - img[i]).abs() > atol)
 }
 
-/// Filters one low-resolution mask by stability and keeps its logits around its positive
-/// cells.
-fn candidate(
-    lg: &[f32],
-    side: usize,
-    iou: f32,
-    point: [f64; 2],
-    ww: u32,
-    wh: u32,
-    p: &AmgParams,
-) -> Option<Candidate> {
-    // One pass for the stability counts and the box: this runs for every output of every
-    // prompt, so it is the generator's hot loop.
-    let t = p.mask_threshold;
-    let (hi_t, lo_t) = (t + p.stability_offset, t - p.stability_offset);
-    let (mut hi, mut lo) = (0usize, 0usize);
-    let (mut c0, mut r0, mut c1, mut r1) = (usize::MAX, usize::MAX, 0, 0);
-    for (r, row) in lg.chunks_exact(side).enumerate() {
-        // Plain counts vectorise; the box is found only in rows that have positives.
-        let (mut h, mut l, mut n) = (0u32, 0u32, 0u32);
-        for &v in row {
-            h += u32::from(v > hi_t);
-            l += u32::from(v > lo_t);
-            n += u32::from(v > t);
-        }
-        hi += h as usize;
-        lo += l as usize;
-        if n > 0 {
-            let first = row.iter().position(|&v| v > t).unwrap_or(0);
-            let last = row.iter().rposition(|&v| v > t).unwrap_or(0);
-            c0 = c0.min(first);
-            c1 = c1.max(last);
-            r0 = r0.min(r);
-            r1 = r;
-        }
-    }
-    let stability = if lo == 0 { 0.0 } else { hi as f32 / lo as f32 };
-    if stability < p.stability_thresh || c0 == usize::MAX {
-        return None;
-    }
-    let (sx, sy) = (ww as f64 / side as f64, wh as f64 / side as f64);
-    let bbox = [
-        (c0 as f64 * sx).floor(),
-        (r0 as f64 * sy).floor(),
-        ((c1 + 1) as f64 * sx).ceil() - 1.0,
-        ((r1 + 1) as f64 * sy).ceil() - 1.0,
-    ];
-    let region = [
-        c0.saturating_sub(1),
-        r0.saturating_sub(1),
-        (c1 + 1).min(side - 1),
-        (r1 + 1).min(side - 1),
-    ];
-    let rw = region[2] - region[0] + 1;
-    let mut logits = Vec::with_capacity(rw * (region[3] - region[1] + 1));
-    for r in region[1]..=region[3] {
-        logits.extend(
-            lg[r * side + region[0]..r * side + region[0] + rw].iter().map(|&l| quantise(l)),
-        );
-    }
-    Some(Candidate { iou, stability, point, bbox, region, logits })
+/// The per-mask steps of one window, with their reusable buffers.
+struct MaskFilter<'p> {
+    p: &'p AmgParams,
+    window: [u32; 4],
+    image: [u32; 2],
+    resampler: Option<Resampler>,
+    scan: Scan,
+    runs: RunLabels,
+    quads: QuadBuf,
+    filled: Vec<f32>,
+    scratch: BitMask,
 }
 
-/// Runs the generator on `image`.
+impl MaskFilter<'_> {
+    /// IoU already passed: hole filling, stability on the upsampled logits, binarisation,
+    /// box, crop-edge filter.
+    fn candidate(
+        &mut self,
+        logits: &[f32],
+        side: usize,
+        iou: f32,
+        point: [f64; 2],
+    ) -> Option<Candidate> {
+        let p = self.p;
+        let t = p.mask_threshold;
+        let (hi_t, lo_t) = (t + p.stability_offset, t - p.stability_offset);
+        self.scan.run(logits, side, t, lo_t);
+        let (fg, region) = (self.scan.above_hi, self.scan.above_lo);
+        let (h, s) = (p.max_hole_area, p.max_sprinkle_area);
+        let (changed, filled) =
+            fill_small_cells(logits, side, t, fg, h, s, &mut self.runs, &mut self.filled);
+        // Filled cells (t + 10) are above t and t − offset: the boxes grow to hold them
+        // (cleared specks only shrink what they bound).
+        let union = |b: Option<Region>| match (b, filled) {
+            (Some(r), Some(f)) => {
+                Some([r[0].min(f[0]), r[1].min(f[1]), r[2].max(f[2]), r[3].max(f[3])])
+            }
+            (b, f) => b.or(f),
+        };
+        let (fg, region) = (union(fg), union(region));
+        let logits = if changed { &self.filled[..] } else { logits };
+        // Cells above t − offset bound everything counted below (offset ≥ 0).
+        let region = region?;
+        let (ww, wh) = (self.window[2] - self.window[0], self.window[3] - self.window[1]);
+        if self.resampler.as_ref().is_none_or(|r| r.side != side) {
+            self.resampler = Some(Resampler::new(side, ww, wh));
+        }
+        let r = self.resampler.as_ref()?;
+        let (hi, lo) = r.counts_with(logits, region, hi_t, lo_t, &mut self.quads);
+        let stability = hi as f32 / lo as f32;
+        // NaN (0/0) is never kept, as upstream's `>=` keeps none.
+        if p.stability_thresh > 0.0 && (stability.is_nan() || stability < p.stability_thresh) {
+            return None;
+        }
+        let bbox = r.mask_box(logits, fg?, t)?;
+        let [x0, y0] = [self.window[0] as f32, self.window[1] as f32];
+        let in_image =
+            [bbox[0] as f32 + x0, bbox[1] as f32 + y0, bbox[2] as f32 + x0, bbox[3] as f32 + y0];
+        if near_crop_edge(&in_image, self.window, self.image, 20.0) {
+            return None;
+        }
+        let stored = [
+            region[0].saturating_sub(1),
+            region[1].saturating_sub(1),
+            (region[2] + 1).min(side - 1),
+            (region[3] + 1).min(side - 1),
+        ];
+        let mut cells =
+            Vec::with_capacity((stored[2] - stored[0] + 1) * (stored[3] - stored[1] + 1));
+        for row in stored[1]..=stored[3] {
+            cells.extend_from_slice(&logits[row * side + stored[0]..=row * side + stored[2]]);
+        }
+        Some(Candidate { iou, stability, point, bbox, side, region, stored, cells })
+    }
+}
+
+impl MaskFilter<'_> {
+    /// The image-sized mask of a candidate, from its stored cells (`grid`: a scratch
+    /// `side²` buffer; cells outside the stored ones are never read).
+    fn mask(&mut self, c: &Candidate, grid: &mut Vec<f32>) -> Option<BitMask> {
+        let side = c.side;
+        grid.resize(side * side, 0.0);
+        let w = c.stored[2] - c.stored[0] + 1;
+        for (k, row) in (c.stored[1]..=c.stored[3]).enumerate() {
+            grid[row * side + c.stored[0]..row * side + c.stored[0] + w]
+                .copy_from_slice(&c.cells[k * w..(k + 1) * w]);
+        }
+        let (ww, wh) = (self.window[2] - self.window[0], self.window[3] - self.window[1]);
+        if self.resampler.as_ref().is_none_or(|r| r.side != side) {
+            self.resampler = Some(Resampler::new(side, ww, wh));
+        }
+        let r = self.resampler.as_ref()?;
+        let t = self.p.mask_threshold;
+        let (b, m) = r.binarise_with(grid, c.region, t, &mut self.scratch, &mut self.quads)?;
+        let mut mask = BitMask::new(self.image[0], self.image[1]);
+        mask.paste(&m, self.window[0] + b[0], self.window[1] + b[1]);
+        Some(mask)
+    }
+}
+
+/// Runs the generator on `image`; masks in upstream's order (NMS order: best first per crop,
+/// then by the cross-crop NMS).
 pub fn generate(
     predictor: &mut dyn Predictor,
     image: &Rgb8,
@@ -334,33 +1046,54 @@ pub fn generate(
                 })
             })
             .collect();
+        let mut filter = MaskFilter {
+            p,
+            window,
+            image: [iw, ih],
+            resampler: None,
+            scan: Scan::default(),
+            runs: RunLabels::default(),
+            quads: QuadBuf::default(),
+            filled: Vec::new(),
+            scratch: BitMask::new(ww, wh),
+        };
         let mut cands: Vec<Candidate> = Vec::new();
-        let mut side = 0;
         for chunk in points.chunks(p.batch.max(1)) {
             let mut problem = None;
             predictor.predict(chunk, ww, wh, &mut |pred| {
-                side = pred.side;
+                let side = pred.side;
                 let cells = side * side;
-                if pred.logits.len() < chunk.len() * 3 * cells || pred.iou.len() < chunk.len() * 3 {
+                let n = pred.iou.len() / 3;
+                if side == 0
+                    || pred.first + n > chunk.len()
+                    || pred.logits.len() < n * 3 * cells
+                    || (p.object_score_thresh.is_some() && pred.object.len() < n)
+                {
                     problem = Some(format!(
-                        "model returned {} logits and {} IoU values for {} prompts",
+                        "model returned {} logits, {} IoU values and {} object scores for prompts {}..{} of {}",
                         pred.logits.len(),
                         pred.iou.len(),
+                        pred.object.len(),
+                        pred.first,
+                        pred.first + n,
                         chunk.len()
                     ));
                     return;
                 }
-                for (pi, point) in chunk.iter().enumerate() {
-                    if pred.object.get(pi).is_some_and(|&o| o <= p.object_score_thresh) {
+                for pi in 0..n {
+                    if let Some(t) = p.object_score_thresh
+                        && pred.object[pi] <= t
+                    {
                         continue;
                     }
+                    let point = chunk[pred.first + pi];
                     for k in 0..3 {
                         let iou = pred.iou[pi * 3 + k];
-                        if iou <= p.pred_iou_thresh {
+                        if p.pred_iou_thresh > 0.0 && (iou.is_nan() || iou <= p.pred_iou_thresh) {
                             continue;
                         }
                         let lg = &pred.logits[(pi * 3 + k) * cells..(pi * 3 + k + 1) * cells];
-                        if let Some(c) = candidate(lg, side, iou, *point, ww, wh, p) {
+                        if let Some(c) = filter.candidate(lg, side, iou, point) {
                             cands.push(c);
                         }
                     }
@@ -370,15 +1103,12 @@ pub fn generate(
                 return Err(e);
             }
         }
-        let boxes: Vec<[f64; 4]> = cands.iter().map(|c| c.bbox).collect();
-        let scores: Vec<f64> = cands.iter().map(|c| c.iou as f64).collect();
+        let boxes: Vec<[f32; 4]> = cands.iter().map(|c| box_f32(c.bbox)).collect();
+        let scores: Vec<f32> = cands.iter().map(|c| c.iou).collect();
+        let mut grid = Vec::new();
         for i in nms(&boxes, &scores, p.box_nms_thresh) {
             let c = &cands[i];
-            let mask = upsample(c, side, window, iw, ih, p.mask_threshold);
-            let Some(b) = mask.bbox() else { continue };
-            if layer > 0 && near_crop_edge(&inclusive_box_f64(b), window, [iw, ih], 20.0) {
-                continue;
-            }
+            let mask = filter.mask(c, &mut grid).ok_or("a kept mask came out empty")?;
             let point = [c.point[0] + window[0] as f64, c.point[1] + window[1] as f64];
             all.push((
                 GeneratedMask {
@@ -394,19 +1124,17 @@ pub fn generate(
     }
     if windows.len() > 1 {
         // Across crops prefer masks from smaller crops (SAM: score = 1 / crop area).
-        let boxes: Vec<[f64; 4]> =
-            all.iter().map(|(m, _)| inclusive_box_f64(m.mask.bbox().unwrap_or([0; 4]))).collect();
-        let scores: Vec<f64> = all
+        let boxes: Vec<[f32; 4]> =
+            all.iter().map(|(m, _)| box_f32(m.mask.bbox().unwrap_or([0; 4]))).collect();
+        let scores: Vec<f32> = all
             .iter()
             .map(|(_, wi)| {
                 let b = windows[*wi].0;
-                1.0 / ((b[2] - b[0]) as f64 * (b[3] - b[1]) as f64)
+                1.0 / ((b[2] - b[0]) as f32 * (b[3] - b[1]) as f32)
             })
             .collect();
         let keep = nms(&boxes, &scores, p.crop_nms_thresh);
-        let mut keep_sorted = keep;
-        keep_sorted.sort_unstable();
-        all = keep_sorted.into_iter().map(|i| all[i].clone()).collect();
+        all = keep.into_iter().map(|i| all[i].clone()).collect();
     }
     let mut out: Vec<GeneratedMask> = all.into_iter().map(|(m, _)| m).collect();
     if p.min_region_area > 0 {
@@ -421,7 +1149,7 @@ pub fn generate(
 
 /// SAM's `postprocess_small_regions`: fill holes, then remove islands, smaller than
 /// `min_area` (8-connected); masks that changed rank below unchanged ones in the NMS that
-/// follows.
+/// follows (NMS order out).
 pub fn remove_small_regions(
     masks: Vec<GeneratedMask>,
     min_area: u64,
@@ -438,42 +1166,289 @@ pub fn remove_small_regions(
         changed.push(c1 || c2);
         cleaned.push(GeneratedMask { mask, ..m });
     }
-    let boxes: Vec<[f64; 4]> =
-        cleaned.iter().map(|m| inclusive_box_f64(m.mask.bbox().unwrap_or([0; 4]))).collect();
-    let scores: Vec<f64> = changed.iter().map(|&c| if c { 0.0 } else { 1.0 }).collect();
-    let mut keep = nms(&boxes, &scores, nms_thresh);
-    keep.sort_unstable();
-    keep.into_iter().map(|i| cleaned[i].clone()).collect()
+    let boxes: Vec<[f32; 4]> =
+        cleaned.iter().map(|m| box_f32(m.mask.bbox().unwrap_or([0; 4]))).collect();
+    let scores: Vec<f32> = changed.iter().map(|&c| if c { 0.0 } else { 1.0 }).collect();
+    nms(&boxes, &scores, nms_thresh).into_iter().map(|i| cleaned[i].clone()).collect()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use serde_json::Value;
+    use std::io::Read;
 
-    #[test]
-    fn stability_is_the_ratio_of_high_to_low_threshold_areas() {
-        let logits = [-3.0, -0.5, 0.5, 1.5, 2.5, 0.9];
-        // > 1.0: 1.5, 2.5 → 2; > −1.0: −0.5, 0.5, 1.5, 2.5, 0.9 → 5.
-        assert!((stability_score(&logits, 0.0, 1.0) - 0.4).abs() < 1e-6);
-        assert_eq!(stability_score(&[-5.0; 4], 0.0, 1.0), 0.0);
+    const SIDE: usize = 288;
+
+    fn vectors_dir() -> std::path::PathBuf {
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/sam3_upstream")
+    }
+
+    fn expected() -> Value {
+        let text = std::fs::read_to_string(vectors_dir().join("expected.json")).unwrap();
+        serde_json::from_str(&text).unwrap()
+    }
+
+    /// The data of a gzipped little-endian `.npy` of `dtype` (`'<f4'`, `'<i2'`).
+    fn npy_gz_bytes(name: &str, dtype: &str) -> Vec<u8> {
+        let file = std::fs::File::open(vectors_dir().join(name)).unwrap();
+        let mut bytes = Vec::new();
+        flate2::read::GzDecoder::new(file).read_to_end(&mut bytes).unwrap();
+        assert_eq!(&bytes[..6], b"\x93NUMPY");
+        let header = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+        let text = std::str::from_utf8(&bytes[10..10 + header]).unwrap();
+        assert!(text.contains(&format!("'descr': '{dtype}'")), "{name}: {text}");
+        assert!(text.contains("'fortran_order': False"), "{name}: {text}");
+        bytes.split_off(10 + header)
+    }
+
+    fn npy_gz(name: &str) -> Vec<f32> {
+        npy_gz_bytes(name, "<f4")
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect()
+    }
+
+    /// A case's logits, stored as `int16` q: logit `(q + 0.5) / 1024`, exact in `f32`.
+    fn case(c: usize) -> Vec<f32> {
+        let v: Vec<f32> = npy_gz_bytes(&format!("case{c}_logits.npy.gz"), "<i2")
+            .chunks_exact(2)
+            .map(|b| (f32::from(i16::from_le_bytes([b[0], b[1]])) + 0.5) / 1024.0)
+            .collect();
+        assert_eq!(v.len(), 3 * SIDE * SIDE);
+        v
+    }
+
+    fn u64s(v: &Value) -> Vec<u64> {
+        v.as_array().unwrap().iter().map(|x| x.as_u64().unwrap()).collect()
+    }
+
+    /// The logits upstream upsamples: hole-filled as configured.
+    fn filled(lg: &[f32], hole: u32) -> Vec<f32> {
+        let mut out = Vec::new();
+        match fill_holes(lg, SIDE, 0.0, hole, 0, &mut out) {
+            Some(f) => f.to_vec(),
+            None => lg.to_vec(),
+        }
     }
 
     #[test]
-    fn nms_keeps_the_best_box_and_suppresses_strict_overlaps() {
-        let boxes = [
-            [0.0, 0.0, 10.0, 10.0],
-            [1.0, 0.0, 11.0, 10.0],
-            [20.0, 20.0, 30.0, 30.0],
-            [0.0, 0.0, 10.0, 10.0],
-        ];
-        // IoU(0,1) = 90/110 = 0.818 > 0.7; box 3 equals box 0 (IoU 1).
-        let keep = nms(&boxes, &[0.9, 0.95, 0.5, 0.9], 0.7);
-        assert_eq!(keep, vec![1, 2]);
-        // Ties go to the lower index; at exactly the threshold nothing is suppressed.
-        let keep = nms(&[[0.0, 0.0, 10.0, 10.0], [0.0, 0.0, 10.0, 10.0]], &[0.5, 0.5], 0.99);
-        assert_eq!(keep, vec![0]);
-        let keep = nms(&[[0.0, 0.0, 10.0, 10.0], [5.0, 0.0, 15.0, 10.0]], &[0.5, 0.4], 1.0 / 3.0);
-        assert_eq!(keep, vec![0, 1], "IoU exactly 1/3 is not > 1/3");
+    fn holes_are_filled_as_sam3s_predictor_fills_them() {
+        let e = expected();
+        let mut checked = 0;
+        for c in 0..2 {
+            let logits = case(c);
+            for k in 0..3 {
+                let lg = &logits[k * SIDE * SIDE..(k + 1) * SIDE * SIDE];
+                let want = u64s(&e["cases"][c]["masks"][k]["lowres"]["filled_cells"]);
+                let mut out = Vec::new();
+                let got: Vec<u64> = match fill_holes(lg, SIDE, 0.0, 256, 0, &mut out) {
+                    Some(f) => {
+                        let changed: Vec<u64> =
+                            (0..f.len()).filter(|&i| f[i] != lg[i]).map(|i| i as u64).collect();
+                        assert!(
+                            changed.iter().all(|&i| f[i as usize] == 10.0),
+                            "case {c} mask {k}"
+                        );
+                        changed
+                    }
+                    None => Vec::new(),
+                };
+                assert_eq!(got.len(), want.len(), "case {c} mask {k}: filled cells");
+                assert_eq!(got, want, "case {c} mask {k}: filled cells");
+                checked += usize::from(!want.is_empty());
+            }
+        }
+        // The vectors hold holes of 256 cells (filled) and 257 (kept), border pockets and
+        // diagonal-only links: several masks change.
+        assert!(checked >= 4, "{checked}");
+        // Off means off.
+        assert!(fill_holes(&case(0)[..SIDE * SIDE], SIDE, 0.0, 0, 0, &mut Vec::new()).is_none());
+    }
+
+    #[test]
+    fn sprinkles_go_from_the_original_logits_and_holes_are_8_connected() {
+        // A 3×3 positive speck (9 cells) and a hole whose two halves touch only diagonally.
+        let s = 16;
+        let mut lg = vec![-5.0f32; s * s];
+        for r in 2..5 {
+            for c in 2..5 {
+                lg[r * s + c] = 5.0;
+            }
+        }
+        for r in 7..14 {
+            for c in 7..14 {
+                lg[r * s + c] = 5.0;
+            }
+        }
+        lg[9 * s + 9] = -5.0;
+        lg[10 * s + 10] = -5.0;
+        let mut out = Vec::new();
+        let f = fill_holes(&lg, s, 0.0, 2, 9, &mut out).unwrap().to_vec();
+        assert_eq!(f[9 * s + 9], 10.0);
+        assert_eq!(f[10 * s + 10], 10.0, "one 8-connected hole of 2 cells");
+        assert_eq!(f[3 * s + 3], -10.0, "the speck of 9 cells goes");
+        assert_eq!(f[8 * s + 8], 5.0, "the 47-cell object stays");
+        let f = fill_holes(&lg, s, 0.0, 1, 0, &mut out);
+        assert!(f.is_none(), "the diagonal pair is one hole of 2 > 1 cells");
+    }
+
+    #[test]
+    fn upsampling_matches_upstream_values() {
+        let e = expected();
+        let patches = npy_gz("upsampled_patches.npy.gz");
+        let lg = &case(0)[..SIDE * SIDE];
+        let mut worst = 0.0f32;
+        for (pi, entry) in e["upsampled_patches"]["entries"].as_array().unwrap().iter().enumerate()
+        {
+            let key = entry["key"].as_str().unwrap();
+            let (size, hole) = key.trim_start_matches("case0_m0_").split_once("_hole").unwrap();
+            let (h, w) = size.split_once('x').unwrap();
+            let (h, w): (u32, u32) = (h.parse().unwrap(), w.parse().unwrap());
+            let up = Resampler::new(SIDE, w, h).upsample(&filled(lg, hole.parse().unwrap()));
+            let [r0, c0] =
+                [entry["origin_rc"][0].as_u64().unwrap(), entry["origin_rc"][1].as_u64().unwrap()];
+            for r in 0..48 {
+                for c in 0..48 {
+                    let got = up[((r0 + r) * w as u64 + c0 + c) as usize];
+                    let want = patches[pi * 48 * 48 + (r * 48 + c) as usize];
+                    worst = worst.max((got - want).abs());
+                }
+            }
+        }
+        // Same f32 formula as PyTorch's kernel, up to the order of rounding.
+        assert!(worst <= 2e-5, "largest difference {worst}");
+    }
+
+    #[test]
+    fn stability_boxes_and_masks_at_crop_resolution_match_upstream() {
+        let e = expected();
+        for c in 0..2 {
+            let logits = case(c);
+            for k in 0..3 {
+                let lg = &logits[k * SIDE * SIDE..(k + 1) * SIDE * SIDE];
+                for full in e["cases"][c]["masks"][k]["full"].as_array().unwrap() {
+                    let (h, w) = (
+                        full["size"][0].as_u64().unwrap() as u32,
+                        full["size"][1].as_u64().unwrap() as u32,
+                    );
+                    let hole = full["max_hole_area"].as_f64().unwrap() as u32;
+                    let what = format!("case {c} mask {k} at {w}x{h}, holes {hole}");
+                    let lg = filled(lg, hole);
+                    let r = Resampler::new(SIDE, w, h);
+                    let fragile = &full["fragile"];
+                    let tol = |key: &str| fragile[key].as_u64().unwrap() as i64;
+                    let (hi, lo) = match region_above(&lg, SIDE, -1.0) {
+                        Some(region) => r.counts(&lg, region, 1.0, -1.0),
+                        None => (0, 0),
+                    };
+                    let (want_hi, want_lo) =
+                        (full["hi"].as_i64().unwrap(), full["lo"].as_i64().unwrap());
+                    assert!(
+                        (hi as i64 - want_hi).abs() <= tol("hi"),
+                        "{what}: hi {hi} vs {want_hi}"
+                    );
+                    assert!(
+                        (lo as i64 - want_lo).abs() <= tol("lo"),
+                        "{what}: lo {lo} vs {want_lo}"
+                    );
+                    if tol("hi") == 0 && tol("lo") == 0 {
+                        let want = full["stability"].as_f64().unwrap() as f32;
+                        assert_eq!(hi as f32 / lo as f32, want, "{what}: stability");
+                    }
+                    // The same counts as every pixel interpolated.
+                    let up = r.upsample(&lg);
+                    assert_eq!(hi, up.iter().filter(|&&v| v > 1.0).count() as u64, "{what}");
+                    assert_eq!(lo, up.iter().filter(|&&v| v > -1.0).count() as u64, "{what}");
+                    let mut scratch = BitMask::new(w, h);
+                    let bin = region_above(&lg, SIDE, -1.0)
+                        .and_then(|region| r.binarise(&lg, region, 0.0, &mut scratch));
+                    assert!(scratch.is_empty(), "scratch left clean");
+                    let want_area = full["area"].as_i64().unwrap();
+                    let Some((b, m)) = bin else {
+                        assert_eq!(want_area, 0, "{what}");
+                        continue;
+                    };
+                    assert!((m.area() as i64 - want_area).abs() <= tol("area"), "{what}: area");
+                    assert_eq!(u64s(&full["box_xyxy"]), b.map(u64::from).to_vec(), "{what}: box");
+                    let mut image = BitMask::new(w, h);
+                    image.paste(&m, b[0], b[1]);
+                    assert_eq!(
+                        m.area(),
+                        up.iter().filter(|&&v| v > 0.0).count() as u64,
+                        "{what}: binarised as interpolated"
+                    );
+                    if tol("area") == 0 {
+                        assert_eq!(
+                            crate::masks::rle::encode(&image),
+                            full["coco_rle"].as_str().unwrap(),
+                            "{what}: RLE"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn stability_of_nothing_is_nan_and_never_kept() {
+        assert!(stability_score(&[-5.0; 16], 0.0, 1.0).is_nan());
+        assert!(region_above(&[-5.0; 16], 4, -1.0).is_none());
+        let logits = [-3.0, -0.5, 0.5, 1.5, 2.5, 0.9];
+        // > 1.0: 1.5, 2.5 → 2; > −1.0: −0.5, 0.5, 1.5, 2.5, 0.9 → 5.
+        assert!((stability_score(&logits, 0.0, 1.0) - 0.4).abs() < 1e-6);
+    }
+
+    #[test]
+    fn crop_edge_filter_matches_upstream() {
+        let e = &expected()["crop_edge"];
+        let crop: Vec<u32> = u64s(&e["crop_box"]).into_iter().map(|v| v as u32).collect();
+        let crop = [crop[0], crop[1], crop[2], crop[3]];
+        for (b, near) in
+            e["boxes_in_crop_frame"].as_array().unwrap().iter().zip(e["near"].as_array().unwrap())
+        {
+            let v: Vec<f32> =
+                b.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect();
+            let in_image = [
+                v[0] + crop[0] as f32,
+                v[1] + crop[1] as f32,
+                v[2] + crop[0] as f32,
+                v[3] + crop[1] as f32,
+            ];
+            assert_eq!(
+                near_crop_edge(&in_image, crop, [1024, 512], 20.0),
+                near.as_bool().unwrap(),
+                "{v:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn nms_matches_torchvision() {
+        let e = &expected()["nms"];
+        let boxes = |v: &Value| -> Vec<[f32; 4]> {
+            v.as_array()
+                .unwrap()
+                .iter()
+                .map(|b| {
+                    let b: Vec<f32> =
+                        b.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect();
+                    [b[0], b[1], b[2], b[3]]
+                })
+                .collect()
+        };
+        let floats = |v: &Value| -> Vec<f32> {
+            v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect()
+        };
+        let idx = |v: &Value| -> Vec<usize> { u64s(v).into_iter().map(|i| i as usize).collect() };
+        let (b, s) = (boxes(&e["boxes"]), floats(&e["scores"]));
+        assert_eq!(nms(&b, &s, 0.7), idx(&e["keep@0.700000"]));
+        assert_eq!(nms(&b, &s, 1.0 / 3.0), idx(&e["keep@0.333333"]));
+        let third = &e["iou_exactly_one_third"];
+        assert_eq!(
+            nms(&boxes(&third["boxes"]), &floats(&third["scores"]), 1.0 / 3.0),
+            idx(&third["keep@0.333333"])
+        );
     }
 
     #[test]
@@ -481,10 +1456,101 @@ mod tests {
         let b = crop_boxes(1024, 512, 1, 512.0 / 1500.0);
         assert_eq!(b[0], ([0, 0, 1024, 512], 0));
         assert_eq!(b.len(), 5);
-        // overlap = int(0.3413 · 512 · 1) = 174; crop w = ceil((174 + 1024)/2) = 599, h = 343.
+        // overlap = int(0.3413 · 512 · 1) = 174; crop w = ceil((174 + 1024)/2) = 599, h = 343;
+        // x-major as `product(x0s, y0s)`.
         assert_eq!(b[1].0, [0, 0, 599, 343]);
-        assert_eq!(b[2].0, [425, 0, 1024, 343]);
+        assert_eq!(b[2].0, [0, 169, 599, 512]);
+        assert_eq!(b[3].0, [425, 0, 1024, 343]);
         assert_eq!(b[4].0, [425, 169, 1024, 512]);
+    }
+
+    /// Upstream's stub model: a prompt left of the window's middle gets case 0's logits,
+    /// others case 1's, whatever the crop.
+    struct Cases {
+        logits: [Vec<f32>; 2],
+        iou: [[f32; 3]; 2],
+    }
+
+    impl Predictor for Cases {
+        fn set_image(&mut self, _: &Rgb8) -> Result<(), String> {
+            Ok(())
+        }
+        fn predict(
+            &mut self,
+            points: &[[f64; 2]],
+            w: u32,
+            _: u32,
+            sink: &mut dyn FnMut(Prediction<'_>),
+        ) -> Result<(), String> {
+            // One part per prompt, as a graph with a prompt axis of 1 would answer.
+            for (i, p) in points.iter().enumerate() {
+                let c = usize::from(p[0] * 1008.0 / w as f64 >= 504.0);
+                sink(Prediction {
+                    first: i,
+                    iou: &self.iou[c],
+                    object: &[-3.0],
+                    side: SIDE,
+                    logits: &self.logits[c],
+                });
+            }
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn the_generator_matches_upstreams_amg_end_to_end() {
+        let e = expected();
+        let mut stub =
+            Cases { logits: [case(0), case(1)], iou: [[0.86, 0.93, 0.97], [0.83, 0.95, 0.78]] };
+        let img = Rgb8::filled(1024, 512, [0; 3]);
+        for run in e["amg"].as_array().unwrap() {
+            let p = AmgParams {
+                points_x: 2,
+                points_y: 1,
+                crop_layers: run["crop_n_layers"].as_u64().unwrap() as u32,
+                max_hole_area: run["max_hole_area"].as_f64().unwrap() as u32,
+                stability_thresh: 0.95,
+                ..params()
+            };
+            let what = format!("crop layers {}, holes {}", p.crop_layers, p.max_hole_area);
+            let out = generate(&mut stub, &img, &p).unwrap();
+            let want = run["masks"].as_array().unwrap();
+            assert_eq!(out.len(), want.len(), "{what}");
+            for (i, (m, w)) in out.iter().zip(want).enumerate() {
+                let what = format!("{what}, mask {i}");
+                assert_eq!(
+                    crate::masks::rle::encode(&m.mask),
+                    w["segmentation"].as_str().unwrap(),
+                    "{what}"
+                );
+                assert_eq!(m.mask.area(), w["area"].as_u64().unwrap(), "{what}");
+                // Upstream's record gives w = x1 − x0 of the inclusive box.
+                let b = m.mask.bbox().unwrap();
+                let want_b: Vec<u32> = w["bbox_xywh"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.as_f64().unwrap() as u32)
+                    .collect();
+                assert_eq!([b[0], b[1], b[2] - b[0], b[3] - b[1]].to_vec(), want_b, "{what}");
+                assert_eq!(m.predicted_iou, w["predicted_iou"].as_f64().unwrap() as f32, "{what}");
+                assert_eq!(
+                    m.stability_score,
+                    w["stability_score"].as_f64().unwrap() as f32,
+                    "{what}"
+                );
+                let pt = &w["point_coords"][0];
+                assert_eq!(m.point, [pt[0].as_f64().unwrap(), pt[1].as_f64().unwrap()], "{what}");
+                let cb: Vec<u32> = w["crop_box_xywh"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.as_f64().unwrap() as u32)
+                    .collect();
+                let c = m.crop_box;
+                assert_eq!([c[0], c[1], c[2] - c[0], c[3] - c[1]].to_vec(), cb, "{what}");
+            }
+        }
     }
 
     /// A predictor that answers every point with the disc of radius `r` cells around it.
@@ -519,7 +1585,7 @@ mod tests {
             }
             let iou: Vec<f32> = points.iter().flat_map(|_| [0.9, 0.95, 0.85]).collect();
             let object = vec![5.0; points.len()];
-            sink(Prediction { iou: &iou, object: &object, side: s, logits: &logits });
+            sink(Prediction { first: 0, iou: &iou, object: &object, side: s, logits: &logits });
             Ok(())
         }
     }
@@ -539,7 +1605,9 @@ mod tests {
             crop_overlap_ratio: 512.0 / 1500.0,
             crop_points_downscale: 1,
             min_region_area: 0,
-            object_score_thresh: 0.0,
+            max_hole_area: 0,
+            max_sprinkle_area: 0,
+            object_score_thresh: None,
         }
     }
 
@@ -563,6 +1631,10 @@ mod tests {
         // Raising the IoU threshold above output 2's 0.85 leaves one mask per point.
         let p = AmgParams { pred_iou_thresh: 0.86, ..params() };
         assert_eq!(generate(&mut Disc { side: 32, r: 2.0 }, &img, &p).unwrap().len(), 8);
+        // The object-score gate drops nothing unless asked to, and then everything here
+        // (the disc model's object score is 5).
+        let p = AmgParams { object_score_thresh: Some(5.0), ..params() };
+        assert!(generate(&mut Disc { side: 32, r: 2.0 }, &img, &p).unwrap().is_empty());
     }
 
     #[test]
@@ -578,5 +1650,83 @@ mod tests {
         let area = best.mask.area() as f64;
         let want = std::f64::consts::PI * 24.0 * 12.0;
         assert!((area - want).abs() / want < 0.08, "{area} vs {want}");
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn filling_agrees_with_labelling_the_whole_grid(
+            side in 3usize..20,
+            cells in proptest::collection::vec(0u8..10, 20 * 20),
+            block in (0usize..20, 0usize..20, 1usize..20, 1usize..20),
+            specks in proptest::bool::ANY,
+            hole in 0u32..60,
+            sprinkle in 0u32..8,
+        ) {
+            // A block of foreground with holes (anywhere, touching borders or not), and
+            // sometimes specks outside it (then its box nearly fills the grid).
+            let (r0, c0, h, w) = (block.0 % side, block.1 % side, block.2, block.3);
+            let lg: Vec<f32> = (0..side * side)
+                .map(|i| {
+                    let (r, c) = (i / side, i % side);
+                    let inside = (r0..r0 + h).contains(&r) && (c0..c0 + w).contains(&c);
+                    let fg = if inside { cells[i] != 0 } else { specks && cells[i] > 8 };
+                    if fg { 3.0 } else { -3.0 }
+                })
+                .collect();
+            // The reference: masks::components on the whole grid, 8-connected.
+            let grid = |fg: bool| {
+                let mut m = BitMask::new(side as u32, side as u32);
+                for (i, &v) in lg.iter().enumerate() {
+                    if (v > 0.0) == fg {
+                        m.set((i % side) as u32, (i / side) as u32);
+                    }
+                }
+                crate::masks::components(&m)
+            };
+            let (bg_labels, bg_sizes) = grid(false);
+            let (fg_labels, fg_sizes) = grid(true);
+            let want: Vec<f32> = (0..side * side)
+                .map(|i| {
+                    let (b, f) = (bg_labels[i], fg_labels[i]);
+                    if hole > 0 && b > 0 && bg_sizes[b as usize - 1] <= u64::from(hole) {
+                        10.0
+                    } else if sprinkle > 0 && f > 0 && fg_sizes[f as usize - 1] <= u64::from(sprinkle) {
+                        -10.0
+                    } else {
+                        lg[i]
+                    }
+                })
+                .collect();
+            let mut out = Vec::new();
+            let got = fill_holes(&lg, side, 0.0, hole, sprinkle, &mut out).map_or(lg.clone(), <[f32]>::to_vec);
+            proptest::prop_assert_eq!(got, want);
+        }
+
+        #[test]
+        fn counting_by_quads_equals_interpolating_every_pixel(
+            side in 2usize..24,
+            w in 1u32..90,
+            h in 1u32..60,
+            cells in proptest::collection::vec(-24i32..24, 24 * 24),
+        ) {
+            // Logits on a 1/8 grid: taps equal to a threshold happen, rounding ties do not.
+            let lg: Vec<f32> = cells[..side * side].iter().map(|&v| v as f32 / 8.0).collect();
+            let r = Resampler::new(side, w, h);
+            let up = r.upsample(&lg);
+            proptest::prop_assert_eq!(up.len(), (w * h) as usize);
+            for (hi, lo) in [(1.0f32, -1.0f32), (0.5, 0.5), (2.0, 0.0)] {
+                let want = (
+                    up.iter().filter(|&&v| v > hi).count() as u64,
+                    up.iter().filter(|&&v| v > lo).count() as u64,
+                );
+                let got = region_above(&lg, side, lo).map_or((0, 0), |g| r.counts(&lg, g, hi, lo));
+                proptest::prop_assert_eq!(got, want);
+                let mut scratch = BitMask::new(w, h);
+                let bin = region_above(&lg, side, lo).and_then(|g| r.binarise(&lg, g, lo, &mut scratch));
+                proptest::prop_assert_eq!(bin.as_ref().map_or(0, |(_, m)| m.area()), want.1);
+                let bbox = region_above(&lg, side, lo).and_then(|g| r.mask_box(&lg, g, lo));
+                proptest::prop_assert_eq!(bbox, bin.map(|(b, _)| b));
+            }
+        }
     }
 }

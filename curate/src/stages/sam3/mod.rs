@@ -14,7 +14,7 @@ use crate::artifacts;
 use crate::config::{Config, Sam3Generator, Seam};
 use crate::masks::{BitMask, rle};
 use crate::models::preprocess::resize_normalize_chw;
-use crate::models::{Expect, Input, Model, ModelError};
+use crate::models::{Contract, Expect, Input, Model, ModelError};
 use crate::store::StageWriter;
 use projection::Rgb8;
 
@@ -22,6 +22,47 @@ use projection::Rgb8;
 pub const SAM3_HINT: &str = "Download the SAM3 tracker ONNX export (onnx-community/sam3-tracker-ONNX: \
      onnx/vision_encoder.onnx and onnx/prompt_encoder_mask_decoder.onnx with their .onnx_data files) and set \
      sam3.encoder / sam3.decoder; see docs/models.md. For tests, configs/fixtures.toml points at the fixture stand-ins";
+
+/// The embeddings the encoder hands to the decoder, by name.
+pub const EMBEDDINGS: [&str; 3] =
+    ["image_embeddings.0", "image_embeddings.1", "image_embeddings.2"];
+
+/// The decoder outputs the generator reads, by name.
+const DECODER_OUTPUTS: [&str; 3] = ["iou_scores", "pred_masks", "object_score_logits"];
+
+/// The vision encoder's contract: `pixel_values` → the three embeddings (other outputs are
+/// never read).
+pub fn encoder_contract() -> Contract {
+    let any4 = || vec![None, None, None, None];
+    Contract {
+        what: "SAM3 vision encoder",
+        inputs: vec![Expect::f32("pixel_values", vec![None, Some(3), None, None])],
+        outputs: EMBEDDINGS.iter().map(|&n| Expect::f32(n, any4())).collect(),
+        optional_inputs: Vec::new(),
+    }
+}
+
+/// The prompt encoder/mask decoder's contract: points, labels, an empty box list and the
+/// three embeddings → IoU scores, three masks of logits and object scores per prompt.
+pub fn decoder_contract() -> Contract {
+    let any4 = || vec![None, None, None, None];
+    let mut inputs = vec![
+        Expect::f32("input_points", vec![None, None, None, Some(2)]),
+        Expect { name: "input_labels", dtype: "i64", dims: vec![None, None, None] },
+        Expect::f32("input_boxes", vec![None, None, Some(4)]),
+    ];
+    inputs.extend(EMBEDDINGS.iter().map(|&n| Expect::f32(n, any4())));
+    Contract {
+        what: "SAM3 prompt encoder/mask decoder",
+        inputs,
+        outputs: vec![
+            Expect::f32("iou_scores", vec![None, None, Some(3)]),
+            Expect::f32("pred_masks", vec![None, None, Some(3), None, None]),
+            Expect::f32("object_score_logits", vec![None, None, Some(1)]),
+        ],
+        optional_inputs: Vec::new(),
+    }
+}
 
 /// The two SAM3 tracker graphs, checked against the contract.
 pub struct Sam3Models {
@@ -35,45 +76,15 @@ impl Sam3Models {
     /// Loads and checks both graphs.
     pub fn load(config: &Config) -> Result<Self, ModelError> {
         let rt = &config.runtime;
-        let encoder =
-            crate::models::load(rt, "SAM3 vision encoder", &config.sam3.encoder, SAM3_HINT)?;
-        let decoder = crate::models::load(
-            rt,
-            "SAM3 prompt encoder/mask decoder",
-            &config.sam3.decoder,
-            SAM3_HINT,
-        )?;
-        let f = |name, dims: Vec<Option<i64>>| Expect { name, dtype: "f32", dims };
-        encoder.check(
-            &[f("pixel_values", vec![None, Some(3), None, None])],
-            &[
-                f("image_embeddings.0", vec![None, None, None, None]),
-                f("image_embeddings.1", vec![None, None, None, None]),
-                f("image_embeddings.2", vec![None, None, None, None]),
-            ],
-            &[],
-        )?;
-        decoder.check(
-            &[
-                f("input_points", vec![None, None, None, Some(2)]),
-                Expect { name: "input_labels", dtype: "i64", dims: vec![None, None, None] },
-                f("input_boxes", vec![None, None, Some(4)]),
-                f("image_embeddings.0", vec![None, None, None, None]),
-                f("image_embeddings.1", vec![None, None, None, None]),
-                f("image_embeddings.2", vec![None, None, None, None]),
-            ],
-            &[
-                f("iou_scores", vec![None, None, Some(3)]),
-                f("pred_masks", vec![None, None, Some(3), None, None]),
-                f("object_score_logits", vec![None, None, Some(1)]),
-            ],
-            &[],
-        )?;
+        let enc = encoder_contract();
+        let dec = decoder_contract();
+        let encoder = crate::models::load(rt, enc.what, &config.sam3.encoder, SAM3_HINT)?;
+        let decoder = crate::models::load(rt, dec.what, &config.sam3.decoder, SAM3_HINT)?;
+        encoder.check(&enc)?;
+        decoder.check(&dec)?;
         // The embeddings the encoder produces must be the ones the decoder takes.
-        for name in ["image_embeddings.0", "image_embeddings.1", "image_embeddings.2"] {
-            let (Some(a), Some(b)) =
-                (encoder.outputs.iter().find(|t| t.name == name), decoder.input(name))
-            else {
+        for name in EMBEDDINGS {
+            let (Some(a), Some(b)) = (encoder.output(name), decoder.input(name)) else {
                 continue;
             };
             let clash = a.shape.len() != b.shape.len()
@@ -107,6 +118,7 @@ impl Sam3Models {
 
 struct OrtPredictor<'a> {
     models: &'a Sam3Models,
+    /// The encoder's outputs named in [`EMBEDDINGS`], in that order.
     embeddings: Vec<(Vec<i64>, Vec<f32>)>,
     encoder_ms: f64,
     decoder_ms: f64,
@@ -120,7 +132,10 @@ impl Predictor for OrtPredictor<'_> {
         let out = self
             .models
             .encoder
-            .run(vec![("pixel_values", Input::F32(vec![1, 3, s as i64, s as i64], pixels))])
+            .run(
+                vec![("pixel_values", Input::F32(vec![1, 3, s as i64, s as i64], pixels))],
+                &EMBEDDINGS,
+            )
             .map_err(|e| e.to_string())?;
         self.embeddings = out;
         self.encoder_ms += t.elapsed().as_secs_f64() * 1e3;
@@ -136,58 +151,63 @@ impl Predictor for OrtPredictor<'_> {
     ) -> Result<(), String> {
         let t = std::time::Instant::now();
         let s = self.models.input_side as f64;
-        let n = self.models.fixed_prompts.unwrap_or(points.len()).max(points.len());
-        let mut coords = Vec::with_capacity(n * 4);
-        let mut labels = Vec::with_capacity(n * 2);
-        for i in 0..n {
-            // A graph with a fixed prompt count gets the last point repeated as padding.
-            let p = points[i.min(points.len() - 1)];
-            coords.extend([(p[0] * s / w as f64) as f32, (p[1] * s / h as f64) as f32, 0.0, 0.0]);
-            labels.extend([1i64, -1]);
+        // A graph with a fixed prompt axis takes exactly that many prompts per call: a
+        // larger batch is split, a short part padded with its last point.
+        let step = self.models.fixed_prompts.unwrap_or(points.len()).max(1);
+        for (part, chunk) in points.chunks(step).enumerate() {
+            let n = self.models.fixed_prompts.unwrap_or(chunk.len());
+            let mut coords = Vec::with_capacity(n * 4);
+            let mut labels = Vec::with_capacity(n * 2);
+            for i in 0..n {
+                let p = chunk[i.min(chunk.len() - 1)];
+                coords.extend([
+                    (p[0] * s / w as f64) as f32,
+                    (p[1] * s / h as f64) as f32,
+                    0.0,
+                    0.0,
+                ]);
+                labels.extend([1i64, -1]);
+            }
+            let mut inputs = vec![
+                ("input_points", Input::F32(vec![1, n as i64, 2, 2], coords)),
+                ("input_labels", Input::I64(vec![1, n as i64, 2], labels)),
+                ("input_boxes", Input::F32(vec![1, 0, 4], Vec::new())),
+            ];
+            for (name, (shape, data)) in EMBEDDINGS.iter().zip(&self.embeddings) {
+                inputs.push((name, Input::F32Ref(shape.clone(), data)));
+            }
+            let k = chunk.len();
+            self.models
+                .decoder
+                .run_with(inputs, &DECODER_OUTPUTS, |out| -> Result<(), String> {
+                    let [(ishape, iou), (mshape, logits), (oshape, object)] = out else {
+                        return Err("the decoder returned fewer outputs than asked".into());
+                    };
+                    let side = *mshape.last().ok_or("pred_masks has no dimensions")? as usize;
+                    if mshape.len() != 5
+                        || mshape[3] as usize != side
+                        || logits.len() < k * 3 * side * side
+                    {
+                        return Err(format!(
+                            "pred_masks has shape {mshape:?}, expected [1, {n}, 3, S, S]"
+                        ));
+                    }
+                    if iou.len() < k * 3 || object.len() < k {
+                        return Err(format!(
+                            "iou_scores {ishape:?} / object_score_logits {oshape:?} for {n} prompts"
+                        ));
+                    }
+                    sink(Prediction {
+                        first: part * step,
+                        iou: &iou[..k * 3],
+                        object: &object[..k],
+                        side,
+                        logits: &logits[..k * 3 * side * side],
+                    });
+                    Ok(())
+                })
+                .map_err(|e| e.to_string())??;
         }
-        let names = ["image_embeddings.0", "image_embeddings.1", "image_embeddings.2"];
-        let mut inputs = vec![
-            ("input_points", Input::F32(vec![1, n as i64, 2, 2], coords)),
-            ("input_labels", Input::I64(vec![1, n as i64, 2], labels)),
-            ("input_boxes", Input::F32(vec![1, 0, 4], Vec::new())),
-        ];
-        for (name, (shape, data)) in names.iter().zip(&self.embeddings) {
-            inputs.push((name, Input::F32Ref(shape.clone(), data)));
-        }
-        let decoder = &self.models.decoder;
-        let index = |name: &str| {
-            decoder.outputs.iter().position(|t| t.name == name).ok_or(format!("no output {name}"))
-        };
-        let (i_iou, i_masks, i_obj) =
-            (index("iou_scores")?, index("pred_masks")?, index("object_score_logits")?);
-        let k = points.len();
-        decoder
-            .run_with(inputs, |out| -> Result<(), String> {
-                let (mshape, logits) = out[i_masks];
-                let side = *mshape.last().ok_or("pred_masks has no dimensions")? as usize;
-                if mshape.len() != 5
-                    || mshape[3] as usize != side
-                    || logits.len() < k * 3 * side * side
-                {
-                    return Err(format!(
-                        "pred_masks has shape {mshape:?}, expected [1, {k}, 3, S, S]"
-                    ));
-                }
-                if out[i_iou].1.len() < k * 3 || out[i_obj].1.len() < k {
-                    return Err(format!(
-                        "iou_scores {:?} / object_score_logits {:?} for {k} prompts",
-                        out[i_iou].0, out[i_obj].0
-                    ));
-                }
-                sink(Prediction {
-                    iou: &out[i_iou].1[..k * 3],
-                    object: &out[i_obj].1[..k],
-                    side,
-                    logits: &logits[..k * 3 * side * side],
-                });
-                Ok(())
-            })
-            .map_err(|e| e.to_string())??;
         self.decoder_ms += t.elapsed().as_secs_f64() * 1e3;
         Ok(())
     }
@@ -378,7 +398,9 @@ impl From<&Sam3Generator> for AmgParams {
             crop_overlap_ratio: s.crop_overlap_ratio,
             crop_points_downscale: s.crop_n_points_downscale_factor,
             min_region_area: s.min_mask_region_area,
-            object_score_thresh: s.object_score_thresh as f32,
+            max_hole_area: s.max_hole_area,
+            max_sprinkle_area: s.max_sprinkle_area,
+            object_score_thresh: s.object_score_thresh.map(|t| t as f32),
         }
     }
 }
