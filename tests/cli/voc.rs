@@ -33,6 +33,11 @@ Image.fromarray(a).save(p)
     assert_eq!(code(&o), 0, "the edit script failed");
 }
 
+/// `curate review import --format voc VOC --out W`.
+fn import(voc: &Path, w: &Path) -> Curate {
+    Curate::new("review").args(["import", "--format", "voc"]).arg(voc).arg("--out").arg(w)
+}
+
 #[test]
 fn a_mask_repainted_in_a_voc_export_changes_those_pixels_only() {
     let t = tmp();
@@ -49,13 +54,7 @@ fn a_mask_repainted_in_a_voc_export_changes_those_pixels_only() {
     assert_eq!(r["labels"], 101, "background + the 100 classes");
 
     // Unchanged, the import records nothing.
-    let o = Curate::new("review")
-        .args(["import", "--format", "voc"])
-        .arg(&voc)
-        .arg("--out")
-        .arg(&w)
-        .arg("--json")
-        .expect(0);
+    let o = import(&voc, &w).arg("--json").expect(0);
     assert_eq!(
         (o.json()["pixels"].as_u64(), o.json()["items_changed"].as_u64()),
         (Some(0), Some(0))
@@ -67,13 +66,7 @@ fn a_mask_repainted_in_a_voc_export_changes_those_pixels_only() {
     let (x0, y0, x1, y1) = (300, 180, 360, 260);
     repaint(&voc, "door", (x0, y0, x1, y1));
     let before = tree(&w.join("labels"));
-    let o = Curate::new("review")
-        .args(["import", "--format", "voc"])
-        .arg(&voc)
-        .arg("--out")
-        .arg(&w)
-        .arg("--json")
-        .expect(0);
+    let o = import(&voc, &w).arg("--json").expect(0);
     let imported = o.json();
     assert_eq!(imported["items_changed"], 1, "{imported}");
     let label_rel = "synth/scene_0000/pano_00.png";
@@ -123,22 +116,12 @@ fn an_undeclared_colour_or_label_is_refused_and_nothing_is_written() {
         voc.join(format!("SegmentationClass/{ITEM}.png")).to_str().unwrap()
     );
     assert_eq!(code(&run(python().arg("-c").arg(script))), 0);
-    let o = Curate::new("review")
-        .args(["import", "--format", "voc"])
-        .arg(&voc)
-        .arg("--out")
-        .arg(&w)
-        .expect(1);
+    let o = import(&voc, &w).expect(1);
     assert!(o.stderr().contains("pixel (7, 5) has the colour 1,2,3"), "{}", o.stderr());
     // A label the work directory does not know.
     let lm = std::fs::read_to_string(voc.join("labelmap.txt")).unwrap();
     std::fs::write(voc.join("labelmap.txt"), format!("{lm}unicorn:1,2,3::\n")).unwrap();
-    let o = Curate::new("review")
-        .args(["import", "--format", "voc"])
-        .arg(&voc)
-        .arg("--out")
-        .arg(&w)
-        .expect(1);
+    let o = import(&voc, &w).expect(1);
     assert!(o.stderr().contains("`unicorn` is not a class"), "{}", o.stderr());
     let written: Vec<String> =
         tree(&w.join("work")).into_keys().filter(|k| k.contains("overrides")).collect();
