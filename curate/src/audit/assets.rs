@@ -211,7 +211,11 @@ pub fn confusion_svg(names: &[String], counts: &[Vec<u64>]) -> String {
         })
         .collect();
     let n = names.len();
-    let (cell, left, top) = (18usize, 150usize, 150usize);
+    // Margins that fit the longest name (about 6.5 px a character at 11 px; the column
+    // names are turned by 60°, so they rise by sin 60° of their length).
+    let longest = names.iter().map(|n| n.chars().count()).max().unwrap_or(0).max(6) as f64;
+    let cell = 22usize;
+    let (left, top) = ((12.0 + 6.5 * longest) as usize, (16.0 + 6.5 * longest * 0.87) as usize);
     let (wpx, hpx) = (left + (n + 1) * cell + 10, top + n * cell + 10);
     let mut s = format!(
         "<svg xmlns=\"http://www.w3.org/2000/svg\" id=\"confusion\" width=\"{wpx}\" height=\"{hpx}\" font-size=\"11\" font-family=\"sans-serif\">"
@@ -240,15 +244,24 @@ pub fn confusion_svg(names: &[String], counts: &[Vec<u64>]) -> String {
             } else {
                 format!("rgb(255,{shade},{shade})")
             };
+            let (x, y) = (left + p * cell, top + g * cell);
             let _ = write!(
                 s,
-                "<rect x=\"{}\" y=\"{}\" width=\"{cell}\" height=\"{cell}\" fill=\"{fill}\" stroke=\"#ddd\"><title>{} → {}: {c} px ({:.1}%)</title></rect>",
-                left + p * cell,
-                top + g * cell,
+                "<rect x=\"{x}\" y=\"{y}\" width=\"{cell}\" height=\"{cell}\" fill=\"{fill}\" stroke=\"#ddd\"><title>{} → {}: {c} px ({:.1}%)</title></rect>",
                 super::escape(&names[g]),
                 super::escape(names.get(p).map_or("(none)", String::as_str)),
                 100.0 * share
             );
+            // The share in percent where it is large enough to matter (the rest on hover).
+            if share >= 0.1 {
+                let _ = write!(
+                    s,
+                    "<text x=\"{}\" y=\"{}\" font-size=\"9\" text-anchor=\"middle\" pointer-events=\"none\">{:.0}</text>",
+                    x + cell / 2,
+                    y + cell * 2 / 3,
+                    100.0 * share
+                );
+            }
         }
     }
     s.push_str("</svg>");
