@@ -117,47 +117,59 @@ pub fn decode_rgb(path: &Path) -> Result<Rgb8, ImageError> {
     Rgb8::from_raw(w, h, rgb.into_raw()).map_err(|e| decode(e.to_string()))
 }
 
+/// An image's geometry from its header alone: width and height as stored, and the EXIF
+/// orientation.
+#[derive(Debug, Clone, Copy)]
+pub struct HeaderGeometry {
+    /// Width as stored.
+    pub width: u32,
+    /// Height as stored.
+    pub height: u32,
+    /// EXIF orientation (`NoTransforms` without one).
+    pub orientation: image::metadata::Orientation,
+}
+
+impl HeaderGeometry {
+    /// Reads the header of `path`.
+    pub fn read(path: &Path) -> Result<Self, ImageError> {
+        use image::ImageDecoder;
+        let decode = |detail: String| ImageError::Decode { path: path.to_path_buf(), detail };
+        let mut decoder = image::ImageReader::open(path)
+            .map_err(|e| decode(e.to_string()))?
+            .with_guessed_format()
+            .map_err(|e| decode(e.to_string()))?
+            .into_decoder()
+            .map_err(|e| decode(e.to_string()))?;
+        let (width, height) = decoder.dimensions();
+        let orientation =
+            decoder.orientation().unwrap_or(image::metadata::Orientation::NoTransforms);
+        Ok(Self { width, height, orientation })
+    }
+
+    /// Width and height as a viewer shows the image: swapped when the orientation turns it
+    /// by 90°.
+    pub fn oriented(&self) -> (u32, u32) {
+        use image::metadata::Orientation;
+        let turned = matches!(
+            self.orientation,
+            Orientation::Rotate90
+                | Orientation::Rotate270
+                | Orientation::Rotate90FlipH
+                | Orientation::Rotate270FlipH
+        );
+        if turned { (self.height, self.width) } else { (self.width, self.height) }
+    }
+
+    /// Stored upright (no EXIF rotation or flip): bytes a reader can use as they are.
+    pub fn upright(&self) -> bool {
+        self.orientation == image::metadata::Orientation::NoTransforms
+    }
+}
+
 /// Width and height of an image as a viewer shows it: from the header, swapped when its
 /// EXIF orientation turns it by 90°.
 pub fn oriented_dimensions(path: &Path) -> Result<(u32, u32), ImageError> {
-    use image::ImageDecoder;
-    use image::metadata::Orientation;
-    let decode = |detail: String| ImageError::Decode { path: path.to_path_buf(), detail };
-    let mut decoder = image::ImageReader::open(path)
-        .map_err(|e| decode(e.to_string()))?
-        .with_guessed_format()
-        .map_err(|e| decode(e.to_string()))?
-        .into_decoder()
-        .map_err(|e| decode(e.to_string()))?;
-    let (w, h) = decoder.dimensions();
-    let turned = matches!(
-        decoder.orientation().unwrap_or(Orientation::NoTransforms),
-        Orientation::Rotate90
-            | Orientation::Rotate270
-            | Orientation::Rotate90FlipH
-            | Orientation::Rotate270FlipH
-    );
-    Ok(if turned { (h, w) } else { (w, h) })
-}
-
-/// Width and height as stored in the file's header, and whether it is stored upright (no
-/// EXIF rotation or flip): bytes that a reader can use as they are.
-pub fn stored_geometry(path: &Path) -> Result<(u32, u32, bool), ImageError> {
-    use image::ImageDecoder;
-    use image::metadata::Orientation;
-    let decode = |detail: String| ImageError::Decode { path: path.to_path_buf(), detail };
-    let mut decoder = image::ImageReader::open(path)
-        .map_err(|e| decode(e.to_string()))?
-        .with_guessed_format()
-        .map_err(|e| decode(e.to_string()))?
-        .into_decoder()
-        .map_err(|e| decode(e.to_string()))?;
-    let (w, h) = decoder.dimensions();
-    let upright = matches!(
-        decoder.orientation().unwrap_or(Orientation::NoTransforms),
-        Orientation::NoTransforms
-    );
-    Ok((w, h, upright))
+    Ok(HeaderGeometry::read(path)?.oriented())
 }
 
 /// Loads a panorama, refuses anything that is not 2:1 or narrower than `min_width`, and

@@ -76,22 +76,37 @@ impl ImageMode {
     }
 }
 
-/// What `curate pack` was asked for.
-#[derive(Debug, Clone)]
+/// An item's name in a pack's flat folders: `<dataset>__<scene>__<image>` (the sanitised
+/// key), which `review import` maps back to the item.
+pub fn item_name(key: &crate::datasets::ItemKey) -> String {
+    format!("{}__{}__{}", key.dataset, key.scene, key.image)
+}
+
+/// What `curate pack` was asked for (its command-line options).
+#[derive(Debug, Clone, clap::Args)]
 pub struct PackOptions {
-    /// `--to`: the pack's folder.
+    /// The pack's folder (new, empty, or an earlier pack, which is replaced).
+    #[arg(long, value_name = "DIR")]
     pub to: PathBuf,
-    /// `--format`.
+    /// Layout: hf, mmseg, coco-panoptic, or voc (for an annotation tool).
+    #[arg(long, value_name = "FORMAT")]
     pub format: PackFormat,
-    /// `--val-fraction`, in [0, 1].
+    /// Fraction of scenes (not panoramas) in the validation split, in [0, 1].
+    #[arg(long, value_name = "F", default_value_t = 0.1)]
     pub val_fraction: f64,
-    /// `--images`.
+    /// copy: the source bytes where no resize is needed, else a resized PNG; link: hard
+    /// links (no resize allowed); jpeg: re-encoded JPEG.
+    #[arg(long, value_name = "MODE", default_value = "copy")]
     pub images: ImageMode,
-    /// `--stage`; `None`: the map the work directory exports.
+    /// Which map: matched or verified (default: the map the work directory exports).
+    #[arg(long, value_name = "STAGE", value_parser = crate::cli::parse_pack_stage)]
     pub stage: Option<LabelSource>,
-    /// `--jpeg-quality`.
+    /// JPEG quality of `--images jpeg`.
+    #[arg(long, value_name = "Q", default_value_t = 95,
+          value_parser = clap::value_parser!(u8).range(1..=100))]
     pub jpeg_quality: u8,
-    /// `--stuff FILE`: the stuff classes for `coco-panoptic` (default: the built-in list).
+    /// Stuff classes for coco-panoptic (one name per line; default: the built-in list).
+    #[arg(long, value_name = "FILE")]
     pub stuff: Option<PathBuf>,
 }
 
@@ -285,10 +300,10 @@ fn plan_item(states: ItemStates, config: &Config, opts: &PackOptions) -> Result<
     let record = &states.record;
     let item = record.key().as_path();
     let image_err = |source| PackError::Image { item: item.clone(), source };
-    let (stored_w, stored_h, upright) =
-        crate::imageio::stored_geometry(&record.rgb).map_err(image_err)?;
-    let (source_w, source_h) =
-        crate::imageio::oriented_dimensions(&record.rgb).map_err(image_err)?;
+    // One header read for both the stored and the oriented geometry.
+    let geometry = crate::imageio::HeaderGeometry::read(&record.rgb).map_err(image_err)?;
+    let (stored_w, stored_h, upright) = (geometry.width, geometry.height, geometry.upright());
+    let (source_w, source_h) = geometry.oriented();
     let (label_w, label_h) = if config.export.original_size {
         (source_w, source_h)
     } else {
@@ -317,8 +332,7 @@ fn plan_item(states: ItemStates, config: &Config, opts: &PackOptions) -> Result<
             }
         },
     };
-    let key = record.key();
-    let name = format!("{}__{}__{}", key.dataset, key.scene, key.image);
+    let name = item_name(&record.key());
     let split = split_of(&record.dataset, &record.scene_id, opts.val_fraction);
     Ok(Item { states, name, split, label_w, label_h, source_w, source_h, image })
 }
