@@ -112,26 +112,10 @@ impl Share {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::store::{StageWriter, TOOL_VERSION, Timings};
-    use std::collections::BTreeMap;
+    use crate::store::StageWriter;
 
     fn record(fp: &str) -> StageRecord {
-        StageRecord {
-            stage: "sam3".into(),
-            tool_version: TOOL_VERSION.into(),
-            status: StageStatus::Done,
-            params: "p".into(),
-            inputs: BTreeMap::new(),
-            fingerprint: fp.into(),
-            artifacts: BTreeMap::new(),
-            stats: BTreeMap::new(),
-            outputs: BTreeMap::new(),
-            sizes: BTreeMap::new(),
-            output_sizes: BTreeMap::new(),
-            error: None,
-            damaged: None,
-            timings: Timings::default(),
-        }
+        StageRecord::done_for_test("sam3", fp)
     }
 
     #[test]

@@ -223,6 +223,27 @@ pub struct StageRecord {
 }
 
 impl StageRecord {
+    /// A finished record of `stage` with `fingerprint` and nothing else (unit tests).
+    #[cfg(test)]
+    pub(crate) fn done_for_test(stage: &str, fingerprint: &str) -> Self {
+        StageRecord {
+            stage: stage.into(),
+            tool_version: TOOL_VERSION.into(),
+            status: StageStatus::Done,
+            params: "p".into(),
+            inputs: BTreeMap::new(),
+            fingerprint: fingerprint.into(),
+            artifacts: BTreeMap::new(),
+            stats: BTreeMap::new(),
+            outputs: BTreeMap::new(),
+            sizes: BTreeMap::new(),
+            output_sizes: BTreeMap::new(),
+            error: None,
+            damaged: None,
+            timings: Timings::default(),
+        }
+    }
+
     /// Reads a record; `Ok(None)` when absent, an error when unreadable.
     pub fn read(stage_dir: &Path) -> Result<Option<Self>, StoreError> {
         let path = stage_dir.join(STAGE_RECORD);
@@ -496,22 +517,7 @@ mod tests {
     use super::*;
 
     fn record(stage: &str) -> StageRecord {
-        StageRecord {
-            stage: stage.into(),
-            tool_version: TOOL_VERSION.into(),
-            status: StageStatus::Done,
-            params: "p".into(),
-            inputs: BTreeMap::new(),
-            fingerprint: "f".into(),
-            artifacts: BTreeMap::new(),
-            stats: BTreeMap::new(),
-            outputs: BTreeMap::new(),
-            sizes: BTreeMap::new(),
-            output_sizes: BTreeMap::new(),
-            error: None,
-            damaged: None,
-            timings: Timings::default(),
-        }
+        StageRecord::done_for_test(stage, "f")
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //! dropped without a word, a killed first run leaves a judgeable work directory, closed
 //! pipes and signals end quietly (issue 12).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Stdio;
 use std::time::Duration;
 
@@ -331,7 +331,7 @@ fn wait_for(w: &Path, suffix: &str, n: usize) {
 #[test]
 fn sigterm_finishes_the_items_in_flight_and_a_second_signal_stops_at_once() {
     let t = tmp();
-    let input = copies_of_fixtures(t.path(), 24);
+    let input = fixture_copies(t.path(), 24);
     let w = t.path().join("W");
     let child = Curate::fixtures_run(&input, &w).only("project").arg("--jobs").arg("1").spawn();
     wait_for(&w, "project/stage.json", 1);
@@ -358,18 +358,6 @@ fn sigterm_finishes_the_items_in_flight_and_a_second_signal_stops_at_once() {
     assert!(tree(&w.join("locks")).is_empty(), "the lock is released");
     // And the next run finishes the rest.
     Curate::fixtures_run(&input, &w).only("project").expect(0);
-}
-
-/// `n` differently named copies of the six fixture panoramas in a plain folder.
-fn copies_of_fixtures(dir: &Path, n: usize) -> PathBuf {
-    let input = dir.join("in");
-    for i in 0..n {
-        let scene = input.join(format!("s{}", i % 3));
-        std::fs::create_dir_all(&scene).unwrap();
-        let src = fixture(&format!("synth/scene_000{}/pano_0{}/rgb.jpg", i % 3, (i / 3) % 2));
-        std::fs::copy(src, scene.join(format!("p{i:03}.jpg"))).unwrap();
-    }
-    input
 }
 
 /// Every file of a work directory that must not depend on timing: labels and artifacts,

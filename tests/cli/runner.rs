@@ -1,22 +1,10 @@
 //! The runner's promises: reruns rewrite nothing, config changes rerun what depends on
 //! them, a killed run resumes to identical artifacts, bad inputs fail alone.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Duration;
 
 use crate::util::*;
-
-/// A folder of `n` copies of the synthetic fixtures' first panorama, as a plain folder.
-fn copies(dir: &Path, n: usize) -> PathBuf {
-    let input = dir.join("in");
-    for i in 0..n {
-        let scene = input.join(format!("s{}", i % 3));
-        std::fs::create_dir_all(&scene).unwrap();
-        let src = fixture(&format!("synth/scene_000{}/pano_0{}/rgb.jpg", i % 3, (i / 3) % 2));
-        std::fs::copy(src, scene.join(format!("p{i:03}.jpg"))).unwrap();
-    }
-    input
-}
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
@@ -89,7 +77,7 @@ fn changing_the_overlap_reruns_project_and_reports_it() {
 #[test]
 fn kill_9_mid_run_then_rerun_gives_byte_identical_artifacts() {
     let t = tmp();
-    let input = copies(t.path(), 30);
+    let input = fixture_copies(t.path(), 30);
     let clean = t.path().join("clean");
     assert_eq!(
         code(&curate_out(&[
@@ -168,7 +156,7 @@ fn kill_9_mid_run_then_rerun_gives_byte_identical_artifacts() {
 #[test]
 fn one_corrupt_jpeg_fails_alone_and_a_fixed_file_finishes_on_rerun() {
     let t = tmp();
-    let input = copies(t.path(), 4);
+    let input = fixture_copies(t.path(), 4);
     let bad = input.join("s1/p001.jpg");
     let good = std::fs::read(&bad).unwrap();
     std::fs::write(&bad, &good[..good.len() / 2]).unwrap();
@@ -355,7 +343,7 @@ fn states(w: &Path) -> std::collections::BTreeMap<String, serde_json::Value> {
 #[test]
 fn status_and_run_agree_on_failed_blocked_stale_missing_and_fresh_items() {
     let t = tmp();
-    let input = copies(t.path(), 6);
+    let input = fixture_copies(t.path(), 6);
     let w = t.path().join("W");
     let run = |only: &str| Curate::fixtures_run(&input, &w).only(only).output();
     assert_eq!(run("project").code(), 0);
@@ -425,7 +413,7 @@ fn mount_tmpfs(dir: &Path, size: &str) -> bool {
 #[test]
 fn a_full_disk_stops_the_run_and_keeps_what_was_finished() {
     let t = tmp();
-    let input = copies(t.path(), 12);
+    let input = fixture_copies(t.path(), 12);
     let w = t.path().join("W");
     if !mount_tmpfs(&w, "2m") {
         eprintln!("NOT RUN: needs root to mount a 2 MiB tmpfs (make test as root runs it)");

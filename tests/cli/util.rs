@@ -11,6 +11,19 @@ pub fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
 }
 
+/// `n` differently named copies of the six fixture panoramas in a plain folder `dir/in`
+/// (three scenes `s0`–`s2`, images `p000.jpg`…).
+pub fn fixture_copies(dir: &Path, n: usize) -> PathBuf {
+    let input = dir.join("in");
+    for i in 0..n {
+        let scene = input.join(format!("s{}", i % 3));
+        std::fs::create_dir_all(&scene).unwrap();
+        let src = fixture(&format!("synth/scene_000{}/pano_0{}/rgb.jpg", i % 3, (i / 3) % 2));
+        std::fs::copy(src, scene.join(format!("p{i:03}.jpg"))).unwrap();
+    }
+    input
+}
+
 /// A committed fixture.
 pub fn fixture(rel: &str) -> PathBuf {
     root().join("fixtures").join(rel)

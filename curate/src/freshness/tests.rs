@@ -5,7 +5,7 @@ use std::path::Path;
 
 use super::*;
 use crate::stages::{LoadError, StageSpec};
-use crate::store::{TOOL_VERSION, Timings};
+use crate::store::TOOL_VERSION;
 
 fn planned(id: StageId, upstream: Vec<StageId>, source: bool, model: Option<&str>) -> Planned {
     let mut spec = StageSpec::new(id, serde_json::json!({"p": 1}), |_, _| {
@@ -23,20 +23,10 @@ fn planned(id: StageId, upstream: Vec<StageId>, source: bool, model: Option<&str
 
 fn write_record(item: &Path, stage: StageId, status: StageStatus, fp: &str, version: &str) {
     let r = StageRecord {
-        stage: stage.name().into(),
         tool_version: version.into(),
         status,
-        params: "p".into(),
-        inputs: BTreeMap::new(),
-        fingerprint: fp.into(),
-        artifacts: BTreeMap::new(),
-        stats: BTreeMap::new(),
-        outputs: BTreeMap::new(),
-        sizes: BTreeMap::new(),
-        output_sizes: BTreeMap::new(),
         error: (status == StageStatus::Failed).then(|| "decoding x.jpg failed".into()),
-        damaged: None,
-        timings: Timings::default(),
+        ..StageRecord::done_for_test(stage.name(), fp)
     };
     let dir = item.join(stage.name());
     std::fs::create_dir_all(&dir).unwrap();
