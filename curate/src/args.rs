@@ -144,10 +144,7 @@ impl RunRequest {
             ),
             None => None,
         };
-        let jobs = match args.jobs.map(|j| j as usize).unwrap_or(config.runtime.jobs as usize) {
-            0 => std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
-            n => n,
-        };
+        let jobs = effective_jobs(args.jobs, &config);
         let progress = if args.quiet {
             ProgressMode::Quiet
         } else if args.log {
@@ -174,6 +171,15 @@ impl RunRequest {
                 crate::freshness::Check::Sizes
             },
         })
+    }
+}
+
+/// Images processed in parallel: `--jobs`, else `runtime.jobs`, where 0 means the number of
+/// CPUs.
+pub fn effective_jobs(flag: Option<u32>, config: &Config) -> usize {
+    match flag.unwrap_or(config.runtime.jobs) as usize {
+        0 => std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+        n => n,
     }
 }
 

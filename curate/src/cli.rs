@@ -5,7 +5,6 @@ use std::path::PathBuf;
 use clap::{Args, Parser, Subcommand};
 
 use crate::args::Shard;
-use crate::pack::{ImageMode, PackFormat};
 use crate::stages::StageId;
 use crate::stages::export::LabelSource;
 
@@ -116,6 +115,23 @@ pub struct RunArgs {
     pub quiet: bool,
 }
 
+/// The work directory a review goes into, and who made it and why (recorded with each
+/// decision; a decisions file's own `who`/`why` win).
+#[derive(Debug, Args)]
+pub struct ReviewTarget {
+    /// Work directory.
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Who decided (where a decisions file does not say).
+    #[arg(long)]
+    pub who: Option<String>,
+    /// Why (where a decisions file does not say).
+    #[arg(long)]
+    pub why: Option<String>,
+    #[command(flatten)]
+    pub config: ConfigArgs,
+}
+
 /// `curate review …`.
 #[derive(Debug, Subcommand)]
 pub enum ReviewCommand {
@@ -124,17 +140,8 @@ pub enum ReviewCommand {
     Apply {
         /// The decisions file (`curate-decisions.json`).
         file: PathBuf,
-        /// Work directory.
-        #[arg(long, value_name = "DIR")]
-        out: PathBuf,
-        /// Who decided (when the file does not say).
-        #[arg(long)]
-        who: Option<String>,
-        /// Why (when the file does not say).
-        #[arg(long)]
-        why: Option<String>,
         #[command(flatten)]
-        config: ConfigArgs,
+        to: ReviewTarget,
     },
     /// Turns masks corrected in an annotation tool back into overrides: a `curate pack
     /// --format voc` folder edited in CVAT (exported as "Segmentation mask 1.1") or by any
@@ -145,17 +152,8 @@ pub enum ReviewCommand {
         format: String,
         /// The folder with labelmap.txt and SegmentationClass/.
         dir: PathBuf,
-        /// Work directory.
-        #[arg(long, value_name = "DIR")]
-        out: PathBuf,
-        /// Who corrected the masks.
-        #[arg(long)]
-        who: Option<String>,
-        /// Why.
-        #[arg(long)]
-        why: Option<String>,
         #[command(flatten)]
-        config: ConfigArgs,
+        to: ReviewTarget,
         /// Machine-readable output.
         #[arg(long)]
         json: bool,
@@ -274,34 +272,14 @@ pub enum Command {
         action: ReviewCommand,
     },
     /// Write a self-contained training dataset (Hugging Face imagefolder, MMSegmentation or
-    /// COCO panoptic) from the fresh labels of a work directory.
+    /// COCO panoptic), or a Pascal VOC folder for an annotation tool, from the fresh labels
+    /// of a work directory.
     Pack {
         /// Work directory.
         #[arg(long, value_name = "DIR")]
         out: PathBuf,
-        /// The pack's folder (new, empty, or an earlier pack, which is replaced).
-        #[arg(long, value_name = "DIR")]
-        to: PathBuf,
-        /// Layout: hf, mmseg or coco-panoptic.
-        #[arg(long, value_name = "FORMAT")]
-        format: PackFormat,
-        /// Fraction of scenes (not panoramas) in the validation split.
-        #[arg(long, value_name = "F", default_value_t = 0.1)]
-        val_fraction: f64,
-        /// copy: the source bytes where no resize is needed, else a resized PNG; link: hard
-        /// links (no resize allowed); jpeg: re-encoded JPEG.
-        #[arg(long, value_name = "MODE", default_value = "copy")]
-        images: ImageMode,
-        /// Which map: matched or verified (default: the map the work directory exports).
-        #[arg(long, value_name = "STAGE", value_parser = parse_pack_stage)]
-        stage: Option<LabelSource>,
-        /// JPEG quality of `--images jpeg`.
-        #[arg(long, value_name = "Q", default_value_t = 95,
-              value_parser = clap::value_parser!(u8).range(1..=100))]
-        jpeg_quality: u8,
-        /// Stuff classes for coco-panoptic (one name per line; default: the built-in list).
-        #[arg(long, value_name = "FILE")]
-        stuff: Option<PathBuf>,
+        #[command(flatten)]
+        options: crate::pack::PackOptions,
         #[command(flatten)]
         config: ConfigArgs,
         /// Print the report as JSON.
@@ -349,7 +327,8 @@ pub enum Command {
     },
 }
 
-fn parse_pack_stage(s: &str) -> Result<LabelSource, String> {
+/// `--stage` of `pack`: matched or verified.
+pub(crate) fn parse_pack_stage(s: &str) -> Result<LabelSource, String> {
     match s {
         "matched" => Ok(LabelSource::Matched),
         "verified" => Ok(LabelSource::Verified),

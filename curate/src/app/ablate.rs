@@ -71,10 +71,7 @@ pub(super) fn ablate(o: AblateOptions) -> Result<u8, AppError> {
             );
         }
         let dir = root.join(&s.name);
-        let jobs = match o.jobs.unwrap_or(config.runtime.jobs) as usize {
-            0 => std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
-            n => n,
-        };
+        let jobs = crate::args::effective_jobs(o.jobs, config);
         let req = RunRequest {
             input: o.input.clone(),
             out: dir.clone(),

@@ -161,7 +161,8 @@ pub fn main(cli: Cli) -> Result<u8, AppError> {
         }
         Command::Ablate(args) => ablate::ablate(args),
         Command::Review { action } => match action {
-            crate::cli::ReviewCommand::Apply { file, out: dir, who, why, config } => {
+            crate::cli::ReviewCommand::Apply { file, to } => {
+                let crate::cli::ReviewTarget { out: dir, who, why, config } = to;
                 let cfg = work_config(&WorkDir::new(&dir), &config)?;
                 let a = crate::review::apply(&file, &dir, &cfg, who.as_deref(), why.as_deref())?;
                 let actions: Vec<String> =
@@ -175,7 +176,8 @@ pub fn main(cli: Cli) -> Result<u8, AppError> {
                 );
                 Ok(0)
             }
-            crate::cli::ReviewCommand::Import { format: _, dir, out, who, why, config, json } => {
+            crate::cli::ReviewCommand::Import { format: _, dir, to, json } => {
+                let crate::cli::ReviewTarget { out, who, why, config } = to;
                 let work = WorkDir::new(&out);
                 let cfg = work_config(&work, &config)?;
                 let note = std::path::absolute(&dir).unwrap_or_else(|_| dir.clone());
@@ -209,29 +211,9 @@ pub fn main(cli: Cli) -> Result<u8, AppError> {
                 Ok(0)
             }
         },
-        Command::Pack {
-            out: dir,
-            to,
-            format,
-            val_fraction,
-            images,
-            stage,
-            jpeg_quality,
-            stuff,
-            config,
-            json,
-        } => {
+        Command::Pack { out: dir, options: opts, config, json } => {
             let work = WorkDir::new(&dir);
             let cfg = work_config(&work, &config)?;
-            let opts = crate::pack::PackOptions {
-                to,
-                format,
-                val_fraction,
-                images,
-                stage,
-                jpeg_quality,
-                stuff,
-            };
             let report = crate::pack::pack(&work, &cfg, &opts)?;
             if json {
                 print_json(&report)?;
@@ -243,7 +225,7 @@ pub fn main(cli: Cli) -> Result<u8, AppError> {
                 crate::say!(
                     "wrote {} ({}, {} labels): train {} panoramas / {} scenes, val {} / {}{}",
                     report.to.display(),
-                    format.name(),
+                    opts.format.name(),
                     report.label_source,
                     n(&report.items, "train"),
                     n(&report.scenes, "train"),

@@ -194,8 +194,7 @@ pub fn import(
         .collect();
     let mut by_name: BTreeMap<String, ItemStates> = BTreeMap::new();
     for s in states {
-        let k = s.record.key();
-        by_name.insert(format!("{}__{}__{}", k.dataset, k.scene, k.image), s);
+        by_name.insert(super::item_name(&s.record.key()), s);
     }
     let mut report = Imported { files: files.len(), ..Default::default() };
     let mut work_items = Vec::new();
