@@ -69,6 +69,147 @@ fn alive(info: &LockInfo) -> Option<bool> {
     Some(start_ticks(info.pid).is_some_and(|t| info.start_ticks == 0 || t == info.start_ticks))
 }
 
+/// A lock file's holder as far as it can be told: the strict record, else the pid and host
+/// found in a torn one, with the shard from the file name (`shard-I-of-N.lock`). `Err` says
+/// why nothing could be told.
+fn read_lock(path: &Path) -> Result<LockInfo, String> {
+    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+    if let Ok(info) = serde_json::from_slice::<LockInfo>(&bytes) {
+        return Ok(info);
+    }
+    let text = String::from_utf8_lossy(&bytes);
+    let field = |key: &str| -> Option<String> {
+        let at = text.find(&format!("\"{key}\""))? + key.len() + 2;
+        let rest = text[at..].trim_start().strip_prefix(':')?.trim_start();
+        let value: String = match rest.strip_prefix('"') {
+            Some(q) => q.split('"').next().filter(|_| q.contains('"'))?.to_string(),
+            None => rest.chars().take_while(char::is_ascii_digit).collect(),
+        };
+        (!value.is_empty()).then_some(value)
+    };
+    let name = path.file_stem().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let shard = name.strip_prefix("shard-").and_then(|r| r.split_once("-of-"));
+    let (Some(pid), Some(host)) = (field("pid").and_then(|p| p.parse().ok()), field("host"))
+    else {
+        let why = if bytes.is_empty() { "it is empty".to_string() } else { "it names no pid and host".into() };
+        return Err(why);
+    };
+    Ok(LockInfo {
+        index: shard.and_then(|(i, _)| i.parse().ok()).unwrap_or(0),
+        count: shard.and_then(|(_, n)| n.parse().ok()).unwrap_or(0),
+        pid,
+        start_ticks: 0,
+        host,
+        since: "unknown (the lock file is torn)".into(),
+    })
+}
+
+/// A lock file that tells nothing, counted as held (it may belong to a run still writing
+/// it): the shard from its name.
+fn unknown_holder(path: &Path) -> LockInfo {
+    let name = path.file_stem().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let shard = name.strip_prefix("shard-").and_then(|r| r.split_once("-of-"));
+    LockInfo {
+        index: shard.and_then(|(i, _)| i.parse().ok()).unwrap_or(0),
+        count: shard.and_then(|(_, n)| n.parse().ok()).unwrap_or(0),
+        pid: 0,
+        start_ticks: 0,
+        host: "an unknown host (the lock file cannot be read)".into(),
+        since: "unknown".into(),
+    }
+}
+
+/// Creates `path` with `bytes` in one step (a complete temporary file hard-linked into
+/// place), so no other process ever reads a half-written lock. `Ok(false)` when it exists.
+fn create_complete(path: &Path, bytes: &[u8]) -> std::io::Result<bool> {
+    let tmp = path.with_file_name(format!(
+        ".{}.{}.tmp",
+        path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+        std::process::id()
+    ));
+    std::fs::write(&tmp, bytes)?;
+    let linked = std::fs::hard_link(&tmp, path);
+    let _ = std::fs::remove_file(&tmp);
+    match linked {
+        Ok(()) => Ok(true),
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Ok(false),
+        // A file system without hard links: create it exclusively, then write.
+        Err(_) => match std::fs::OpenOptions::new().write(true).create_new(true).open(path) {
+            Ok(mut f) => f.write_all(bytes).map(|()| true),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Ok(false),
+            Err(e) => Err(e),
+        },
+    }
+}
+
+/// A shard's lock file (`shard-I-of-N.lock`), not the manifest's or a review's.
+fn is_shard_lock(p: &Path) -> bool {
+    p.extension().is_some_and(|e| e == "lock")
+        && p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("shard-"))
+}
+
+/// The lock `curate review apply` holds while it checks and writes decisions.
+const REVIEW_LOCK: &str = "review.lock";
+
+/// Refuses when a `review apply` holds `out` (a run would change the masks it checks).
+fn check_no_review(out: &Path) -> Result<(), String> {
+    let path = locks_dir(out).join(REVIEW_LOCK);
+    let held = match read_lock(&path) {
+        Ok(h) => h,
+        Err(_) if !path.exists() => return Ok(()),
+        Err(_) => unknown_holder(&path),
+    };
+    if alive(&held) == Some(false) {
+        let _ = std::fs::remove_file(&path);
+        return Ok(());
+    }
+    Err(format!(
+        "`curate review apply` (pid {} on {}) is writing decisions into {}; run again when it has finished. \
+         If that process is gone, remove {}",
+        held.pid,
+        held.host,
+        out.display(),
+        path.display()
+    ))
+}
+
+/// Takes `out`'s review lock for `curate review apply`: refused while another review or any
+/// run holds the work directory (a run may replace the masks the decisions name).
+pub fn acquire_review(out: &Path) -> Result<ShardLock, String> {
+    let dir = locks_dir(out);
+    std::fs::create_dir_all(&dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
+    check_no_review(out)?;
+    let path = dir.join(REVIEW_LOCK);
+    let pid = std::process::id();
+    let info = LockInfo {
+        index: 0,
+        count: 0,
+        pid,
+        start_ticks: start_ticks(pid).unwrap_or(0),
+        host: hostname(),
+        since: crate::timefmt::iso_utc(crate::timefmt::now_unix_ms()),
+    };
+    let bytes = serde_json::to_vec_pretty(&info)
+        .map_err(|e| format!("serialising {}: {e}", path.display()))?;
+    if !create_complete(&path, &bytes).map_err(|e| format!("creating {}: {e}", path.display()))? {
+        return Err(format!(
+            "another `curate review apply` is writing decisions into {}; run again when it has finished. \
+             If that process is gone, remove {}",
+            out.display(),
+            path.display()
+        ));
+    }
+    let lock = ShardLock { path };
+    if let Some(&(index, count)) = others_running(out).first() {
+        return Err(format!(
+            "{} is being processed by a run (shard {index}/{count}); apply the decisions when it has finished \
+             (a run may replace the masks they name)",
+            out.display()
+        ));
+    }
+    Ok(lock)
+}
+
 fn locks_dir(out: &Path) -> PathBuf {
     out.join("locks")
 }
@@ -81,15 +222,13 @@ pub fn others_running(out: &Path) -> Vec<(u32, u32)> {
     let mut v = Vec::new();
     for entry in std::fs::read_dir(locks_dir(out)).into_iter().flatten().flatten() {
         let p = entry.path();
-        if p.extension().is_none_or(|e| e != "lock")
-            || p.file_name().is_some_and(|n| n == "manifest.lock")
-        {
+        if !is_shard_lock(&p) {
             continue;
         }
-        let Some(info) =
-            std::fs::read(&p).ok().and_then(|b| serde_json::from_slice::<LockInfo>(&b).ok())
-        else {
-            continue;
+        let info = match read_lock(&p) {
+            Ok(info) => info,
+            Err(_) if !p.exists() => continue,
+            Err(_) => unknown_holder(&p),
         };
         let mine = info.pid == me && info.host == hostname();
         if !mine && alive(&info) != Some(false) {
@@ -103,18 +242,17 @@ pub fn others_running(out: &Path) -> Vec<(u32, u32)> {
 pub fn acquire(out: &Path, index: u32, count: u32) -> Result<ShardLock, String> {
     let dir = locks_dir(out);
     std::fs::create_dir_all(&dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
+    check_no_review(out)?;
     // Another shard count in use at the same time would process items twice.
     for entry in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
         let p = entry.path();
-        if p.extension().is_none_or(|e| e != "lock")
-            || p.file_name().is_some_and(|n| n == "manifest.lock")
-        {
+        if !is_shard_lock(&p) {
             continue;
         }
-        let Some(other) =
-            std::fs::read(&p).ok().and_then(|b| serde_json::from_slice::<LockInfo>(&b).ok())
-        else {
-            continue;
+        let other = match read_lock(&p) {
+            Ok(info) => info,
+            Err(_) if !p.exists() => continue,
+            Err(_) => unknown_holder(&p),
         };
         if other.count != count && alive(&other) != Some(false) {
             return Err(format!(
@@ -141,45 +279,50 @@ pub fn acquire(out: &Path, index: u32, count: u32) -> Result<ShardLock, String> 
         host: hostname(),
         since: crate::timefmt::iso_utc(crate::timefmt::now_unix_ms()),
     };
+    let bytes = serde_json::to_vec_pretty(&info)
+        .map_err(|e| format!("serialising {}: {e}", path.display()))?;
     for _ in 0..2 {
-        match std::fs::OpenOptions::new().write(true).create_new(true).open(&path) {
-            Ok(mut f) => {
-                let bytes = serde_json::to_vec_pretty(&info)
-                    .map_err(|e| format!("serialising {}: {e}", path.display()))?;
-                f.write_all(&bytes).map_err(|e| format!("writing {}: {e}", path.display()))?;
-                return Ok(ShardLock { path });
+        match create_complete(&path, &bytes) {
+            Ok(true) => {
+                let lock = ShardLock { path };
+                // A review that started at the same moment: one of the two gives way.
+                check_no_review(out)?;
+                return Ok(lock);
             }
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
-                let held = std::fs::read(&path)
-                    .ok()
-                    .and_then(|b| serde_json::from_slice::<LockInfo>(&b).ok());
-                match held {
-                    Some(h) if alive(&h) == Some(false) => {
-                        crate::say!(
-                            "removing stale lock {} (pid {} on {} is gone)",
-                            path.display(),
-                            h.pid,
-                            h.host
-                        );
-                        let _ = std::fs::remove_file(&path);
-                    }
-                    Some(h) => {
-                        return Err(format!(
-                            "shard {index}/{count} of {} is already being processed by pid {} on {} (since {}). \
-                             If that process is gone, remove {}",
-                            out.display(),
-                            h.pid,
-                            h.host,
-                            h.since,
-                            path.display()
-                        ));
-                    }
-                    // Unreadable (torn write of a killed process): treat as stale.
-                    None => {
-                        let _ = std::fs::remove_file(&path);
-                    }
+            Ok(false) => match read_lock(&path) {
+                Ok(h) if alive(&h) == Some(false) => {
+                    crate::say!(
+                        "removing stale lock {} (pid {} on {} is gone)",
+                        path.display(),
+                        h.pid,
+                        h.host
+                    );
+                    let _ = std::fs::remove_file(&path);
                 }
-            }
+                Ok(h) => {
+                    return Err(format!(
+                        "shard {index}/{count} of {} is already being processed by pid {} on {} (since {}). \
+                         If that process is gone, remove {}",
+                        out.display(),
+                        h.pid,
+                        h.host,
+                        h.since,
+                        path.display()
+                    ));
+                }
+                // Removed in between: try again.
+                Err(_) if !path.exists() => {}
+                // Unreadable: never proof that its holder is gone.
+                Err(why) => {
+                    return Err(format!(
+                        "the lock {} of shard {index}/{count} of {} cannot be read ({why}), so whether a run holds it is unknown. \
+                         If no curate process works on this shard (check `ps` on every host that runs it), remove {} and run again",
+                        path.display(),
+                        out.display(),
+                        path.display()
+                    ));
+                }
+            },
             Err(e) => return Err(format!("creating {}: {e}", path.display())),
         }
     }
@@ -345,5 +488,27 @@ mod tests {
         )
         .unwrap();
         assert!(acquire(d.path(), 0, 3).is_ok());
+    }
+
+    #[test]
+    fn an_unreadable_lock_is_never_taken_over_and_a_torn_one_is_judged_by_its_pid() {
+        let d = tempfile::tempdir().unwrap();
+        let path = d.path().join("locks/shard-0-of-1.lock");
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        for junk in [&b""[..], b"\x00\x00garbage", b"{\"index\":0,\"cou"] {
+            std::fs::write(&path, junk).unwrap();
+            let err = acquire(d.path(), 0, 1).unwrap_err();
+            assert!(err.contains("cannot be read") && err.contains("remove"), "{err}");
+            assert_eq!(std::fs::read(&path).unwrap(), junk, "left as it was");
+            assert_eq!(others_running(d.path()), vec![(0, 1)], "counted as held");
+        }
+        // Torn after the host: its pid is alive (this process), so it is held.
+        let me = std::process::id();
+        let torn = format!("{{\"index\":0,\"count\":1,\"pid\":{me},\"start_ticks\":0,\"host\":\"{}\",\"si", hostname());
+        std::fs::write(&path, &torn).unwrap();
+        assert!(acquire(d.path(), 0, 1).unwrap_err().contains("already being processed"));
+        // The same with a pid that is gone: stale, taken over.
+        std::fs::write(&path, torn.replace(&format!(":{me},"), ":999999999,")).unwrap();
+        assert!(acquire(d.path(), 0, 1).is_ok());
     }
 }

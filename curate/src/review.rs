@@ -53,6 +53,9 @@ pub enum ReviewError {
 struct Saved {
     item: String,
     mask: u32,
+    /// The fingerprint of the `sam3` result the mask id belongs to (reports since issue 20).
+    #[serde(default)]
+    masks: Option<String>,
     action: Action,
     #[serde(default)]
     label: Option<String>,
@@ -67,13 +70,16 @@ struct Saved {
 #[derive(Debug, Deserialize)]
 struct DecisionsFile {
     format: String,
+    /// The work directory of the report it was saved from.
+    #[serde(default)]
+    work: Option<PathBuf>,
     #[serde(default)]
     saved: Option<String>,
     decisions: Vec<Saved>,
 }
 
-/// An item's mask ids and each mask's matched class.
-type ItemMasks = (Vec<u32>, BTreeMap<u32, Option<u32>>);
+/// An item's mask ids, each mask's matched class, and the fingerprint of its masks.
+type ItemMasks = (Vec<u32>, BTreeMap<u32, Option<u32>>, Option<String>);
 
 /// What `apply` recorded.
 #[derive(Debug, Clone, Default, serde::Serialize)]
@@ -109,6 +115,19 @@ pub fn apply(
                 .into(),
         ));
     }
+    // Mask ids belong to one work directory's current masks.
+    if let Some(from) = &parsed.work
+        && let (Ok(a), Ok(b)) = (from.canonicalize(), out.canonicalize())
+        && a != b
+    {
+        return Err(bad(format!(
+            "saved from the report of {}, not of {}: mask ids belong to one work directory; apply it there",
+            from.display(),
+            out.display()
+        )));
+    }
+    // Held to the end: no run replaces the masks while they are checked and decided on.
+    let _lock = crate::lock::acquire_review(out).map_err(ReviewError::Lock)?;
     let work = WorkDir::new(out);
     let source = file.file_name().map(|n| format!("review apply {}", n.to_string_lossy()));
     let now = crate::timefmt::iso_utc(crate::timefmt::now_unix_ms());
@@ -136,9 +155,22 @@ pub fn apply(
                 read_json::<crate::stages::matching::Matches>(&artifacts::MATCHES.path(&dir))
                     .map_err(|e| fail(e.to_string()))?;
             let labels = matches.masks.iter().map(|m| (m.mask, m.label)).collect();
-            cache.insert(d.item.clone(), (masks.iter().map(|m| m.id).collect(), labels));
+            let fp = crate::store::StageRecord::read(&dir.join(crate::stages::StageId::Sam3.name()))
+                .ok()
+                .flatten()
+                .map(|r| r.fingerprint);
+            cache.insert(d.item.clone(), (masks.iter().map(|m| m.id).collect(), labels, fp));
         }
-        let (ids, matched) = &cache[&d.item];
+        let (ids, matched, fp) = &cache[&d.item];
+        if let Some(want) = &d.masks
+            && fp.as_ref() != Some(want)
+        {
+            return Err(fail(format!(
+                "the decision is on masks {want}, the item's masks are now {}: they changed since the report \
+                 (a `--from sam3` run, another setting's work directory); audit again and decide on the new masks",
+                fp.as_deref().unwrap_or("missing")
+            )));
+        }
         if !ids.contains(&d.mask) {
             return Err(fail(
                 "the item has no such mask (the work directory changed since the report?)".into(),

@@ -234,6 +234,12 @@ impl<'r> Flow<'r> {
 fn prepare(ctx: &RunCtx<'_>, flow: &mut Flow<'_>, abort: &AbortFlag) -> bool {
     flow.prepared = true;
     crate::store::remove_leftover_tmp(&flow.dir);
+    // A stage result swap a kill interrupted is finished or undone first.
+    if let Err(e) = crate::store::recover_item_dir(&flow.dir) {
+        let first = ctx.stages.first().map(Planned::id).unwrap_or(StageId::Project);
+        flow.fail(first, e.to_string());
+        return false;
+    }
     let written = serde_json::to_vec_pretty(flow.record)
         .map_err(|e| StageError::fatal_from("serialising item.json", e))
         .and_then(|mut bytes| {
@@ -282,18 +288,30 @@ fn stage_record(
     }
 }
 
-/// Runs the stage of `planned` for one item with `inputs` and records the result.
+/// What became of a stage run that did not succeed.
+struct Failed {
+    err: StageError,
+    /// The previous result, complete and with the same fingerprint, is still in place: the
+    /// failed run replaced nothing (a forced rerun against a failing server, say).
+    kept: bool,
+}
+
+/// Runs the stage of `planned` for one item with `inputs` and records the result. A
+/// failure never replaces a previous result with the same fingerprint (see
+/// [`StageWriter`]): the run fails, the previous result stays.
 fn execute(
     ctx: &RunCtx<'_>,
     planned: &Planned,
     flow: &Flow<'_>,
     inputs: &Inputs,
-) -> Result<(Stats, bool), StageError> {
+) -> Result<(Stats, bool), Failed> {
+    let lost = |err: StageError| Failed { err, kept: false };
     let id = planned.id();
     let stage_dir = flow.dir.join(id.name());
     if let Some(share) = &ctx.share
         && !ctx.selection.forced(id)
-        && let Some(record) = share.adopt(id.name(), &inputs.fingerprint, &stage_dir)?
+        && let Some(record) =
+            share.adopt(id.name(), &inputs.fingerprint, &stage_dir).map_err(|e| lost(e.into()))?
     {
         let mut stats = Stats::default();
         stats.extend(record.stats);
@@ -302,23 +320,28 @@ fn execute(
     let run = planned.run.as_ref().ok_or_else(|| {
         // The triage found no work for this stage, so it was not loaded; the item changed
         // since (a file edited during the run).
-        StageError::item(format!(
+        lost(StageError::item(format!(
             "stage `{id}` has work that appeared after the run started; run the command again"
-        ))
+        )))
     })?;
     let started = (Instant::now(), now_unix_ms());
     let item = ItemCtx::new(flow.record, &flow.key, &ctx.work, &flow.done, ctx.config, &flow.erp);
-    let mut writer = StageWriter::begin(&stage_dir)?;
+    let mut writer = StageWriter::begin(&stage_dir).map_err(|e| lost(e.into()))?;
+    writer.sweep_outputs(ctx.work.root());
     match run.run(&item, &mut writer) {
+        Err(err) if writer.previous_is_fresh(&inputs.fingerprint) => {
+            // Dropping the writer discards the new, incomplete result.
+            drop(writer);
+            Err(Failed { err, kept: true })
+        }
         Ok(stats) => {
-            writer.sweep_outputs(ctx.work.root());
             let record =
                 stage_record(planned, StageStatus::Done, inputs, stats.clone(), None, started);
-            writer.commit(record)?;
+            writer.commit(record).map_err(|e| lost(e.into()))?;
             if let Some(share) = &ctx.share
                 && let Ok(Some(r)) = StageRecord::read(&stage_dir)
             {
-                share.publish(id.name(), &stage_dir, &r)?;
+                share.publish(id.name(), &stage_dir, &r).map_err(|e| lost(e.into()))?;
             }
             Ok((stats, false))
         }
@@ -332,15 +355,16 @@ fn execute(
                 Some(message.clone()),
                 started,
             );
-            writer.commit(record)?;
-            Err(StageError::Incomplete { message, stats })
+            writer.commit(record).map_err(|e| lost(e.into()))?;
+            Err(lost(StageError::Incomplete { message, stats }))
         }
         Err(err) => {
             if let StageError::Upstream { stage, what } = &err {
                 // The upstream stage was taken as fresh but its artifact is unreadable: mark
                 // it, so the next run rebuilds it instead of this stage failing forever.
                 let dir = flow.dir.join(stage.name());
-                StageRecord::mark_damaged(&dir, &format!("{what} (found by `{id}`)"))?;
+                StageRecord::mark_damaged(&dir, &format!("{what} (found by `{id}`)"))
+                    .map_err(|e| lost(e.into()))?;
             }
             // Fatal errors leave no record: the item is simply not done, so a rerun after
             // the cause is fixed picks it up without a failure on file.
@@ -353,15 +377,25 @@ fn execute(
                     Some(err.chain()),
                     started,
                 );
-                writer.fail(record)?;
+                writer.fail(record).map_err(|e| lost(e.into()))?;
             }
-            Err(err)
+            Err(lost(err))
         }
     }
 }
 
+/// Appended to a failure whose stage kept its previous result.
+const KEPT: &str = "the previous result is kept (its labels are unchanged)";
+
 /// Runs stage `si` for one item: decides, runs if it must, records.
-fn step(ctx: &RunCtx<'_>, si: usize, flow: &mut Flow<'_>, abort: &AbortFlag, progress: &Progress) {
+fn step(
+    ctx: &RunCtx<'_>,
+    si: usize,
+    flow: &mut Flow<'_>,
+    abort: &AbortFlag,
+    stop: &crate::signals::Stop,
+    progress: &Progress,
+) {
     let planned = &ctx.stages[si];
     let id = planned.id();
     let selected = ctx.selection.selected(id);
@@ -373,7 +407,9 @@ fn step(ctx: &RunCtx<'_>, si: usize, flow: &mut Flow<'_>, abort: &AbortFlag, pro
             p.inc();
         }
     };
-    if abort.is_set() {
+    // After a fatal error, or a signal: no stage takes new work; the stage results
+    // finished so far are kept, the item is not reached further.
+    if abort.is_set() || stop.requested() {
         flow.push(id, StageOutcome::Aborted, 0, Stats::default());
         return;
     }
@@ -450,11 +486,18 @@ fn step(ctx: &RunCtx<'_>, si: usize, flow: &mut Flow<'_>, abort: &AbortFlag, pro
             let outcome = if reused { StageOutcome::Reused } else { StageOutcome::Ran };
             flow.push(id, outcome, busy, stats);
         }
-        Err(err @ StageError::Fatal { .. }) => {
-            abort.set(format!("{}: stage {id}: {}", flow.key.as_path(), err.chain()));
+        Err(Failed { err: err @ StageError::Fatal { .. }, kept }) => {
+            let kept = if kept { format!("; {KEPT}") } else { String::new() };
+            abort.set(format!("{}: stage {id}: {}{kept}", flow.key.as_path(), err.chain()));
             flow.push(id, StageOutcome::Aborted, busy, Stats::default());
         }
-        Err(StageError::Upstream { stage, what }) => {
+        Err(Failed { err, kept: true }) => {
+            // The stage's result is the previous one: later stages go on from it.
+            flow.done.insert(id, inputs.fingerprint);
+            flow.fail(id, format!("{}; {KEPT}", err.chain()));
+            flow.push(id, StageOutcome::Failed, busy, Stats::default());
+        }
+        Err(Failed { err: StageError::Upstream { stage, what }, .. }) => {
             flow.repairs.push(Repair { item: flow.key.as_path(), stage, what: what.clone() });
             flow.fail(
                 id,
@@ -462,7 +505,7 @@ fn step(ctx: &RunCtx<'_>, si: usize, flow: &mut Flow<'_>, abort: &AbortFlag, pro
             );
             flow.push(id, StageOutcome::Failed, busy, Stats::default());
         }
-        Err(err) => {
+        Err(Failed { err, .. }) => {
             flow.fail(id, err.chain());
             flow.push(id, StageOutcome::Failed, busy, Stats::default());
         }
@@ -530,7 +573,7 @@ pub fn run(
     let busy = crate::pool::run_pipeline(
         flows,
         &workers,
-        &|si, flow: &mut Flow<'_>| step(ctx, si, flow, abort, &progress),
+        &|si, flow: &mut Flow<'_>| step(ctx, si, flow, abort, stop, &progress),
         |mut flow| {
             // A finished item keeps only its outcomes: memory stays bounded by the queues,
             // not the dataset.

@@ -41,6 +41,12 @@ impl Stop {
 static WATCHER: std::sync::OnceLock<(Stop, Arc<Mutex<Option<PathBuf>>>)> =
     std::sync::OnceLock::new();
 
+/// Whether a signal asked the process's run to stop (false before [`watch`]): stages that
+/// wait (the verifier's requests, an open breaker) give up their item on it.
+pub fn requested() -> bool {
+    WATCHER.get().is_some_and(|(stop, _)| stop.requested())
+}
+
 /// Watches for SIGINT and SIGTERM for the rest of the process. `lock` is removed before a
 /// second signal ends the process. Called again (the runs of `curate ablate`), it returns
 /// the same flag — a signal stops every run after it — and the new lock replaces the old.
@@ -69,7 +75,9 @@ pub fn watch(lock: Option<PathBuf>) -> std::io::Result<Stop> {
                     "\ncurate: {name} received again: stopping now; items in flight are not \
                      finished (the next run redoes them), the lock is released"
                 );
-                std::process::exit(128 + sig);
+                // `_exit`, not `exit`: no C++ static destructors run under threads still
+                // inside ONNX Runtime (which then print its raw, coloured error text).
+                signal_hook::low_level::exit(128 + sig);
             }
         }
     })?;

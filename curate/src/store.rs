@@ -319,76 +319,122 @@ pub fn stage_fingerprint(stage: &str, params: &str, inputs: &BTreeMap<String, St
 
 /// Collects one stage's artifacts and publishes them with the record last.
 ///
-/// `begin` removes the old record first, so an interrupted rerun is never mistaken for a
-/// fresh result; `commit` renames every artifact into place, removes files that are no
-/// longer produced, and writes `stage.json` last.
+/// A new result is built beside the previous one, in `.<stage>.staging/` of the item, and
+/// replaces it only when it is complete (`commit` or `fail`): until then the previous
+/// result, its record and its outputs (`labels/`) stay exactly as they were, so a rerun that
+/// fails or is killed loses nothing. Dropping the writer without committing discards the
+/// new result. The swap is two renames (`<stage>` → `.<stage>.old`, staging → `<stage>`);
+/// a kill between them is repaired by [`recover_stage_dir`] on the next run.
 #[derive(Debug)]
 pub struct StageWriter {
     dir: PathBuf,
+    staging: PathBuf,
+    previous: Option<StageRecord>,
     artifacts: BTreeMap<String, String>,
     outputs: BTreeMap<String, String>,
     sizes: BTreeMap<String, u64>,
     output_sizes: BTreeMap<String, u64>,
-    old_outputs: Vec<PathBuf>,
+    /// Outputs outside the stage directory, written on commit.
+    pending: Vec<(PathBuf, Vec<u8>)>,
+    /// Where outputs live (`--out`), for sweeping the previous run's outputs on commit.
+    root: Option<PathBuf>,
+    done: bool,
+}
+
+/// The sibling of a stage directory with `suffix` (`.verify.staging`, `.verify.old`).
+fn sibling(dir: &Path, suffix: &str) -> PathBuf {
+    let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    dir.with_file_name(format!(".{name}.{suffix}"))
+}
+
+/// Finishes or undoes a swap a killed process left half done: the previous result
+/// (`.<stage>.old`) goes back when the stage directory is missing, and is removed when the
+/// new one is in place.
+pub fn recover_stage_dir(dir: &Path) -> Result<(), StoreError> {
+    let old = sibling(dir, "old");
+    if !old.is_dir() {
+        return Ok(());
+    }
+    if dir.is_dir() {
+        fs::remove_dir_all(&old).map_err(store_err("removing the replaced result", &old))
+    } else {
+        fs::rename(&old, dir).map_err(store_err("restoring the previous result", dir))
+    }
+}
+
+/// [`recover_stage_dir`] for every stage directory of an item.
+pub fn recover_item_dir(item_dir: &Path) -> Result<(), StoreError> {
+    let Ok(entries) = fs::read_dir(item_dir) else { return Ok(()) };
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if let Some(stage) = name.strip_prefix('.').and_then(|n| n.strip_suffix(".old")) {
+            recover_stage_dir(&item_dir.join(stage))?;
+        }
+    }
+    Ok(())
+}
+
+fn remove_dir_if_there(dir: &Path) -> Result<(), StoreError> {
+    match fs::remove_dir_all(dir) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(StoreError { action: "removing", path: dir.to_path_buf(), source: e }),
+    }
 }
 
 impl StageWriter {
-    /// Prepares `dir` for a new run of its stage.
+    /// Prepares a new run of the stage whose directory is `dir` (the previous result, if
+    /// any, stays in place until [`StageWriter::commit`]).
     pub fn begin(dir: &Path) -> Result<Self, StoreError> {
-        fs::create_dir_all(dir).map_err(store_err("creating directory", dir))?;
-        // Outputs of the previous run outside the stage directory, swept on commit if this
-        // run does not write them again.
-        let old_outputs = StageRecord::read(dir)
-            .ok()
-            .flatten()
-            .map(|r| r.outputs.keys().map(PathBuf::from).collect())
-            .unwrap_or_default();
-        let record = dir.join(STAGE_RECORD);
-        match fs::remove_file(&record) {
-            Ok(()) => {}
-            Err(e) if e.kind() == io::ErrorKind::NotFound => {}
-            Err(e) => return Err(StoreError { action: "removing", path: record, source: e }),
-        }
-        remove_tmp_files(dir)?;
+        recover_stage_dir(dir)?;
+        let staging = sibling(dir, "staging");
+        remove_dir_if_there(&staging)?;
+        fs::create_dir_all(&staging).map_err(store_err("creating directory", &staging))?;
         Ok(Self {
             dir: dir.to_path_buf(),
+            staging,
+            previous: StageRecord::read(dir).ok().flatten(),
             artifacts: BTreeMap::new(),
             outputs: BTreeMap::new(),
             sizes: BTreeMap::new(),
             output_sizes: BTreeMap::new(),
-            old_outputs,
+            pending: Vec::new(),
+            root: None,
+            done: false,
         })
     }
 
+    /// True when the previous result in place is a complete, undamaged success with exactly
+    /// this fingerprint: a failed rerun keeps it instead of recording the failure.
+    pub fn previous_is_fresh(&self, fingerprint: &str) -> bool {
+        self.previous.as_ref().is_some_and(|r| r.is_fresh(fingerprint) && r.damaged.is_none())
+    }
+
     /// Writes a file outside the stage directory: `root.join(rel)` (for `export`, whose
-    /// labels live in `labels/`). `rel` must be relative and stay inside `root`.
+    /// labels live in `labels/`), on commit. `rel` must be relative and stay inside `root`.
     pub fn write_output(&mut self, root: &Path, rel: &str, bytes: &[u8]) -> Result<(), StoreError> {
         let path = root.join(checked_rel(rel, root)?);
-        remove_leftover_tmp_of(&path);
-        write_atomic(&path, bytes)?;
         self.outputs.insert(rel.to_string(), hash_bytes(bytes));
         self.output_sizes.insert(rel.to_string(), bytes.len() as u64);
+        self.pending.push((path, bytes.to_vec()));
+        self.root = Some(root.to_path_buf());
         Ok(())
     }
 
-    /// Removes outputs of the previous run that this run did not write again.
-    pub fn sweep_outputs(&self, root: &Path) {
-        for old in &self.old_outputs {
-            let rel = old.to_string_lossy();
-            if !self.outputs.contains_key(rel.as_ref()) {
-                let _ = fs::remove_file(root.join(old));
-            }
-        }
+    /// Outputs of the previous run under `root` that this run does not write again are
+    /// removed on commit.
+    pub fn sweep_outputs(&mut self, root: &Path) {
+        self.root = Some(root.to_path_buf());
     }
 
-    /// The stage directory.
+    /// Where this run's artifacts are written until commit.
     pub fn dir(&self) -> &Path {
-        &self.dir
+        &self.staging
     }
 
     /// Writes one artifact (relative path, `/`-separated) atomically.
     pub fn write(&mut self, rel: &str, bytes: &[u8]) -> Result<(), StoreError> {
-        let path = self.dir.join(checked_rel(rel, &self.dir)?);
+        let path = self.staging.join(checked_rel(rel, &self.staging)?);
         write_atomic(&path, bytes)?;
         self.artifacts.insert(rel.to_string(), hash_bytes(bytes));
         self.sizes.insert(rel.to_string(), bytes.len() as u64);
@@ -400,26 +446,59 @@ impl StageWriter {
         &self.artifacts
     }
 
-    /// Removes stale artifacts, then writes the record last.
-    pub fn commit(self, mut record: StageRecord) -> Result<(), StoreError> {
-        sweep(&self.dir, &self.dir, &self.artifacts)?;
-        record.artifacts = self.artifacts;
-        record.outputs = self.outputs;
-        record.sizes = self.sizes;
-        record.output_sizes = self.output_sizes;
-        let path = self.dir.join(STAGE_RECORD);
+    /// Publishes the new result: the record into the staging directory, the outputs into
+    /// place (the previous run's other outputs swept), then the staging directory replaces
+    /// the stage directory.
+    pub fn commit(mut self, mut record: StageRecord) -> Result<(), StoreError> {
+        record.artifacts = std::mem::take(&mut self.artifacts);
+        record.outputs = std::mem::take(&mut self.outputs);
+        record.sizes = std::mem::take(&mut self.sizes);
+        record.output_sizes = std::mem::take(&mut self.output_sizes);
+        let path = self.staging.join(STAGE_RECORD);
         write_atomic(&path, &record_bytes(&record, &path)?)?;
-        Ok(())
+        for (path, bytes) in std::mem::take(&mut self.pending) {
+            remove_leftover_tmp_of(&path);
+            write_atomic(&path, &bytes)?;
+        }
+        if let (Some(root), Some(previous)) = (&self.root, &self.previous) {
+            for old in previous.outputs.keys() {
+                if !record.outputs.contains_key(old) {
+                    let _ = fs::remove_file(root.join(old));
+                }
+            }
+        }
+        self.swap()
     }
 
-    /// Records a failure: no artifacts are kept, the record says why.
-    pub fn fail(self, mut record: StageRecord) -> Result<(), StoreError> {
-        let empty = BTreeMap::new();
-        sweep(&self.dir, &self.dir, &empty)?;
+    /// Records a failure: no artifacts are kept, the record says why (it replaces the
+    /// previous result: call it only when [`StageWriter::previous_is_fresh`] is false).
+    pub fn fail(mut self, mut record: StageRecord) -> Result<(), StoreError> {
+        remove_dir_if_there(&self.staging)?;
+        fs::create_dir_all(&self.staging).map_err(store_err("creating directory", &self.staging))?;
         record.artifacts.clear();
-        let path = self.dir.join(STAGE_RECORD);
+        let path = self.staging.join(STAGE_RECORD);
         write_atomic(&path, &record_bytes(&record, &path)?)?;
-        Ok(())
+        self.swap()
+    }
+
+    fn swap(&mut self) -> Result<(), StoreError> {
+        let old = sibling(&self.dir, "old");
+        remove_dir_if_there(&old)?;
+        if self.dir.is_dir() {
+            fs::rename(&self.dir, &old).map_err(store_err("setting aside", &self.dir))?;
+        }
+        fs::rename(&self.staging, &self.dir).map_err(store_err("renaming into place", &self.dir))?;
+        self.done = true;
+        remove_dir_if_there(&old)
+    }
+}
+
+impl Drop for StageWriter {
+    /// An uncommitted result is discarded; the previous one stays.
+    fn drop(&mut self) {
+        if !self.done {
+            let _ = fs::remove_dir_all(&self.staging);
+        }
     }
 }
 
@@ -462,50 +541,46 @@ pub fn remove_leftover_tmp(dir: &Path) {
     }
 }
 
-fn remove_tmp_files(dir: &Path) -> Result<(), StoreError> {
-    let Ok(entries) = fs::read_dir(dir) else { return Ok(()) };
-    for entry in entries.flatten() {
-        let path = entry.path();
-        let name = entry.file_name().to_string_lossy().into_owned();
-        if path.is_dir() {
-            remove_tmp_files(&path)?;
-        } else if is_tmp_name(&name) {
-            fs::remove_file(&path).map_err(store_err("removing leftover", &path))?;
-        }
-    }
-    Ok(())
+/// Whether a non-ASCII character can stand in a path component and a URL as it is: every
+/// script's letters, marks, digits and symbols can; control, space and invisible format
+/// characters (zero-width, bidirectional controls, byte-order mark) cannot.
+fn keeps_non_ascii(c: char) -> bool {
+    !(c.is_control()
+        || c.is_whitespace()
+        || matches!(c, '\u{200b}'..='\u{200f}' | '\u{202a}'..='\u{202e}' | '\u{2060}'..='\u{2069}' | '\u{feff}' | '\u{fff9}'..='\u{fffb}'))
 }
 
-fn sweep(root: &Path, dir: &Path, keep: &BTreeMap<String, String>) -> Result<(), StoreError> {
-    let Ok(entries) = fs::read_dir(dir) else { return Ok(()) };
-    for entry in entries.flatten() {
-        let path = entry.path();
-        if path.is_dir() {
-            sweep(root, &path, keep)?;
-            let _ = fs::remove_dir(&path); // only succeeds when empty
-            continue;
-        }
-        let rel = path.strip_prefix(root).unwrap_or(&path).to_string_lossy().replace('\\', "/");
-        if rel != STAGE_RECORD && !keep.contains_key(&rel) {
-            fs::remove_file(&path).map_err(store_err("removing stale artifact", &path))?;
-        }
-    }
-    Ok(())
-}
-
-/// Makes a dataset, scene or image name safe as one path component: characters outside
-/// `[A-Za-z0-9._-]` become `_`, and names that are empty or start with `.` are prefixed.
+/// Makes a dataset, scene or image name safe as one path component (and in a URL):
+/// ASCII characters outside `[A-Za-z0-9._-]` become `_` (so every name that was safe
+/// before stays the same), letters of every other script are kept as they are; a
+/// non-ASCII character that cannot be kept becomes `_` and the name gets a hash of the
+/// original, so distinct names stay distinct. Names that are empty or start with `.` are
+/// prefixed, and names over 120 bytes are cut (at a character) and hashed.
 pub fn sanitize_component(name: &str) -> String {
+    let mut lossy_non_ascii = false;
     let mut s: String = name
         .chars()
-        .map(|c| if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') { c } else { '_' })
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') {
+                c
+            } else if !c.is_ascii() && keeps_non_ascii(c) {
+                c
+            } else {
+                lossy_non_ascii |= !c.is_ascii();
+                '_'
+            }
+        })
         .collect();
     if s.is_empty() || s.starts_with('.') {
         s.insert(0, '_');
     }
-    if s.len() > 120 {
+    if s.len() > 120 || lossy_non_ascii {
         let h = hash_bytes(name.as_bytes());
-        s.truncate(100);
+        let mut cut = s.len().min(100);
+        while !s.is_char_boundary(cut) {
+            cut -= 1;
+        }
+        s.truncate(cut);
         s.push('-');
         s.push_str(&h[..12]);
     }
@@ -534,11 +609,21 @@ mod tests {
         assert_eq!(r.artifacts.len(), 2);
 
         let mut w = StageWriter::begin(&stage).unwrap();
-        assert!(StageRecord::read(&stage).unwrap().is_none(), "begin removes the old record");
+        assert!(w.previous_is_fresh("f"));
         w.write("crops/00.png", b"a").unwrap();
+        assert!(stage.join("old.txt").exists(), "the previous result stays until commit");
+        assert!(StageRecord::read(&stage).unwrap().is_some());
         w.commit(record("project")).unwrap();
         assert!(!stage.join("old.txt").exists(), "stale artifact swept");
         assert!(stage.join("crops/00.png").exists());
+
+        // Dropped without commit: the previous result is untouched, nothing left beside it.
+        let mut w = StageWriter::begin(&stage).unwrap();
+        w.write("crops/00.png", b"b").unwrap();
+        drop(w);
+        assert_eq!(fs::read(stage.join("crops/00.png")).unwrap(), b"a");
+        assert!(StageRecord::read(&stage).unwrap().unwrap().is_fresh("f"));
+        assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 1, "no staging directory left");
     }
 
     #[test]
@@ -552,13 +637,22 @@ mod tests {
     }
 
     #[test]
-    fn leftover_temporaries_are_removed_on_begin() {
+    fn a_swap_killed_half_way_is_repaired() {
         let dir = tempfile::tempdir().unwrap();
         let stage = dir.path().join("s");
-        fs::create_dir_all(stage.join("crops")).unwrap();
-        fs::write(stage.join("crops/.00.png.123.tmp"), b"partial").unwrap();
+        let mut w = StageWriter::begin(&stage).unwrap();
+        w.write("a.txt", b"a").unwrap();
+        w.commit(record("s")).unwrap();
+        // Killed after the first rename: the previous result comes back.
+        fs::rename(&stage, dir.path().join(".s.old")).unwrap();
+        fs::create_dir_all(dir.path().join(".s.staging")).unwrap();
         StageWriter::begin(&stage).unwrap();
-        assert!(!stage.join("crops/.00.png.123.tmp").exists());
+        assert_eq!(fs::read(stage.join("a.txt")).unwrap(), b"a");
+        // Killed after the second: the replaced result goes.
+        fs::create_dir_all(dir.path().join(".s.old")).unwrap();
+        recover_item_dir(dir.path()).unwrap();
+        assert!(!dir.path().join(".s.old").exists());
+        assert!(stage.join("a.txt").exists());
     }
 
     #[test]
@@ -577,5 +671,26 @@ mod tests {
         assert_eq!(sanitize_component(""), "_");
         assert_eq!(sanitize_component("a b/c"), "a_b_c");
         assert!(sanitize_component(&"x".repeat(300)).len() <= 120);
+    }
+
+    #[test]
+    fn names_of_every_script_stay_readable_and_distinct() {
+        assert_eq!(sanitize_component("客厅"), "客厅");
+        assert_eq!(sanitize_component("卧室"), "卧室");
+        assert_eq!(sanitize_component("Küche"), "Küche");
+        assert_eq!(sanitize_component("कमरा"), "कमरा", "vowel signs are kept");
+        assert_eq!(sanitize_component("غرفة_1"), "غرفة_1");
+        assert_eq!(sanitize_component("客厅 1"), "客厅_1", "ASCII as before");
+        // Invisible characters cannot be kept: replaced, and the name hashed to stay unique.
+        let a = sanitize_component("a\u{200b}b");
+        let b = sanitize_component("a\u{feff}b");
+        assert!(a.starts_with("a_b-") && b.starts_with("a_b-") && a != b, "{a} {b}");
+        // Long names of multi-byte characters are cut at a character.
+        let long = sanitize_component(&"客".repeat(100));
+        assert!(long.len() <= 120 && long.starts_with("客"), "{long}");
+        // Sanitising is idempotent (keys read back from files parse).
+        for n in ["客厅", &a, &long, "_..", "a_b_c"] {
+            assert_eq!(sanitize_component(n), n);
+        }
     }
 }

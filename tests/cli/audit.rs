@@ -86,7 +86,15 @@ fn decisions_made_in_the_browser_change_exactly_those_masks_and_survive_reruns()
     let srv = TestServer::start(0, "curate-test-vlm").unwrap();
     let t = tmp();
     let w = verified_run(t.path(), &srv);
-    audit(&w);
+    // From a relative `--out`, as the README's example and `make demo` call it: every image
+    // and link still leads to its file (the browser script checks each page).
+    Curate::new("audit")
+        .current_dir(t.path())
+        .arg("--out")
+        .arg("W")
+        .args(["--gt", fixture("synth").to_str().unwrap(), "--dataset", "synth"])
+        .set("audit.page_size=5")
+        .expect(0);
     let downloads = t.path().join("downloads");
     std::fs::create_dir_all(&downloads).unwrap();
     let mut py = python();

@@ -124,6 +124,12 @@ impl Curate {
         self.set("verify.enabled=true").set(&format!("verify.base_url={base_url}"))
     }
 
+    /// The working directory it runs in (for relative `--input`/`--out`).
+    pub fn current_dir(mut self, dir: &Path) -> Self {
+        self.cmd.current_dir(dir);
+        self
+    }
+
     /// An environment variable.
     pub fn env(mut self, k: &str, v: impl AsRef<std::ffi::OsStr>) -> Self {
         self.cmd.env(k, v);

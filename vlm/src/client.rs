@@ -461,8 +461,8 @@ impl Client {
     /// Waits until the servers are ready: a closed port (vLLM, SGLang loading) or a 503 on
     /// `/models` (llama-server's "Loading model") is waited for up to `ready_timeout`, with
     /// `on_wait` told about it every 10 s; anything else is answered at once as
-    /// [`Client::health`] does. With several endpoints, those still loading at the deadline
-    /// are left out as long as one is ready.
+    /// [`Client::health`] does. With several endpoints the wait ends as soon as one is
+    /// ready: the others are left out for `endpoint_cooldown` and then tried again.
     pub async fn wait_ready(&self, mut on_wait: impl FnMut(&str)) -> Result<Health, VlmError> {
         let started = Instant::now();
         let mut told: Option<Instant> = None;
@@ -489,6 +489,22 @@ impl Client {
                     _ => Ok(Health { endpoints: ready }),
                 };
             };
+            if !ready.is_empty() {
+                // Start on the endpoints that are ready; the others (still loading, or dead)
+                // are left out for the cooldown and then get requests again, so one that
+                // comes up later joins and a dead one never stalls the start.
+                for (e, why) in &waiting {
+                    self.take_down(e);
+                    on_wait(&format!(
+                        "starting on {} of {} VLM endpoint(s); {} is not ready ({why}): tried again every {:.0} s",
+                        ready.len(),
+                        self.endpoints.len(),
+                        e.url,
+                        self.cfg.endpoint_cooldown.as_secs_f64()
+                    ));
+                }
+                return Ok(Health { endpoints: ready });
+            }
             if waited >= self.cfg.ready_timeout {
                 if ready.is_empty() {
                     return Err(VlmError::NotReady {

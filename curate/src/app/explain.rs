@@ -6,7 +6,6 @@ use std::path::Path;
 
 use super::{AppError, out, print_json};
 use crate::config::Config;
-use crate::datasets::discover;
 use crate::stages::project::ProjectStage;
 
 pub(super) fn explain(config: &Config, json: bool) -> Result<u8, AppError> {
@@ -103,10 +102,13 @@ pub(super) fn explain(config: &Config, json: bool) -> Result<u8, AppError> {
 }
 
 pub(super) fn datasets(input: &Path, dataset: Option<&str>, json: bool) -> Result<u8, AppError> {
-    let disc = discover(input, dataset)?;
+    let disc = crate::datasets::discover_listing(input, dataset)?;
+    // Colliding names are listed (the listing is what finds them), and the exit says that
+    // `run` refuses this input as it is.
+    let code = if disc.collisions.is_empty() { 0 } else { 1 };
     if json {
         print_json(&disc)?;
-        return Ok(0);
+        return Ok(code);
     }
     let mut lines: Vec<String> = Vec::new();
     lines.push(format!("{}:", input.display()));
@@ -136,10 +138,20 @@ pub(super) fn datasets(input: &Path, dataset: Option<&str>, json: bool) -> Resul
             lines.push(format!("    … and {} more", disc.skipped.len() - 20));
         }
     }
+    if !disc.collisions.is_empty() {
+        lines.push(format!(
+            "  {} item name(s) taken by more than one input (`curate run` refuses them; rename all but one of each):",
+            disc.collisions.len()
+        ));
+        for c in &disc.collisions {
+            let files: Vec<String> = c.files.iter().map(|f| f.display().to_string()).collect();
+            lines.push(format!("    {}: {}", c.key, files.join(", ")));
+        }
+    }
     for l in lines {
         if !out(format_args!("{l}")) {
             break;
         }
     }
-    Ok(0)
+    Ok(code)
 }

@@ -247,8 +247,11 @@ pub fn main(cli: Cli) -> Result<u8, AppError> {
         }
         Command::Synth { out, scenes, panos, width, seed, format } => {
             let opts = crate::synth::SynthOptions { scenes, panos, width, seed, format };
-            let n = crate::synth::write_dataset(&out, &opts)
-                .map_err(|e| AppError::fatal(format!("writing {}", out.display()), e))?;
+            let n = crate::synth::write_dataset(&out, &opts).map_err(|e| match e {
+                // A bad option is a usage error (exit 1), a failed write a runtime one.
+                crate::synth::SynthError::Option(m) => AppError::Usage(m),
+                e => AppError::fatal(format!("writing {}", out.display()), e),
+            })?;
             crate::say!("wrote {n} panoramas ({scenes} scenes) to {}", out.display());
             Ok(0)
         }

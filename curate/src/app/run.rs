@@ -173,12 +173,18 @@ pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
             None
         }
     };
-    if !req.quiet {
-        print_summary(&summary, record.as_deref());
-    }
+    // `--quiet` means no progress and no totals, never silence about what failed.
+    print_summary(&summary, record.as_deref(), req.quiet);
     if let (Some(code), Some(sig)) = (stop.exit_code(), stop.signal()) {
-        crate::say!("stopped by {sig}: finished items are kept; run the same command to go on");
-        return Ok(code);
+        // The exit says what happened: a signal that came when every item had finished
+        // cut nothing short.
+        if summary.totals.values().any(|t| t.aborted > 0) {
+            crate::say!(
+                "stopped by {sig}: finished items are kept; run the same command to go on"
+            );
+            return Ok(code);
+        }
+        crate::say!("{sig} received after every item had finished: nothing was cut short");
     }
     Ok(summary.exit_code())
 }
@@ -240,9 +246,13 @@ fn finalize_labels(
     Ok(())
 }
 
-fn print_summary(summary: &RunSummary, record: Option<&Path>) {
+fn print_summary(summary: &RunSummary, record: Option<&Path>, quiet: bool) {
     let mut err = std::io::stderr().lock();
-    for (stage, t) in &summary.totals {
+    let failed = !summary.failures.is_empty() || summary.fatal.is_some();
+    if quiet && !failed {
+        return;
+    }
+    for (stage, t) in summary.totals.iter().filter(|_| !quiet) {
         let _ = writeln!(
             err,
             "  {:<8} ran {:>5}  fresh {:>5}  failed {:>4}  blocked {:>4}{}",
@@ -254,7 +264,7 @@ fn print_summary(summary: &RunSummary, record: Option<&Path>) {
             if t.aborted > 0 { format!("  not reached {}", t.aborted) } else { String::new() }
         );
     }
-    if !summary.repaired.is_empty() {
+    if !summary.repaired.is_empty() && !quiet {
         let _ = writeln!(
             err,
             "{} damaged stage result(s) found (rebuilt, or marked for the next run):",

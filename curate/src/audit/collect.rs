@@ -77,6 +77,9 @@ pub struct MaskRow {
     pub item: String,
     /// Mask id in `masks.json`.
     pub mask: u32,
+    /// The fingerprint of the `sam3` result the id belongs to (a decision on this mask
+    /// applies only to these masks).
+    pub masks: String,
     /// The label matching gave it (none when unlabelled).
     pub label: Option<String>,
     /// Its class id.
@@ -459,6 +462,7 @@ fn item_part(
         return Ok(None);
     }
     let key = item.record.key().as_path();
+    let masks_fp = item.fresh().remove(&StageId::Sam3).unwrap_or_default();
     let records = artifacts::MASKS.read(item)?;
     let masks = crate::stages::sam3::decode_masks(&records)
         .map_err(|e| AuditError::Empty(format!("{key}: {e}")))?;
@@ -568,6 +572,7 @@ fn item_part(
         };
         rows.push(MaskRow {
             item: key.clone(),
+            masks: masks_fp.clone(),
             mask: info.mask,
             label: info.class.clone(),
             label_id: info.label,

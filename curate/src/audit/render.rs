@@ -27,7 +27,7 @@ function show(){
 }
 function decide(tr,action,label){
   var d=load(), k=key(tr);
-  var x={item:tr.dataset.item,mask:Number(tr.dataset.mask),action:action};
+  var x={item:tr.dataset.item,mask:Number(tr.dataset.mask),masks:tr.dataset.masks,action:action};
   if(action==='relabel'){x.label=label;}
   if(d[k]&&d[k].action===action&&(action!=='relabel'||d[k].label===label)){delete d[k];}else{d[k]=x;}
   store(d);
@@ -71,14 +71,19 @@ body.dataset.ready='1';
 /// The report's style sheet.
 pub const STYLE: &str = "body{font:14px/1.4 system-ui,sans-serif;margin:24px;color:#222}h1{font-size:22px}h2{font-size:18px;margin-top:28px}table{border-collapse:collapse;margin:12px 0}th,td{border:1px solid #ccc;padding:4px 8px;vertical-align:top;text-align:left}th{background:#f3f3f3}th[data-sort]{cursor:pointer}td.num{text-align:right}pre{white-space:pre-wrap;max-width:520px;max-height:220px;overflow:auto;margin:0;font-size:12px}img.crop{max-width:320px;max-height:320px;display:block}.verdict-incorrect{color:#b00}.verdict-unparsed,.verdict-failed{color:#a60}.wrong{background:#fdd;color:#900;font-weight:600;padding:0 4px}nav a{margin-right:10px}nav .here{font-weight:700}#bar{position:sticky;top:0;background:#fffbe6;border:1px solid #e5d89a;padding:6px 10px;margin:8px 0;z-index:2}tr.d-remove{background:#fde8e8}tr.d-restore{background:#e6f6e6}tr.d-relabel{background:#e8eefc}.decision{display:block;font-weight:600;margin-top:4px}td.decide button{margin:2px 4px 2px 0}input.relabel{width:9em}.panels{display:grid;grid-template-columns:repeat(auto-fit,minmax(420px,1fr));gap:12px}.stack{position:relative}.stack img{width:100%;display:block}.stack img.labels{position:absolute;left:0;top:0;opacity:.6;image-rendering:pixelated}.stack svg{position:absolute;left:0;top:0;width:100%;height:100%}svg path{fill:none;stroke-width:2.5;vector-effect:non-scaling-stroke}svg path.removed{stroke:#f00!important;stroke-dasharray:6 3}svg path.unlabelled{stroke:#fff!important;stroke-dasharray:2 3}figure{margin:0}figure.outlines{grid-column:1/-1}figcaption{font-weight:600;margin:4px 0}";
 
-/// `to` relative to the folder `from` (both absolute), `/`-separated and percent-encoded
-/// for an `href`; absolute `file://` when they share no root.
+/// `to` relative to the folder `from`, `/`-separated and percent-encoded for an `href`;
+/// absolute `file://` when they share no root. Relative paths (a relative `--out`) are taken
+/// from the working directory first.
 pub fn href(from: &Path, to: &Path) -> String {
+    let (from, to) = (
+        std::path::absolute(from).unwrap_or_else(|_| from.to_path_buf()),
+        std::path::absolute(to).unwrap_or_else(|_| to.to_path_buf()),
+    );
     let a: Vec<Component<'_>> = from.components().collect();
     let b: Vec<Component<'_>> = to.components().collect();
     let common = a.iter().zip(&b).take_while(|(x, y)| x == y).count();
     if common == 0 {
-        return file_url(to);
+        return file_url(&to);
     }
     let mut parts: Vec<String> = (common..a.len()).map(|_| "..".to_string()).collect();
     parts.extend(b[common..].iter().map(|c| encode(&c.as_os_str().to_string_lossy())));
@@ -249,9 +254,10 @@ fn mask_row(s: &mut String, m: &MaskRow, up: &str) {
     let verdict = m.verdict.as_deref().unwrap_or("");
     let _ = write!(
         s,
-        "<tr data-item=\"{}\" data-mask=\"{}\" data-label=\"{}\" data-verdict=\"{}\" data-list=\"{}\">",
+        "<tr data-item=\"{}\" data-mask=\"{}\" data-masks=\"{}\" data-label=\"{}\" data-verdict=\"{}\" data-list=\"{}\">",
         escape(&m.item),
         m.mask,
+        escape(&m.masks),
         escape(label),
         escape(verdict),
         m.list.name()

@@ -588,6 +588,8 @@ mod tests {
     fn out_of_range_values_name_the_key() {
         let err = Config::load(None, &["match.iou_threshold=1.5".into()]).unwrap_err().to_string();
         assert!(err.contains("match.iou_threshold"), "{err}");
+        let err = Config::load(None, &["match.iou_threshold=1".into()]).unwrap_err().to_string();
+        assert!(err.contains("match.iou_threshold") && err.contains("below 1"), "{err}");
         let err = Config::load(None, &["projection.overlap_h=250".into()]).unwrap_err().to_string();
         assert!(err.contains("projection"), "{err}");
     }

@@ -134,6 +134,14 @@ impl Config {
         }
         let m = &self.matching;
         unit("match.iou_threshold", m.iou_threshold)?;
+        if m.iou_threshold >= 1.0 {
+            // The test is strict (IoU > τ): at 1 no mask could ever match.
+            return Err(range(
+                "match.iou_threshold",
+                m.iou_threshold.to_string(),
+                "must be below 1: a match needs IoU strictly above τ, so at 1 nothing ever matches",
+            ));
+        }
         unit("match.merge_overlap", m.merge_overlap)?;
         let v = &self.verify;
         if v.base_url.0.is_empty() {

@@ -154,12 +154,29 @@ pub(super) fn realsee_records(
         } else {
             format!("{scene_dir}/viewpoints.txt")
         };
-        let mut order: Vec<String> = std::fs::read_to_string(input.join(&list_path))
+        let listed: Vec<(usize, String)> = std::fs::read_to_string(input.join(&list_path))
             .map(|t| {
-                t.lines().map(str::trim).filter(|l| !l.is_empty()).map(str::to_string).collect()
+                t.lines()
+                    .enumerate()
+                    .map(|(i, l)| (i + 1, l.trim().to_string()))
+                    .filter(|(_, l)| !l.is_empty())
+                    .collect()
             })
             .unwrap_or_default();
-        order.retain(|v| vps.contains_key(v));
+        let mut order: Vec<String> = Vec::new();
+        for (line, v) in listed {
+            // An entry naming no panorama (a typo, a viewpoint deleted since) is said, not
+            // dropped without a word.
+            let reason = if order.contains(&v) {
+                format!("line {line}: viewpoint `{v}` is listed twice (the first is used)")
+            } else if !vps.contains_key(&v) {
+                format!("line {line}: viewpoint `{v}` has no viewpoints/{v}/panoImage_*.jpg")
+            } else {
+                order.push(v);
+                continue;
+            };
+            skipped.push(Skipped { path: input.join(&list_path), reason });
+        }
         for v in vps.keys() {
             if !order.contains(v) {
                 order.push(v.clone());

@@ -124,6 +124,15 @@ pub struct Found {
     pub with_gt: usize,
 }
 
+/// Inputs that map to one item key (only one of them could be processed).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct Collision {
+    /// The key, `dataset/scene/image`.
+    pub key: String,
+    /// The inputs.
+    pub files: Vec<PathBuf>,
+}
+
 /// A file that looked relevant but was not used, and why.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Skipped {
@@ -142,6 +151,9 @@ pub struct Discovery {
     pub skipped: Vec<Skipped>,
     /// All records, in processing order.
     pub records: Vec<Record>,
+    /// Inputs that map to one item key (`discover` refuses them; `discover_listing` lists).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub collisions: Vec<Collision>,
 }
 
 /// Why an input folder cannot be used.
@@ -176,15 +188,13 @@ pub enum DatasetError {
         /// Known adapters.
         known: String,
     },
-    /// Two inputs map to the same sanitised key.
-    #[error("{a} and {b} both map to item {key}; rename one of them")]
+    /// Inputs map to the same sanitised key.
+    #[error("{count} item name(s) are taken by more than one input: {list}; rename all but one of each")]
     Collision {
-        /// First file.
-        a: PathBuf,
-        /// Second file.
-        b: PathBuf,
-        /// The key.
-        key: String,
+        /// How many keys collide.
+        count: usize,
+        /// The keys and their files, in words.
+        list: String,
     },
 }
 
@@ -270,11 +280,17 @@ fn walk(input: &Path, skipped: &mut Vec<Skipped>) -> Result<Vec<String>, Dataset
         let mut subdirs = Vec::new();
         for entry in entries {
             let name = entry.file_name().to_string_lossy().into_owned();
-            if name.starts_with('.') {
-                continue;
-            }
             let child = rel.join(&name);
             let Ok(t) = entry.file_type() else { continue };
+            if name.starts_with('.') {
+                if t.is_dir() {
+                    skipped.push(Skipped {
+                        path: entry.path(),
+                        reason: "hidden folder (its name starts with `.`): not searched".into(),
+                    });
+                }
+                continue;
+            }
             if t.is_dir() {
                 subdirs.push((child, None));
             } else if t.is_file() {
@@ -318,6 +334,16 @@ pub(super) fn components(rel: &str) -> Vec<&str> {
 
 /// Discovers the panoramas under `input`; `only` restricts to one adapter.
 pub fn discover(input: &Path, only: Option<&str>) -> Result<Discovery, DatasetError> {
+    discover_with(input, only, false)
+}
+
+/// [`discover`] for `curate datasets`: inputs that collide are listed in
+/// [`Discovery::collisions`] instead of refused.
+pub fn discover_listing(input: &Path, only: Option<&str>) -> Result<Discovery, DatasetError> {
+    discover_with(input, only, true)
+}
+
+fn discover_with(input: &Path, only: Option<&str>, listing: bool) -> Result<Discovery, DatasetError> {
     if let Some(name) = only
         && !ADAPTERS.contains(&name)
     {
@@ -334,6 +360,17 @@ pub fn discover(input: &Path, only: Option<&str>) -> Result<Discovery, DatasetEr
     let mut claimed: BTreeSet<String> = BTreeSet::new();
 
     let add = |disc: &mut Discovery, dataset: &str, signature: &str, records: Vec<Record>| {
+        // A file that is empty or whose first bytes match no image format is no panorama.
+        let records: Vec<Record> = records
+            .into_iter()
+            .filter_map(|r| match not_an_image(&r.rgb) {
+                None => Some(r),
+                Some(reason) => {
+                    disc.skipped.push(Skipped { path: r.rgb, reason });
+                    None
+                }
+            })
+            .collect();
         if records.is_empty() {
             return;
         }
@@ -374,7 +411,10 @@ pub fn discover(input: &Path, only: Option<&str>) -> Result<Discovery, DatasetEr
         let records = folder_records(input, &files, &set, &mut disc.skipped);
         add(&mut disc, "folder", SIGNATURES[5], records);
     }
-    check_collisions(&disc.records)?;
+    disc.collisions = collisions(&disc.records);
+    if !listing {
+        check_collisions(&disc)?;
+    }
     if disc.records.is_empty() {
         let skipped = if disc.skipped.is_empty() {
             String::new()
@@ -396,28 +436,76 @@ pub fn discover(input: &Path, only: Option<&str>) -> Result<Discovery, DatasetEr
     Ok(disc)
 }
 
-fn check_collisions(records: &[Record]) -> Result<(), DatasetError> {
-    let mut seen: BTreeMap<ItemKey, &Path> = BTreeMap::new();
-    for r in records {
-        if let Some(prev) = seen.insert(r.key(), &r.rgb) {
-            return Err(DatasetError::Collision {
-                a: prev.to_path_buf(),
-                b: r.rgb.clone(),
-                key: r.key().as_path(),
-            });
+/// Why `path` is no image file: unreadable, empty, or first bytes of no image format.
+fn not_an_image(path: &Path) -> Option<String> {
+    use std::io::Read;
+    let mut head = [0u8; 32];
+    let n = std::fs::File::open(path)
+        .and_then(|mut f| f.read(&mut head))
+        .map_err(|e| format!("not readable: {e}"));
+    match n {
+        Err(e) => Some(e),
+        Ok(0) => Some("empty file (0 bytes)".into()),
+        Ok(n) if image::guess_format(&head[..n]).is_err() => {
+            Some("not an image (its first bytes match no image format)".into())
         }
+        Ok(_) => None,
     }
-    Ok(())
+}
+
+/// Every set of inputs that map to one item key.
+fn collisions(records: &[Record]) -> Vec<Collision> {
+    let mut by_key: BTreeMap<ItemKey, Vec<PathBuf>> = BTreeMap::new();
+    for r in records {
+        by_key.entry(r.key()).or_default().push(r.rgb.clone());
+    }
+    by_key
+        .into_iter()
+        .filter(|(_, files)| files.len() > 1)
+        .map(|(key, files)| Collision { key: key.as_path(), files })
+        .collect()
+}
+
+fn check_collisions(disc: &Discovery) -> Result<(), DatasetError> {
+    if disc.collisions.is_empty() {
+        return Ok(());
+    }
+    let list: Vec<String> = disc
+        .collisions
+        .iter()
+        .take(10)
+        .map(|c| {
+            let files: Vec<String> = c.files.iter().map(|f| f.display().to_string()).collect();
+            format!("{} ← {}", c.key, files.join(", "))
+        })
+        .collect();
+    let more = disc.collisions.len().saturating_sub(10);
+    Err(DatasetError::Collision {
+        count: disc.collisions.len(),
+        list: format!(
+            "{}{}",
+            list.join("; "),
+            if more > 0 { format!("; … and {more} more (`curate datasets` lists all)") } else { String::new() }
+        ),
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
+    /// A file whose first bytes say what it is (images: the JPEG or PNG signature).
     fn touch(root: &Path, rel: &str) {
         let p = root.join(rel);
         std::fs::create_dir_all(p.parent().unwrap()).unwrap();
-        std::fs::write(p, b"").unwrap();
+        let bytes: &[u8] = if rel.ends_with(".jpg") {
+            b"\xff\xd8\xff\xe0"
+        } else if rel.ends_with(".png") {
+            b"\x89PNG\r\n\x1a\n"
+        } else {
+            b""
+        };
+        std::fs::write(p, bytes).unwrap();
     }
 
     fn png(root: &Path, rel: &str, w: u32, h: u32) {

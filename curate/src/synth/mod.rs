@@ -114,6 +114,16 @@ pub fn write_dataset(out: &Path, opts: &SynthOptions) -> Result<usize, SynthErro
     if opts.scenes == 0 || opts.panos == 0 {
         return Err(SynthError::Option("--scenes and --panos must be at least 1".into()));
     }
+    // Scenes of an earlier call would mix with these (another seed, more scenes).
+    if std::fs::read_dir(out).is_ok_and(|mut d| d.next().is_some()) {
+        return Err(SynthError::Option(format!(
+            "--out {} exists and is not empty: synth writes a whole dataset; choose a new folder or remove this one",
+            out.display()
+        )));
+    }
+    if out.exists() && !out.is_dir() {
+        return Err(SynthError::Option(format!("--out {} is a file, not a folder", out.display())));
+    }
     let mut manifest = Manifest {
         generator: "curate synth",
         version: crate::store::TOOL_VERSION,

@@ -12,6 +12,7 @@ import json
 import os
 import sys
 import time
+import urllib.parse
 from pathlib import Path
 
 from selenium import webdriver
@@ -55,6 +56,16 @@ def check_safe():
         fail(f"{d.current_url}: an element with a handler or a javascript: link")
     if "pwned" in d.title or d.execute_script("return window.pwned === 1"):
         fail(f"{d.current_url}: model text ran")
+    # Every image and link of the report leads to a file that is there (a report from a
+    # relative --out once pointed at file:///W/work/...).
+    urls = d.execute_script(
+        "return Array.from(document.images).map(i => i.src)"
+        ".concat(Array.from(document.links).map(a => a.href))")
+    for u in urls:
+        if u.startswith("file://"):
+            p = Path(urllib.parse.unquote(urllib.parse.urlparse(u).path))
+            if not p.exists():
+                fail(f"{d.current_url}: {u} leads nowhere")
 
 
 def shot(name):

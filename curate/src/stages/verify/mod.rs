@@ -349,8 +349,28 @@ impl StageRun for VerifyStage {
         }
         let mut asked: BTreeMap<usize, vlm::Outcome> = BTreeMap::new();
         let mut fatal = None;
-        for (index, h) in handles {
-            match verifier.runtime.block_on(h) {
+        let mut stopped = false;
+        for (index, mut h) in handles {
+            // A signal gives up the item's remaining requests (an open breaker's wait too):
+            // what was answered is cached, the stage is not recorded.
+            let joined = loop {
+                if stopped || crate::signals::requested() {
+                    stopped = true;
+                    h.abort();
+                    break None;
+                }
+                let tick = tokio::time::timeout(std::time::Duration::from_millis(100), &mut h);
+                if let Ok(r) = verifier.runtime.block_on(tick) {
+                    break Some(r);
+                }
+            };
+            let Some(joined) = joined else {
+                fatal.get_or_insert(StageError::fatal(
+                    "stopped by a signal before its answers were all in (the answers so far are cached)",
+                ));
+                continue;
+            };
+            match joined {
                 Ok(Ok(o)) => {
                     asked.insert(index, o);
                 }

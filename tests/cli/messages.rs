@@ -1,0 +1,35 @@
+//! Messages and exit codes (issue 20): `--quiet` still names failures, τ values that can
+//! never match are refused.
+
+use crate::util::*;
+
+#[test]
+fn quiet_hides_progress_but_never_a_failed_item() {
+    let t = tmp();
+    let input = t.path().join("in");
+    std::fs::create_dir_all(&input).unwrap();
+    let good = std::fs::read(fixture("synth/scene_0000/pano_00/rgb.jpg")).unwrap();
+    std::fs::write(input.join("bad.jpg"), &good[..good.len() / 3]).unwrap();
+    std::fs::write(input.join("good.jpg"), &good).unwrap();
+    let w = t.path().join("W");
+    let o = Curate::fixtures_run(&input, &w).only("project").arg("--quiet").expect(3);
+    let err = o.stderr();
+    assert!(err.contains("1 item(s) failed") && err.contains("bad"), "{err}");
+    assert!(!err.contains("ran "), "no totals when quiet: {err}");
+    // A clean quiet run prints nothing.
+    let o = Curate::fixtures_run(&fixture("synth"), &t.path().join("W2"))
+        .only("project")
+        .arg("--quiet")
+        .expect(0);
+    assert_eq!(o.stderr(), "", "quiet and nothing failed");
+}
+
+#[test]
+fn a_threshold_that_can_never_match_is_refused() {
+    let t = tmp();
+    let o = Curate::fixtures_run(&fixture("synth"), &t.path().join("W"))
+        .set("match.iou_threshold=1")
+        .expect(1);
+    assert!(o.stderr().contains("match.iou_threshold"), "{}", o.stderr());
+    assert!(o.stderr().contains("below 1"), "{}", o.stderr());
+}
