@@ -126,8 +126,13 @@ impl RunRequest {
         selection: Selection,
         env: impl Fn(&str) -> Option<String>,
     ) -> Result<Self, ArgsError> {
-        let extra: Vec<String> =
-            if args.no_sam3 { vec!["sam3.enabled=false".into()] } else { vec![] };
+        let mut extra: Vec<String> = Vec::new();
+        if args.no_sam3 {
+            extra.push("sam3.enabled=false".into());
+        }
+        if args.no_verify {
+            extra.push("verify.enabled=false".into());
+        }
         let config = load_config(&args.config, &extra)?;
         let (shard, shard_origin) = match args.shard {
             Some(s) => (s, None),

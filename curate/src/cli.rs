@@ -104,6 +104,10 @@ pub struct RunArgs {
     /// Skip SAM3 and export the raw splatted PanSt3R labels (the paper's "PanSt3R raw").
     #[arg(long)]
     pub no_sam3: bool,
+    /// Skip the VLM verifier (no server needed) and export the matched labels (the same as
+    /// `--set verify.enabled=false`).
+    #[arg(long)]
+    pub no_verify: bool,
     /// Images processed in parallel (default: number of CPUs).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
     pub jobs: Option<u32>,

@@ -71,10 +71,28 @@ impl StageProgress {
         }
     }
 
-    /// Marks the stage finished.
+    /// Marks the stage finished. A bar whose items were not all reached (the run stopped)
+    /// is left where it stands: indicatif's `finish` would fill it to the total.
+    /// In log mode a stage left short says so.
     pub fn finish(&self) {
         if let Some(bar) = &self.bar {
-            bar.finish();
+            if bar.position() >= self.total {
+                bar.finish();
+            } else {
+                bar.abandon();
+            }
+        }
+        if let Some(line) = &self.line
+            && let Ok(s) = line.lock()
+            && s.done < self.total
+        {
+            crate::say!(
+                "[{}] {}/{} images; {} not reached",
+                self.name,
+                s.done,
+                self.total,
+                self.total - s.done
+            );
         }
     }
 }
@@ -129,5 +147,34 @@ impl Progress {
         for s in self.stages.iter().flatten() {
             s.finish();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hidden_stage(total: u64) -> StageProgress {
+        StageProgress {
+            name: "verify".into(),
+            total,
+            bar: Some(ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::hidden())),
+            line: None,
+            extra: Mutex::new(String::new()),
+        }
+    }
+
+    #[test]
+    fn a_stopped_stage_keeps_the_count_it_reached() {
+        let stage = hidden_stage(6);
+        stage.inc();
+        stage.inc();
+        stage.finish();
+        assert_eq!(stage.bar.as_ref().map(ProgressBar::position), Some(2), "not 6/6");
+        let done = hidden_stage(2);
+        done.inc();
+        done.inc();
+        done.finish();
+        assert!(done.bar.as_ref().is_some_and(ProgressBar::is_finished));
     }
 }

@@ -180,9 +180,9 @@ fn listing(state: &State) -> Value {
         }
         Profile::Vllm => json!({"object": "list", "data": names.iter().map(|n| json!({
             "id": n, "object": "model", "created": 0, "owned_by": "vllm", "root": state.model,
-            "parent": null, "max_model_len": 8192, "permission": []})).collect::<Vec<_>>()}),
+            "parent": null, "max_model_len": state.max_model_len.load(Ordering::SeqCst), "permission": []})).collect::<Vec<_>>()}),
         Profile::Sglang => json!({"object": "list", "data": [{"id": state.model, "object": "model",
-            "created": 0, "owned_by": "sglang", "root": state.model, "max_model_len": 8192}]}),
+            "created": 0, "owned_by": "sglang", "root": state.model, "max_model_len": state.max_model_len.load(Ordering::SeqCst)}]}),
         Profile::Llamacpp => {
             let id = o.aliases.first().cloned().unwrap_or_else(|| state.model.clone());
             let mods = if o.no_vision { json!(["text"]) } else { json!(["text", "image"]) };
@@ -229,7 +229,34 @@ async fn chat_ollama_gate(state: &State, body: &[u8]) -> Option<Reply> {
     chat(state, body).await
 }
 
-fn completion(state: &State, message: Value, finish: &str) -> String {
+/// What the server took of a request: its prompt tokens, and the completion tokens left
+/// when vLLM cut `max_tokens` to what its context leaves.
+struct Req {
+    prompt: u64,
+    cap: Option<u64>,
+}
+
+fn completion(state: &State, req: &Req, mut message: Value, finish: &str) -> String {
+    let prompt = req.prompt;
+    let mut finish = finish.to_string();
+    if let Some(cap) = req.cap {
+        // The reply stops after `cap` tokens (one a byte at the worst).
+        let mut left = cap as usize;
+        for k in ["reasoning", "reasoning_content", "content"] {
+            if let Some(t) = message.get(k).and_then(Value::as_str).map(str::to_string) {
+                if t.len() > left {
+                    let mut cut = left;
+                    while !t.is_char_boundary(cut) {
+                        cut -= 1;
+                    }
+                    message[k] = json!(t[..cut]);
+                    finish = "length".into();
+                }
+                left = left.saturating_sub(t.len());
+            }
+        }
+    }
+    let finish = finish.as_str();
     let words = |k: &str| {
         message.get(k).and_then(Value::as_str).map_or(0, |s| s.split_whitespace().count())
     };
@@ -237,7 +264,7 @@ fn completion(state: &State, message: Value, finish: &str) -> String {
     let mut resp = json!({
         "id": "chatcmpl-test", "object": "chat.completion", "created": 0, "model": state.model,
         "choices": [{"index": 0, "message": message, "finish_reason": finish}],
-        "usage": {"prompt_tokens": 300, "completion_tokens": completion_tokens, "total_tokens": 300 + completion_tokens},
+        "usage": {"prompt_tokens": prompt, "completion_tokens": completion_tokens, "total_tokens": prompt + completion_tokens},
     });
     if state.options.profile == Profile::Ollama {
         resp["system_fingerprint"] = json!("fp_ollama");
@@ -261,6 +288,39 @@ fn with_reasoning(state: &State, reasoning: &str, content: Option<&str>) -> Valu
         _ => "reasoning_content",
     };
     json!({"role": "assistant", "content": content, field: reasoning})
+}
+
+/// Prompt tokens of a request, counted the way a vLLM serving Qwen3-VL counts them, at the
+/// worst a byte-level tokenizer can do: every byte of text one token, 5 per message for
+/// ChatML's `<|im_start|>role\n … <|im_end|>\n`, 3 for the generation prompt, and per
+/// image one token per 32×32 pixels (patch 16, merged 2×2) plus its two delimiters.
+fn prompt_tokens(v: &Value) -> u64 {
+    let mut n = 3u64;
+    for m in v.get("messages").and_then(Value::as_array).into_iter().flatten() {
+        n += 5;
+        match m.get("content") {
+            Some(Value::String(t)) => n += t.len() as u64,
+            Some(Value::Array(parts)) => {
+                for p in parts {
+                    if let Some(t) = p.get("text").and_then(Value::as_str) {
+                        n += t.len() as u64;
+                    }
+                    let url = p.pointer("/image_url/url").and_then(Value::as_str).unwrap_or("");
+                    if let Some((_, b64)) = url.split_once(";base64,") {
+                        let dims = base64::engine::general_purpose::STANDARD
+                            .decode(b64)
+                            .ok()
+                            .and_then(|b| image::load_from_memory(&b).ok())
+                            .map(|i| (u64::from(i.width()), u64::from(i.height())));
+                        let (w, h) = dims.unwrap_or((32, 32));
+                        n += w.div_ceil(32) * h.div_ceil(32) + 2;
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+    n
 }
 
 /// The question text and image of the first user message.
@@ -363,6 +423,34 @@ async fn chat(state: &State, body: &[u8]) -> Option<Reply> {
         return error(p, 400, "request body is not JSON");
     };
     let (question, image, has_image) = parts(&v);
+    let prompt = prompt_tokens(&v);
+    let mut req = Req { prompt, cap: None };
+    // vLLM (0.32) against its context: max_tokens above it, or a prompt longer than it, is
+    // refused; a prompt that leaves less than max_tokens gets its completion cut to what
+    // is left.
+    if p == Profile::Vllm {
+        let max_tokens = v.get("max_tokens").and_then(Value::as_u64).unwrap_or(0);
+        let limit = state.max_model_len.load(Ordering::SeqCst);
+        let refused = if max_tokens > limit {
+            Some(format!(
+                "max_tokens={max_tokens} cannot be greater than max_model_len={limit}. Please request fewer output tokens."
+            ))
+        } else if prompt >= limit {
+            Some(format!(
+                "This model's maximum context length is {limit} tokens. However, your prompt contains {prompt} input tokens, which exceeds this limit even without any output tokens. Please reduce the length of the input prompt."
+            ))
+        } else {
+            None
+        };
+        if let Some(msg) = refused {
+            state.context_refused.fetch_add(1, Ordering::SeqCst);
+            return error(p, 400, &msg);
+        }
+        if prompt + max_tokens > limit {
+            req.cap = Some(limit - prompt);
+            state.context_cut.fetch_add(1, Ordering::SeqCst);
+        }
+    }
     let rules: Vec<crate::Rule> = state.rules.lock().map(|r| r.clone()).unwrap_or_default();
     let active: Vec<Fault> =
         rules.iter().filter(|r| r.applies(n, &question)).map(|r| r.fault.clone()).collect();
@@ -417,7 +505,7 @@ async fn chat(state: &State, body: &[u8]) -> Option<Reply> {
     }
     let plain = |text: &str| json!({"role": "assistant", "content": text});
     if let Some(text) = state.fixed_reply.lock().ok().and_then(|r| r.clone()) {
-        return Some(Reply::json(200, completion(state, plain(&text), "stop")));
+        return Some(Reply::json(200, completion(state, &req, plain(&text), "stop")));
     }
     let Some(label) = label_of(&question) else {
         return error(p, 400, "no quoted label in the question");
@@ -463,15 +551,15 @@ async fn chat(state: &State, body: &[u8]) -> Option<Reply> {
                     trace.split_whitespace().take(budget).collect::<Vec<_>>().join(" ");
                 return Some(Reply::json(
                     200,
-                    completion(state, with_reasoning(state, &cut, None), "length"),
+                    completion(state, &req, with_reasoning(state, &cut, None), "length"),
                 ));
             }
             return Some(Reply::json(
                 200,
-                completion(state, with_reasoning(state, &trace, Some(&answer)), "stop"),
+                completion(state, &req, with_reasoning(state, &trace, Some(&answer)), "stop"),
             ));
         }
-        return Some(Reply::json(200, completion(state, plain(&answer), "stop")));
+        return Some(Reply::json(200, completion(state, &req, plain(&answer), "stop")));
     }
     let seen = j.class.unwrap_or("nothing I recognise");
     let steps = format!(
@@ -490,19 +578,19 @@ async fn chat(state: &State, body: &[u8]) -> Option<Reply> {
             Fault::NullContent => {
                 return Some(Reply::json(
                     200,
-                    completion(state, json!({"role": "assistant", "content": null}), "stop"),
+                    completion(state, &req, json!({"role": "assistant", "content": null}), "stop"),
                 ));
             }
             Fault::Truncated if thinking => {
                 let cut = trace[..trace.len() * 2 / 3].to_string();
                 return Some(Reply::json(
                     200,
-                    completion(state, with_reasoning(state, &cut, None), "length"),
+                    completion(state, &req, with_reasoning(state, &cut, None), "length"),
                 ));
             }
             Fault::Truncated => {
                 let cut = steps[..steps.len() / 2].to_string();
-                return Some(Reply::json(200, completion(state, plain(&cut), "length")));
+                return Some(Reply::json(200, completion(state, &req, plain(&cut), "length")));
             }
             Fault::NoVerdict if thinking => {
                 return Some(Reply::json(
@@ -515,17 +603,22 @@ async fn chat(state: &State, body: &[u8]) -> Option<Reply> {
                 ));
             }
             Fault::NoVerdict => {
-                return Some(Reply::json(200, completion(state, plain(&steps), "stop")));
+                return Some(Reply::json(200, completion(state, &req, plain(&steps), "stop")));
             }
             Fault::Html => {
                 let text = "<script>document.title='pwned'</script><img src=x onerror=\"document.body.dataset.pwned='1'\"> <b>bold</b> Incorrect";
-                return Some(Reply::json(200, completion(state, plain(text), "stop")));
+                return Some(Reply::json(200, completion(state, &req, plain(text), "stop")));
+            }
+            Fault::Ramble(n) => {
+                let line = "The outlined region is hard to make out at this size. ";
+                let text: String = line.repeat(*n as usize / line.len() + 1)[..*n as usize].into();
+                return Some(Reply::json(200, completion(state, &req, plain(&text), "stop")));
             }
             Fault::Huge(n) => {
                 let pad = "x".repeat(*n as usize);
                 return Some(Reply::json(
                     200,
-                    completion(state, plain(&format!("{pad} {word}")), "stop"),
+                    completion(state, &req, plain(&format!("{pad} {word}")), "stop"),
                 ));
             }
             _ => {}
@@ -535,8 +628,8 @@ async fn chat(state: &State, body: &[u8]) -> Option<Reply> {
         let answer = format!("**Answer: {word}**");
         return Some(Reply::json(
             200,
-            completion(state, with_reasoning(state, &trace, Some(&answer)), "stop"),
+            completion(state, &req, with_reasoning(state, &trace, Some(&answer)), "stop"),
         ));
     }
-    Some(Reply::json(200, completion(state, plain(&format!("{steps} {word}")), "stop")))
+    Some(Reply::json(200, completion(state, &req, plain(&format!("{steps} {word}")), "stop")))
 }

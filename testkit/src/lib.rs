@@ -52,6 +52,8 @@ pub enum Fault {
     /// A reply full of HTML (a `<script>` and an `onerror` handler) ending in "Incorrect":
     /// what a report must show as text and never run.
     Html,
+    /// A reply of `bytes` bytes (default 480) with no verdict in it.
+    Ramble(u64),
 }
 
 /// When a fault applies, by the server's request counter `n` (0-based, chat requests only).
@@ -110,6 +112,7 @@ impl Rule {
             "nochoice" => Fault::NoChoiceSupport,
             "html" => Fault::Html,
             "huge" => Fault::Huge(bytes),
+            "ramble" => Fault::Ramble(if bytes == 10 << 20 { 480 } else { bytes }),
             s => Fault::Status(s.parse().map_err(|_| format!("unknown fault `{s}`"))?),
         };
         Ok(Rule { fault, when })
@@ -197,6 +200,8 @@ pub struct ServerOptions {
     pub aliases: Vec<String>,
     /// Ollama's `OLLAMA_MAX_QUEUE`.
     pub max_queue: usize,
+    /// The context in tokens that vLLM and SGLang list (`max_model_len`) and enforce.
+    pub max_model_len: u64,
 }
 
 impl Default for ServerOptions {
@@ -210,6 +215,7 @@ impl Default for ServerOptions {
             loading_ms: 0,
             aliases: Vec::new(),
             max_queue: 512,
+            max_model_len: 8192,
         }
     }
 }
@@ -230,9 +236,13 @@ pub struct State {
     followups_thinking_off: AtomicU64,
     /// Base latency of every answer, ms.
     pub latency_ms: AtomicU64,
+    /// The context listed and enforced (starts at `options.max_model_len`).
+    pub max_model_len: AtomicU64,
     rules: Mutex<Vec<Rule>>,
     fixed_reply: Mutex<Option<String>>,
     chat_requests: AtomicU64,
+    context_refused: AtomicU64,
+    context_cut: AtomicU64,
     labels_asked: Mutex<Vec<String>>,
 }
 
@@ -273,11 +283,14 @@ impl TestServer {
             followups: AtomicU64::new(0),
             followups_constrained: AtomicU64::new(0),
             followups_thinking_off: AtomicU64::new(0),
+            max_model_len: AtomicU64::new(options.max_model_len),
             options,
             latency_ms: AtomicU64::new(0),
             rules: Mutex::new(Vec::new()),
             fixed_reply: Mutex::new(None),
             chat_requests: AtomicU64::new(0),
+            context_refused: AtomicU64::new(0),
+            context_cut: AtomicU64::new(0),
             labels_asked: Mutex::new(Vec::new()),
         });
         if closed_while_loading {
@@ -323,6 +336,11 @@ impl TestServer {
     }
 
     /// Sets the base latency.
+    /// Changes the context the server lists and enforces.
+    pub fn set_max_model_len(&self, tokens: u64) {
+        self.state.max_model_len.store(tokens, Ordering::SeqCst);
+    }
+
     pub fn set_latency_ms(&self, ms: u64) {
         self.state.latency_ms.store(ms, Ordering::SeqCst);
     }
@@ -355,6 +373,16 @@ impl TestServer {
             self.state.followups_constrained.load(Ordering::SeqCst),
             self.state.followups_thinking_off.load(Ordering::SeqCst),
         )
+    }
+
+    /// Requests refused for their length (prompt and `max_tokens` over `max_model_len`).
+    pub fn context_refusals(&self) -> u64 {
+        self.state.context_refused.load(Ordering::SeqCst)
+    }
+
+    /// Requests whose completion was cut to what the context left (vLLM).
+    pub fn context_cuts(&self) -> u64 {
+        self.state.context_cut.load(Ordering::SeqCst)
     }
 
     /// Labels asked about, in arrival order.

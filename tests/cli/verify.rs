@@ -415,3 +415,101 @@ fn crops_of_a_real_room_outline_the_mask_and_show_context() {
     }
     assert!(checked >= 4, "{checked} masks checked");
 }
+
+fn vllm_server(max_model_len: u64, style: testkit::Style) -> TestServer {
+    let o = testkit::ServerOptions {
+        profile: testkit::Profile::Vllm,
+        style,
+        max_model_len,
+        ..testkit::ServerOptions::default()
+    };
+    TestServer::start_with(0, "curate-test-vlm", o).unwrap()
+}
+
+#[test]
+fn a_context_too_small_stops_the_run_before_any_work_or_at_the_first_refusal() {
+    let t = tmp();
+    // Listed below max_tokens (512) and the question: refused before any work.
+    let srv = vllm_server(300, testkit::Style::Instruct);
+    let w = t.path().join("W");
+    let o = pipeline(&w, "synth/*", &srv, &[]);
+    assert_eq!(code(&o), 2, "{}", text(&o.stderr));
+    let err = text(&o.stderr);
+    assert!(err.contains("max_model_len 300") && err.contains("--max-model-len"), "{err}");
+    assert!(!w.join("work").exists(), "nothing ran");
+    assert_eq!(srv.chat_requests(), 0);
+    // Listed above what the check can rule out, but a crop and the question take more than
+    // the 88 tokens left beside max_tokens: vLLM would cut every reply (or refuse the
+    // largest prompts), so the first answer stops the run with the reason and the dataset
+    // is not walked.
+    let srv = vllm_server(600, testkit::Style::Instruct);
+    let w = t.path().join("W2");
+    let o = pipeline(&w, "synth/*", &srv, &["--jobs", "1", "--set", "verify.concurrency=4"]);
+    assert_eq!(code(&o), 2, "{}", text(&o.stderr));
+    let err = text(&o.stderr);
+    assert!(err.contains("stopped:") && err.contains("--max-model-len"), "{err}");
+    assert!(
+        err.contains("max_model_len 600") || err.contains("maximum context length is 600"),
+        "{err}"
+    );
+    assert!(srv.context_refusals() + srv.context_cuts() > 0);
+    assert!(srv.chat_requests() <= 8, "stopped at the first answers: {}", srv.chat_requests());
+    assert!(verdicts(&w).is_empty(), "no item got verdicts of `failed` for it");
+}
+
+#[test]
+fn the_follow_up_fits_a_context_the_first_request_fitted() {
+    let srv = vllm_server(8192, testkit::Style::Instruct);
+    let t = tmp();
+    // The first requests' prompt sizes, from a run that needs no follow-up.
+    let w = t.path().join("W");
+    let o = pipeline(&w, "synth/scene_0000/pano_00", &srv, &[]);
+    assert_eq!(code(&o), 0, "{}", text(&o.stderr));
+    let v = verdicts(&w);
+    assert!(v.iter().all(|r| r["followup"] == false));
+    let prompt = v.iter().map(|r| r["usage"]["prompt_tokens"].as_u64().unwrap()).max().unwrap();
+    // Now the largest first request fills the context exactly (its prompt and max_tokens
+    // 512), and every reply is 500 bytes without a verdict.
+    srv.set_max_model_len(prompt + 512);
+    srv.set_rules(vec![Rule::parse("ramble:bytes=500").unwrap()]);
+    srv.reset_counts();
+    let w = t.path().join("W2");
+    let o = pipeline(&w, "synth/scene_0000/pano_00", &srv, &[]);
+    assert_eq!(code(&o), 0, "{}", text(&o.stderr));
+    assert_eq!(srv.context_refusals(), 0, "no follow-up overflowed");
+    assert_eq!(srv.context_cuts(), 0, "no follow-up was cut short");
+    let v = verdicts(&w);
+    assert!(!v.is_empty());
+    for r in &v {
+        assert_eq!(r["followup"], true, "{r}");
+        assert!(r["verdict"] == "correct" || r["verdict"] == "incorrect", "{r}");
+    }
+}
+
+#[test]
+fn run_no_verify_needs_no_server_and_exports_the_matched_map() {
+    let t = tmp();
+    let w = t.path().join("W");
+    let cfg = root().join("configs/fixtures.toml");
+    let input = root().join("fixtures/synth");
+    let o = curate_out(&[
+        "run",
+        "--input",
+        s(&input),
+        "--out",
+        s(&w),
+        "--config",
+        s(&cfg),
+        "--filter",
+        "synth/scene_0000/pano_00",
+        "--set",
+        "verify.base_url=http://127.0.0.1:9/v1",
+        "--no-verify",
+    ]);
+    assert_eq!(code(&o), 0, "{}", text(&o.stderr));
+    let item = w.join("work/synth/scene_0000/pano_00");
+    assert!(item.join("match/stage.json").exists());
+    assert!(!item.join("verify").exists(), "the verifier did not run");
+    let manifest = std::fs::read_to_string(w.join("labels/manifest.jsonl")).unwrap();
+    assert!(manifest.contains("\"label_source\":\"matched\""), "{manifest}");
+}

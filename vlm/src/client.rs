@@ -13,8 +13,8 @@ use crate::error::VlmError;
 use crate::parse::{Parsed, answer_text, parse_verdict};
 use crate::policy::{self, Disposition};
 use crate::profile::{Listing, ServerKind};
-use crate::request::{Sampling, chat_body, followup_body, probe_body};
-use crate::text::bound_text;
+use crate::request::{Sampling, chat_body, followup_body, followup_room, probe_body};
+use crate::text::{bound_text, tail_text};
 
 /// Client settings. [`ClientConfig::new`] gives the defaults; set fields with struct update
 /// syntax.
@@ -59,6 +59,10 @@ pub struct ClientConfig {
     /// How long [`Client::wait_ready`] waits for a server that is still loading (closed
     /// port, 503 "Loading model").
     pub ready_timeout: Duration,
+    /// Prompt tokens a question takes at least (its image and text), for the check of a
+    /// server's listed context (`max_model_len`) against `max_tokens` before any work; 0
+    /// checks `max_tokens` alone.
+    pub min_prompt_tokens: u32,
 }
 
 impl ClientConfig {
@@ -84,6 +88,7 @@ impl ClientConfig {
             max_reply_bytes: 256 * 1024,
             stored_reply_bytes: 16 * 1024,
             ready_timeout: Duration::from_secs(300),
+            min_prompt_tokens: 0,
         }
     }
 }
@@ -164,6 +169,8 @@ pub struct EndpointHealth {
     pub models: Vec<String>,
     /// The listed name that serves the configured model (an alias, `name:latest`…).
     pub serves: Option<String>,
+    /// The context it lists (`max_model_len`), in tokens.
+    pub max_model_len: Option<u64>,
 }
 
 /// What the health check found.
@@ -178,6 +185,8 @@ struct Endpoint {
     failures: AtomicU32,
     down_until: Mutex<Option<Instant>>,
     server: Mutex<ServerKind>,
+    /// The listed context in tokens (0: not listed).
+    context: AtomicU64,
 }
 
 impl Endpoint {
@@ -215,6 +224,14 @@ enum Attempt {
 enum Body<'a> {
     Fixed(&'a Value),
     PerServer(&'a (dyn Fn(ServerKind) -> Value + Sync)),
+}
+
+/// What the breaker's readiness probe found.
+enum Probe {
+    Ready,
+    Fatal(VlmError),
+    /// Not ready yet, and why (for the breaker's message).
+    Down(String),
 }
 
 /// What a readiness check of one endpoint found.
@@ -354,6 +371,7 @@ impl Client {
                 failures: AtomicU32::new(0),
                 down_until: Mutex::new(None),
                 server: Mutex::new(server),
+                context: AtomicU64::new(0),
             })
             .collect();
         let seed = std::time::SystemTime::now()
@@ -590,6 +608,7 @@ impl Client {
                     detected: None,
                     models: Vec::new(),
                     serves: None,
+                    max_model_len: None,
                 }));
             }
         }
@@ -627,31 +646,63 @@ impl Client {
                 available,
             });
         }
+        if let Some(len) = listing.max_model_len {
+            e.context.store(len, Ordering::SeqCst);
+            let needed = self.needed_context();
+            if len < needed {
+                return Err(VlmError::ContextTooSmall {
+                    url: e.url.clone(),
+                    detail: format!(
+                        "its /models lists max_model_len {len}, and one question needs at least {needed} tokens ({} for verify.max_tokens, about {} for the crop and the question)",
+                        self.cfg.sampling.max_tokens, self.cfg.min_prompt_tokens
+                    ),
+                    needed,
+                });
+            }
+        }
         Ok(Check::Ready(EndpointHealth {
             url: e.url.clone(),
             server,
             detected,
             models: listing.ids,
             serves,
+            max_model_len: listing.max_model_len,
         }))
     }
 
     /// Readiness, not just liveness: `/models` answers and a tiny request carrying an image
     /// is not refused with 429/5xx (a server whose engine died can still list its models;
     /// one started without vision answers text but not images).
-    async fn probe_ready(&self) -> Result<(), Option<VlmError>> {
+    async fn probe_ready(&self) -> Probe {
         match self.health().await {
             Ok(_) => {}
-            Err(VlmError::Unreachable { .. } | VlmError::NotReady { .. }) => return Err(None),
-            Err(e) => return Err(Some(e)),
+            Err(VlmError::Unreachable { url, detail, .. }) => {
+                return Probe::Down(format!("{url} is unreachable: {detail}"));
+            }
+            Err(VlmError::NotReady { url, last, .. }) => {
+                return Probe::Down(format!("{url} does not answer: {last}"));
+            }
+            Err(e) => return Probe::Fatal(e),
         }
         let body = probe_body(&self.cfg.model);
         let e = self.pick();
         match self.attempt(e, &body).await {
-            Attempt::Ok(_) | Attempt::Rejected(..) => Ok(()),
-            Attempt::Fatal(err) => Err(Some(err)),
-            Attempt::Busy(..) | Attempt::Transient(..) => Err(None),
+            Attempt::Ok(_) | Attempt::Rejected(..) => Probe::Ready,
+            Attempt::Fatal(err) => Probe::Fatal(err),
+            Attempt::Busy(msg, _) | Attempt::Transient(msg, _) => {
+                Probe::Down(format!("it lists its models but still fails requests ({msg})"))
+            }
         }
+    }
+
+    /// Tokens one question needs at least: its `max_tokens` and its prompt.
+    fn needed_context(&self) -> u64 {
+        u64::from(self.cfg.sampling.max_tokens) + u64::from(self.cfg.min_prompt_tokens)
+    }
+
+    /// The smallest context an endpoint lists (`None`: none lists one).
+    fn listed_context(&self) -> Option<u64> {
+        self.endpoints.iter().map(|e| e.context.load(Ordering::SeqCst)).filter(|&n| n > 0).min()
     }
 
     async fn attempt(&self, e: &Endpoint, body: &Value) -> Attempt {
@@ -713,6 +764,11 @@ impl Client {
             Disposition::ImagesUnsupported => {
                 Attempt::Fatal(VlmError::ImagesUnsupported { url: e.url.clone(), message })
             }
+            Disposition::ContextLength => Attempt::Fatal(VlmError::ContextTooSmall {
+                url: e.url.clone(),
+                detail: format!("it refused a request with {status} ({message})"),
+                needed: self.needed_context(),
+            }),
             Disposition::Rejected => Attempt::Rejected(status, message),
         }
     }
@@ -786,12 +842,12 @@ impl Client {
         let mut last = String::from("no probe yet");
         while started.elapsed() < self.cfg.breaker_wait {
             match self.probe_ready().await {
-                Ok(()) => {
+                Probe::Ready => {
                     self.consecutive_failures.store(0, Ordering::SeqCst);
                     return Ok(());
                 }
-                Err(Some(fatal)) => return Err(self.break_with(fatal)),
-                Err(None) => last = "the server still fails requests".into(),
+                Probe::Fatal(fatal) => return Err(self.break_with(fatal)),
+                Probe::Down(why) => last = why,
             }
             tokio::time::sleep(self.backoff(k, None)).await;
             k += 1;
@@ -912,6 +968,24 @@ impl Client {
             }
         };
         usage.add(&v);
+        // vLLM does not refuse a prompt that leaves less than max_tokens of its context: it
+        // cuts the completion to what is left. The configured reply length cannot be had,
+        // and every question is about as long, so the run stops with the reason.
+        let max_tokens = u64::from(self.cfg.sampling.max_tokens);
+        if let Some(ctx) = self.listed_context()
+            && usage.prompt_tokens > 0
+            && usage.prompt_tokens + max_tokens > ctx
+        {
+            let p = usage.prompt_tokens;
+            return Err(self.break_with(VlmError::ContextTooSmall {
+                url: endpoint.0.clone(),
+                detail: format!(
+                    "a question took {p} prompt tokens (the crop and the question), which with verify.max_tokens {max_tokens} makes {}, more than the max_model_len {ctx} it lists (it would cut the replies short)",
+                    p + max_tokens
+                ),
+                needed: p + max_tokens,
+            }));
+        }
         let (content, field, finish) = message(&v);
         let text = content.clone().unwrap_or_default();
         let reasoning = field.clone().or_else(|| inline_reasoning(&text).map(str::to_string));
@@ -924,35 +998,46 @@ impl Client {
         let mut finish_reason = finish;
         let mut followup = false;
         if parsed == Parsed::Unparsed {
-            followup = true;
             let answer = answer_text(&text).map(str::trim).unwrap_or("");
-            let prior = if answer.is_empty() {
-                bound_text(reasoning.as_deref().unwrap_or(""), keep)
-            } else {
-                bound_text(answer, keep)
-            };
             let sampling = &self.cfg.sampling;
-            let fb = |server| followup_body(&body, &prior, sampling, server, thinking);
-            match self.send(Body::PerServer(&fb), &mut attempts, &mut endpoint).await? {
-                Ok(v2) => {
-                    usage.add(&v2);
-                    let (c2, _, f2) = message(&v2);
-                    parsed = if f2.as_deref() == Some("length") {
-                        Parsed::Unparsed
-                    } else {
-                        parse_verdict(c2.as_deref())
-                    };
-                    reply.push_str("\n[follow-up] ");
-                    reply.push_str(c2.as_deref().unwrap_or(""));
-                    finish_reason = f2;
-                }
-                Err(why) => {
-                    return Ok(Outcome {
-                        error: Some(format!("follow-up: {}", failed(why))),
-                        reasoning: reasoning.map(|r| bound_text(&r, keep)),
-                        usage,
-                        ..outcome(Verdict::Failed, reply, attempts, endpoint)
-                    });
+            // The follow-up must fit where the first request did: it resends the image and
+            // the question, so only the tail of the reply (where a verdict would be) goes
+            // with it, within what the context leaves (see `followup_room`).
+            let room = match (self.listed_context(), usage.prompt_tokens) {
+                (Some(ctx), p) if p > 0 => u32::try_from(ctx.saturating_sub(p)).unwrap_or(u32::MAX),
+                _ => sampling.max_tokens,
+            };
+            let (prior_bytes, budget) = followup_room(room, sampling.max_tokens, thinking);
+            let prior = if answer.is_empty() {
+                tail_text(reasoning.as_deref().unwrap_or(""), prior_bytes.min(keep))
+            } else {
+                tail_text(answer, prior_bytes.min(keep))
+            };
+            let fb = |server| followup_body(&body, &prior, sampling, server, budget);
+            // Where not even one word fits beside the prompt, no follow-up is asked.
+            followup = budget > 0;
+            if followup {
+                match self.send(Body::PerServer(&fb), &mut attempts, &mut endpoint).await? {
+                    Ok(v2) => {
+                        usage.add(&v2);
+                        let (c2, _, f2) = message(&v2);
+                        parsed = if f2.as_deref() == Some("length") {
+                            Parsed::Unparsed
+                        } else {
+                            parse_verdict(c2.as_deref())
+                        };
+                        reply.push_str("\n[follow-up] ");
+                        reply.push_str(c2.as_deref().unwrap_or(""));
+                        finish_reason = f2;
+                    }
+                    Err(why) => {
+                        return Ok(Outcome {
+                            error: Some(format!("follow-up: {}", failed(why))),
+                            reasoning: reasoning.map(|r| bound_text(&r, keep)),
+                            usage,
+                            ..outcome(Verdict::Failed, reply, attempts, endpoint)
+                        });
+                    }
                 }
             }
         }

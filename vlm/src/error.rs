@@ -101,6 +101,21 @@ pub enum VlmError {
         /// The last answer.
         last: String,
     },
+    /// The server's context cannot hold a request: its `/models` lists a `max_model_len`
+    /// below the first request's `max_tokens` plus its prompt, or it refused a request for
+    /// its length (every request is about as long, so none would fit).
+    #[error(
+        "VLM server {url} has too small a context for the verifier's requests: {detail}; start it with a larger context (vLLM: --max-model-len, at least {needed} tokens) or lower verify.max_tokens"
+    )]
+    ContextTooSmall {
+        /// The URL.
+        url: String,
+        /// What was found (the listed `max_model_len` and what a request needs, or the
+        /// server's message).
+        detail: String,
+        /// Tokens one request needs at least, as far as the client can tell.
+        needed: u64,
+    },
     /// The client could not be built.
     #[error("building the HTTP client failed: {detail}")]
     Client {

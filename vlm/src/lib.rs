@@ -19,8 +19,11 @@ pub use client::{Client, ClientConfig, EndpointHealth, Health, Outcome, Usage, V
 pub use error::VlmError;
 pub use parse::{Parsed, answer_text, parse_verdict, strip_think};
 pub use profile::{Constraint, Listing, ServerKind};
-pub use request::{FOLLOWUP_MAX_TOKENS, PROBE_PNG, Sampling, chat_body, followup_body, probe_body};
-pub use text::bound_text;
+pub use request::{
+    FOLLOWUP_MAX_TOKENS, FOLLOWUP_TEMPLATE_TOKENS, PROBE_PNG, Sampling, chat_body, followup_body,
+    followup_room, probe_body,
+};
+pub use text::{bound_text, tail_text};
 
 /// The paper's verifier prompt (PanoSeg3R appendix, "VLM Filtering"), verbatim; `{lbl}` is
 /// replaced by the class name.

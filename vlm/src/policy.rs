@@ -23,6 +23,13 @@ pub enum Disposition {
     WrongRoute,
     /// The server takes no images (llama-server without `--mmproj` answers 500).
     ImagesUnsupported,
+    /// A 4xx because the request does not fit the server's context (vLLM: "This model's
+    /// maximum context length is N tokens", "max_tokens=… cannot be greater than
+    /// max_model_len", "Input length (N) exceeds model's maximum context length"; SGLang:
+    /// "longer than the model's context length"; llama-server: "exceeds the available
+    /// context size"). Every request is about as long (the crops are bounded), so none would
+    /// fit: the run stops.
+    ContextLength,
     /// Any other 4xx: this request is refused, others may succeed.
     Rejected,
 }
@@ -42,6 +49,16 @@ pub fn classify(status: u16, message: &str) -> Disposition {
     ];
     if no_images.iter().any(|p| m.contains(p)) {
         return Disposition::ImagesUnsupported;
+    }
+    let context = [
+        "maximum context length",
+        "max_model_len",
+        "context length",
+        "context size",
+        "context window",
+    ];
+    if (400..500).contains(&status) && context.iter().any(|p| m.contains(p)) {
+        return Disposition::ContextLength;
     }
     match status {
         401 | 403 => Disposition::Unauthorized,
@@ -225,6 +242,16 @@ mod tests {
             classify(400, "At most 0 image(s) may be provided in one prompt."),
             ImagesUnsupported
         );
+        for m in [
+            "This model's maximum context length is 1024 tokens. However, you requested 1300 tokens (788 in the messages, 512 in the completion). Please reduce the length of the messages or completion.",
+            "'max_tokens=512' cannot be greater than 'max_model_len=256'. Please request fewer output tokens.",
+            "Input length (1100) exceeds model's maximum context length (1024).",
+            "The input (1100 tokens) is longer than the model's context length (1024 tokens).",
+            "the request exceeds the available context size, try increasing it",
+        ] {
+            assert_eq!(classify(400, m), ContextLength, "{m}");
+        }
+        assert_eq!(classify(500, "maximum context length"), Transient, "only a 4xx");
     }
 
     #[test]

@@ -155,6 +155,9 @@ pub struct Listing {
     pub owned_by: Option<String>,
     /// llama-server's `architecture.input_modalities`, when listed.
     pub input_modalities: Option<Vec<String>>,
+    /// vLLM's and SGLang's `data[].max_model_len`: the context in tokens, prompt and
+    /// completion together (the smallest listed).
+    pub max_model_len: Option<u64>,
 }
 
 impl Listing {
@@ -177,6 +180,9 @@ impl Listing {
             l.aliases.extend(strings("aliases"));
             if let Some(r) = m.get("root").and_then(Value::as_str) {
                 l.roots.push(r.to_string());
+            }
+            if let Some(n) = m.get("max_model_len").and_then(Value::as_u64) {
+                l.max_model_len = Some(l.max_model_len.map_or(n, |k| k.min(n)));
             }
             if l.owned_by.is_none() {
                 l.owned_by = m.get("owned_by").and_then(Value::as_str).map(str::to_string);
@@ -272,6 +278,9 @@ mod tests {
             &json!({"data": [{"id": "qwen", "root": "Qwen/Qwen3-VL-8B-Instruct", "owned_by": "vllm"}]}),
         );
         assert!(vllm.serves(ServerKind::Vllm, "qwen").is_some());
+        assert_eq!(vllm.max_model_len, None);
+        let sized = Listing::parse(&json!({"data": [{"id": "q", "max_model_len": 4096}]}));
+        assert_eq!(sized.max_model_len, Some(4096));
         assert!(
             vllm.serves(ServerKind::Vllm, "Qwen/Qwen3-VL-8B-Instruct").is_none(),
             "vLLM checks the served name"

@@ -22,6 +22,34 @@ pub struct Sampling {
 /// The follow-up's token budget for an instruct reply: one word, or `{"verdict": "…"}`.
 pub const FOLLOWUP_MAX_TOKENS: u32 = 16;
 
+/// Tokens a chat template adds for the follow-up's two extra messages and its generation
+/// prompt, rounded up (Qwen's ChatML: `<|im_end|>\n<|im_start|>user\n … <|im_end|>\n
+/// <|im_start|>assistant\n`, plus the empty think block a hybrid model's template writes
+/// when thinking is off: about 16).
+pub const FOLLOWUP_TEMPLATE_TOKENS: u32 = 32;
+
+/// How much of the first reply the follow-up resends (bytes, its tail) and the follow-up's
+/// `max_tokens`, so that the follow-up never needs more context than there is.
+///
+/// `room` is what the follow-up may add to the first request's prompt: the server's context
+/// (`max_model_len`) less the first request's prompt tokens where both are known, else the
+/// first request's `max_tokens` (vLLM accepted that prompt with that many completion tokens,
+/// so they fit). The image and the question are sent again and count the same. A
+/// byte-level BPE token (Qwen's tokenizer) covers at least one byte, so `n` bytes of text
+/// are at most `n` tokens. An instruct reply gets [`FOLLOWUP_MAX_TOKENS`]; a thinking
+/// model up to `max_tokens` (where the thinking switch is ignored, the constraint only
+/// starts after its reasoning), at most three quarters of the room.
+pub fn followup_room(room: u32, max_tokens: u32, thinking: bool) -> (usize, u32) {
+    let fixed = crate::FOLLOWUP_PROMPT.len() as u32 + FOLLOWUP_TEMPLATE_TOKENS;
+    let free = room.saturating_sub(fixed);
+    let budget = if thinking {
+        max_tokens.max(FOLLOWUP_MAX_TOKENS).min(free / 4 * 3).max(FOLLOWUP_MAX_TOKENS.min(free))
+    } else {
+        FOLLOWUP_MAX_TOKENS.min(free)
+    };
+    ((free - budget) as usize, budget)
+}
+
 fn data_url(image: &[u8], mime: &str) -> String {
     format!("data:{mime};base64,{}", base64::engine::general_purpose::STANDARD.encode(image))
 }
@@ -46,24 +74,23 @@ pub fn chat_body(model: &str, image: &[u8], mime: &str, question: &str, s: &Samp
 }
 
 /// The constrained follow-up: the same conversation, the model's answer (or, when it had
-/// none, its reasoning), and a request for one word, constrained to "Correct" or
+/// none, its reasoning) as `prior`, and a request for one word, constrained to "Correct" or
 /// "Incorrect" with `server`'s own mechanism and thinking turned off where the server takes
-/// the switch. A thinking model gets the whole `max_tokens` budget: where the switch is
-/// ignored, the constraint only starts after its reasoning.
+/// the switch. `max_tokens` and how much of the reply `prior` may hold come from
+/// [`followup_room`].
 pub fn followup_body(
     first: &Value,
     prior: &str,
     s: &Sampling,
     server: ServerKind,
-    thinking: bool,
+    max_tokens: u32,
 ) -> Value {
     let mut body = first.clone();
     if let Some(msgs) = body.get_mut("messages").and_then(Value::as_array_mut) {
         msgs.push(json!({"role": "assistant", "content": prior}));
         msgs.push(json!({"role": "user", "content": crate::FOLLOWUP_PROMPT}));
     }
-    let budget = if thinking { s.max_tokens.max(FOLLOWUP_MAX_TOKENS) } else { FOLLOWUP_MAX_TOKENS };
-    body["max_tokens"] = json!(budget);
+    body["max_tokens"] = json!(max_tokens);
     body["temperature"] = json!(0.0);
     body["top_p"] = json!(1.0);
     body["seed"] = json!(wire_seed(s.seed));
@@ -118,11 +145,32 @@ mod tests {
         for server in ServerKind::ALL {
             insta::assert_json_snapshot!(
                 format!("followup_{server}"),
-                followup_body(&first, "The region is a sofa.", &sampling(), server, false)
+                followup_body(&first, "The region is a sofa.", &sampling(), server, 16)
             );
         }
-        let thinking = followup_body(&first, "…", &sampling(), ServerKind::Vllm, true);
-        assert_eq!(thinking["max_tokens"], 512, "a thinking model gets room to finish");
+    }
+
+    #[test]
+    fn the_follow_up_fits_where_the_first_request_fit() {
+        let fixed = crate::FOLLOWUP_PROMPT.len() + FOLLOWUP_TEMPLATE_TOKENS as usize;
+        // Only the first request's max_tokens is known: the follow-up adds at most that.
+        for thinking in [false, true] {
+            for max_tokens in [256, 512, 4096] {
+                let (prior, budget) = followup_room(max_tokens, max_tokens, thinking);
+                assert!(prior + fixed + budget as usize <= max_tokens as usize);
+                assert!(budget >= FOLLOWUP_MAX_TOKENS, "{max_tokens} {thinking}: {budget}");
+            }
+        }
+        assert_eq!(followup_room(512, 512, false), (512 - 16 - 77, 16));
+        // A thinking model keeps room to finish, most of it for its answer.
+        let (prior, budget) = followup_room(512, 512, true);
+        assert!(budget >= 256 && prior >= 64, "{prior} {budget}");
+        // With the context known, a thinking model gets its whole max_tokens.
+        let (prior, budget) = followup_room(8192 - 300, 512, true);
+        assert_eq!(budget, 512);
+        assert_eq!(prior, 8192 - 300 - 512 - fixed);
+        // No room at all: nothing resent, nothing asked beyond what fits.
+        assert_eq!(followup_room(10, 512, true), (0, 0));
     }
 
     #[test]

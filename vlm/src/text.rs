@@ -18,9 +18,39 @@ pub fn bound_text(text: &str, max_bytes: usize) -> String {
     format!("{}\n[… {} bytes cut …]\n{}", &text[..head], tail - head, &text[tail..])
 }
 
+/// The last part of `text`, at most `max_bytes` long with its marker (on a character
+/// boundary): `…` and the tail when it had to be cut. The follow-up resends this much of a
+/// reply, so that it never needs more room than the first request had.
+pub fn tail_text(text: &str, max_bytes: usize) -> String {
+    if text.len() <= max_bytes {
+        return text.to_string();
+    }
+    const MARK: &str = "… ";
+    let mut start = text.len() - max_bytes.saturating_sub(MARK.len()).min(text.len());
+    while !text.is_char_boundary(start) {
+        start += 1;
+    }
+    if max_bytes < MARK.len() {
+        return String::new();
+    }
+    format!("{MARK}{}", &text[start..])
+}
+
 #[cfg(test)]
 mod tests {
-    use super::bound_text;
+    use super::{bound_text, tail_text};
+
+    #[test]
+    fn the_tail_keeps_the_end_within_the_bound() {
+        assert_eq!(tail_text("So it is Correct.", 64), "So it is Correct.");
+        let long = format!("{}So the answer is Incorrect.", "x".repeat(1000));
+        let t = tail_text(&long, 40);
+        assert!(t.len() <= 40 && t.ends_with("So the answer is Incorrect."), "{t}");
+        assert!(t.starts_with('…'), "{t}");
+        let t = tail_text(&"é".repeat(100), 21);
+        assert!(t.len() <= 21 && t.ends_with('é'), "{t}");
+        assert_eq!(tail_text("abcdef", 2), "");
+    }
 
     #[test]
     fn short_text_is_kept_and_long_text_keeps_head_and_tail() {

@@ -4,7 +4,7 @@
 //! usage: curate-test-vlm [--port 18080] [--model curate-test-vlm] [--latency-ms 0]
 //!   [--profile generic|vllm|sglang|llamacpp|ollama] [--style instruct|thinking]
 //!   [--inline-think] [--ignores-thinking-off] [--no-vision] [--loading-ms N]
-//!   [--alias NAME]... [--max-queue N] [--fault SPEC]...
+//!   [--alias NAME]... [--max-queue N] [--max-model-len N] [--fault SPEC]...
 //! SPEC: see `testkit::Rule::parse`, e.g. `429:every=3:retry_after=1`, `hang:label=door`.
 
 use testkit::{Profile, ServerOptions, Style};
@@ -38,6 +38,10 @@ fn main() -> std::process::ExitCode {
             "--loading-ms" => o.loading_ms = v.parse().unwrap_or(0),
             "--alias" => o.aliases.push(v),
             "--max-queue" => o.max_queue = v.parse().unwrap_or(512),
+            "--max-model-len" => match v.parse() {
+                Ok(n) => o.max_model_len = n,
+                Err(_) => return fail(format!("bad --max-model-len `{v}`")),
+            },
             "--inline-think" => (o.inline_think, takes_value) = (true, false),
             "--ignores-thinking-off" => (o.ignores_thinking_off, takes_value) = (true, false),
             "--no-vision" => (o.no_vision, takes_value) = (true, false),

@@ -349,8 +349,136 @@ async fn a_cut_off_thinking_reply_goes_to_the_follow_up_with_the_servers_constra
     assert_eq!((o.verdict, o.followup, o.server), (Verdict::Incorrect, true, ServerKind::Sglang));
     assert!(o.reasoning.unwrap().contains("looks Correct"));
     let fu = log.lock().unwrap().last().unwrap().2.clone();
-    assert_eq!(fu["max_tokens"], 512, "a thinking model gets room");
+    // No context listed: the follow-up stays within the first request's 512 tokens, most of
+    // them for a thinking model's answer.
+    let budget = fu["max_tokens"].as_u64().unwrap();
+    assert!((256..512).contains(&budget), "a thinking model gets room: {budget}");
     assert!(fu.get("structured_outputs").is_none());
+}
+
+/// Tokens the follow-up adds to the first request, at one token per byte (the most a
+/// byte-level BPE takes) and the template's allowance, plus its `max_tokens`.
+fn followup_tokens(fu: &Value) -> u64 {
+    let added: usize = fu["messages"].as_array().unwrap()[1..]
+        .iter()
+        .map(|m| m["content"].as_str().unwrap().len())
+        .sum();
+    added as u64 + u64::from(crate::FOLLOWUP_TEMPLATE_TOKENS) + fu["max_tokens"].as_u64().unwrap()
+}
+
+#[tokio::test]
+async fn the_follow_up_never_needs_more_context_than_the_first_request_had() {
+    // A context of 1000 tokens, a first prompt of 488: the first request (max_tokens 512)
+    // fills it exactly. Its reply is long and has no verdict.
+    let long =
+        format!("{} The label may or may not fit.", "The outline is hard to read. ".repeat(60));
+    for (listed, thinking) in [(true, false), (true, true), (false, false), (false, true)] {
+        let text = long.clone();
+        let (url, log) = server(move |_, path, b| {
+            if path.ends_with("/models") {
+                let mut m = json!({"id": "m", "owned_by": "vllm"});
+                if listed {
+                    m["max_model_len"] = json!(1000);
+                }
+                return answer(200, json!({"data": [m]}));
+            }
+            let first = b["messages"].as_array().unwrap().len() == 1;
+            let message = match (first, thinking) {
+                (true, false) => json!({"content": text}),
+                (true, true) => json!({"content": null, "reasoning": text}),
+                (false, _) => json!({"content": "Correct"}),
+            };
+            answer(
+                200,
+                json!({"choices": [{"message": message, "finish_reason": "stop"}],
+                "usage": {"prompt_tokens": 488, "completion_tokens": 500, "total_tokens": 988}}),
+            )
+        })
+        .await;
+        let c = Client::new(config(&url)).unwrap();
+        c.health().await.unwrap();
+        let o = ask(&c).await.unwrap();
+        assert_eq!((o.verdict, o.followup), (Verdict::Correct, true), "{listed} {thinking}");
+        let fu = log.lock().unwrap().last().unwrap().2.clone();
+        assert!(
+            488 + followup_tokens(&fu) <= 1000,
+            "listed {listed}, thinking {thinking}: {} tokens over 1000",
+            488 + followup_tokens(&fu)
+        );
+        let prior = fu["messages"][1]["content"].as_str().unwrap();
+        assert!(prior.ends_with("may or may not fit."), "the tail is resent: {prior}");
+        assert!(fu["max_tokens"].as_u64().unwrap() >= 16);
+    }
+}
+
+#[tokio::test]
+async fn a_listed_context_too_small_for_one_question_stops_before_any_request() {
+    let (url, log) = server(|_, path, _| {
+        if path.ends_with("/models") {
+            return answer(
+                200,
+                json!({"data": [{"id": "m", "owned_by": "vllm", "max_model_len": 512}]}),
+            );
+        }
+        completion("Correct", "stop")
+    })
+    .await;
+    let c = Client::new(ClientConfig { min_prompt_tokens: 80, ..config(&url) }).unwrap();
+    match c.wait_ready(|_| {}).await {
+        Err(e @ VlmError::ContextTooSmall { needed: 592, .. }) => {
+            let m = e.to_string();
+            assert!(m.contains("max_model_len 512") && m.contains("--max-model-len"), "{m}");
+        }
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(chats(&log), 0);
+    // Enough context: ready, and the listing is reported.
+    let (url, _) = server(|_, _, _| {
+        answer(200, json!({"data": [{"id": "m", "owned_by": "vllm", "max_model_len": 4096}]}))
+    })
+    .await;
+    let c = Client::new(ClientConfig { min_prompt_tokens: 80, ..config(&url) }).unwrap();
+    assert_eq!(c.wait_ready(|_| {}).await.unwrap().endpoints[0].max_model_len, Some(4096));
+}
+
+#[tokio::test]
+async fn a_request_refused_for_its_length_stops_every_later_one() {
+    let (url, log) = server(|_, _, _| {
+        answer(400, json!({"error": {"message": "This model's maximum context length is 600 tokens. However, you requested 900 tokens (388 in the messages, 512 in the completion). Please reduce the length of the messages or completion.", "type": "BadRequestError", "code": 400}}))
+    })
+    .await;
+    let c = Client::new(config(&url)).unwrap();
+    match ask(&c).await {
+        Err(e @ VlmError::ContextTooSmall { .. }) => {
+            assert!(e.to_string().contains("maximum context length is 600"), "{e}")
+        }
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(chats(&log), 1, "not retried");
+    assert!(matches!(ask(&c).await, Err(VlmError::ContextTooSmall { .. })));
+    assert_eq!(chats(&log), 1, "nothing more is sent");
+}
+
+#[tokio::test]
+async fn the_breaker_names_a_refused_connection() {
+    // Nothing listens: every attempt and every probe is refused.
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap();
+    drop(listener);
+    let c = Client::new(ClientConfig {
+        breaker_threshold: 2,
+        retries: 10,
+        ..config(&format!("http://{addr}/v1"))
+    })
+    .unwrap();
+    match ask(&c).await {
+        Err(e @ VlmError::BreakerOpen { .. }) => {
+            let m = e.to_string();
+            assert!(m.contains("connection refused"), "{m}");
+            assert!(!m.contains("still fails requests"), "{m}");
+        }
+        other => panic!("{other:?}"),
+    }
 }
 
 #[tokio::test]

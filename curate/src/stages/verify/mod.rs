@@ -196,6 +196,7 @@ impl Verifier {
             },
             ready_timeout: std::time::Duration::from_secs_f64(v.ready_timeout_s),
             max_reply_bytes: usize::try_from(v.max_reply_bytes).unwrap_or(usize::MAX),
+            min_prompt_tokens: min_prompt_tokens(config),
             ..ClientConfig::new(v.base_url.0.clone(), v.model.clone())
         };
         let client = Client::new(cfg).map_err(|e| e.to_string())?;
@@ -218,6 +219,17 @@ impl Verifier {
         }
         Ok(Self { client: Arc::new(client), runtime })
     }
+}
+
+/// A lower bound on a question's prompt tokens, for the check of the server's listed
+/// context before any work: the question at six bytes a token (English runs at about four)
+/// and the chat template's few tokens. The image is left out (a small crop can be a handful
+/// of tokens), so only a context that certainly cannot hold a question is refused here; one
+/// that is merely tight is found by the first request, which stops the run.
+fn min_prompt_tokens(config: &Config) -> u32 {
+    let v = &config.verify;
+    let prompt = if v.prompt.is_empty() { vlm::PAPER_PROMPT } else { v.prompt.as_str() };
+    u32::try_from(prompt.len() / 6).unwrap_or(u32::MAX).saturating_add(8)
 }
 
 fn sampling(config: &Config) -> Sampling {
