@@ -14,7 +14,7 @@ DEMO_OUT ?= out/demo
 
 TRAIN_VENV := .venv-train
 
-.PHONY: setup chromium test demo lint fmt bench bench-pipeline slurm-test fixtures clean train-example
+.PHONY: setup chromium test demo lint fmt bench bench-pipeline slurm-test fixtures clean train-example datumaro-test
 
 $(VENV)/.installed: tools/requirements.txt tools/requirements-nodeps.txt
 	$(PY) -m venv $(VENV)
@@ -83,6 +83,19 @@ train-example: $(TRAIN_VENV)/.installed
 	$(CARGO) build --release -p curate
 	./tools/train_example.sh out/train-example
 
+## PyPI Datumaro 1.x imports a `curate pack --format voc` with the documented command
+## (tests/cli/voc.rs, an #[ignore]d test). Its own venv (about 560 MB): Datumaro pins
+## opencv-python-headless < 5 and pillow 12, which `make test`'s venv cannot take.
+DATUMARO_VENV := .venv-datumaro
+$(DATUMARO_VENV)/.installed: tools/requirements-datumaro.txt
+	$(PY) -m venv $(DATUMARO_VENV)
+	$(DATUMARO_VENV)/bin/python -m pip install --quiet --disable-pip-version-check -r tools/requirements-datumaro.txt
+	touch $@
+
+datumaro-test: setup $(DATUMARO_VENV)/.installed
+	CURATE_DATUMARO_PYTHON=$(CURDIR)/$(DATUMARO_VENV)/bin/python \
+	  $(CARGO) nextest run -p curate --test cli --run-ignored only -E 'test(/datumaro/)'
+
 ## Regenerate the committed fixtures (synthetic scenes, then the fixture ONNX models).
 fixtures: setup
 	$(CARGO) build --release -p curate
@@ -92,4 +105,4 @@ fixtures: setup
 	$(VPY) tools/fixtures/make_gt_samples.py
 
 clean:
-	rm -rf out target $(VENV) $(TRAIN_VENV)
+	rm -rf out target $(VENV) $(TRAIN_VENV) $(DATUMARO_VENV)

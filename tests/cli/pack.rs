@@ -97,6 +97,31 @@ fn no_absolute_paths(dir: &Path, outside: &Path) {
     }
 }
 
+/// COCO's category 0 is void: no class is 0 in the JSON (class id + 1, in `classes.json`
+/// too); image ids are unique across the splits; the dataset's image name is a string apart.
+fn coco_ids(dir: &Path) {
+    let classes = json(&dir.join("classes.json"));
+    for (i, c) in classes.as_array().unwrap().iter().enumerate() {
+        assert_eq!((c["id"].as_u64(), c["coco_id"].as_u64()), (Some(i as u64), Some(i as u64 + 1)));
+    }
+    let mut ids = BTreeSet::new();
+    for split in ["train", "val"] {
+        let js = json(&dir.join(format!("annotations/panoptic_{split}.json")));
+        let cats = js["categories"].as_array().unwrap();
+        assert_eq!((&cats[0]["id"], &cats[0]["name"]), (&1.into(), &"wall".into()));
+        assert!(cats.iter().all(|c| c["id"] != 0), "{split}: a category 0");
+        for im in js["images"].as_array().unwrap() {
+            assert!(ids.insert(im["id"].as_u64().unwrap()), "image id {} twice", im["id"]);
+            assert!(im["source_image_id"].is_string() && im.get("image_id").is_none(), "{im}");
+        }
+        for a in js["annotations"].as_array().unwrap() {
+            for s in a["segments_info"].as_array().unwrap() {
+                assert!(s["category_id"].as_u64().unwrap() >= 1, "{s}");
+            }
+        }
+    }
+}
+
 #[test]
 fn pack_formats_load_in_their_own_readers_even_after_the_pack_moves() {
     let t = tmp();
@@ -111,6 +136,12 @@ fn pack_formats_load_in_their_own_readers_even_after_the_pack_moves() {
         assert!(o.stderr().contains("train 2 panoramas / 1 scenes, val 4 / 2"), "{}", o.stderr());
         let (c, v) = reader(kind, &to, &cache);
         assert_eq!(c, 0, "{format}: {v}");
+        if format == "coco-panoptic" {
+            coco_ids(&to);
+            let (c, v) = reader("detectron2", &to, &cache);
+            assert_eq!(c, 0, "the card's detectron2 snippet: {v}");
+            assert_eq!(v["registered"].as_object().map(|m| m.len()), Some(2), "{v}");
+        }
         // No scene on both sides; both sides hold something at this fraction.
         let s = scenes(&to);
         assert_eq!(s.len(), 2, "{s:?}");
@@ -146,6 +177,19 @@ fn pack_formats_load_in_their_own_readers_even_after_the_pack_moves() {
         let (c, v) = reader(kind, &moved.join(format), &cache);
         assert_eq!(c, 0, "{format} after the move: {v}");
     }
+    let (c, v) = reader("detectron2", &moved.join("coco-panoptic"), &cache);
+    assert_eq!(c, 0, "the detectron2 snippet after the move: {v}");
+    // The snippet's check can fail: the thing ids numbered among the things (door -> 1,
+    // colliding with a stuff class, as the card had it) train door as another class.
+    let card_path = moved.join("coco-panoptic/README.md");
+    let card = std::fs::read_to_string(&card_path).unwrap();
+    let good = r#"thing_dataset_id_to_contiguous_id={c["id"]: i for i, c in enumerate(cats) if c["isthing"]}"#;
+    assert!(card.contains(good), "{card}");
+    let bad = r#"thing_dataset_id_to_contiguous_id={c["id"]: i for i, c in enumerate(c for c in cats if c["isthing"])}"#;
+    std::fs::write(&card_path, card.replace(good, bad)).unwrap();
+    let (c, v) = reader("detectron2", &moved.join("coco-panoptic"), &cache);
+    assert!(c != 0 && v["error"].as_str().unwrap_or_default().contains("thing contiguous"), "{v}");
+    std::fs::write(&card_path, &card).unwrap();
     // Each reader fails on a broken pack: the checks can fail.
     let hf = moved.join("hf/validation/metadata.jsonl");
     let meta = std::fs::read_to_string(&hf).unwrap();
@@ -236,6 +280,11 @@ fn pack_leaves_out_what_is_not_fresh_and_writes_images_at_the_label_size() {
     let card = std::fs::read_to_string(again.join("README.md")).unwrap();
     assert!(card.contains("left out: 1 panorama(s)"), "{card}");
     assert!(!again.join("validation").exists(), "an earlier pack at --to is replaced whole");
+    // An empty train split is refused (unless everything in validation is asked for).
+    let o = pack(&w, &t.path().join("allval"), "hf", &["--val-fraction", "0.999"]).expect(1);
+    assert!(o.stderr().contains("the train split would be empty: all 2 scene(s)"), "{}", o.stderr());
+    assert!(!t.path().join("allval").exists());
+    pack(&w, &t.path().join("allval"), "hf", &["--val-fraction", "1"]).expect(0);
     // What cannot be served is refused with a reason.
     let o = pack(&w, &t.path().join("v"), "hf", &["--stage", "verified"]).expect(1);
     assert!(o.stderr().contains("verifier is not part"), "{}", o.stderr());
@@ -310,4 +359,23 @@ fn pack_carries_poses_and_scene_ids_into_the_manifests() {
     }
     let (c, v) = reader("hf", &to, &t.path().join("hf-cache"));
     assert_eq!(c, 0, "{v}");
+}
+
+#[test]
+fn a_pack_inside_the_input_is_never_read_as_panoramas() {
+    let t = tmp();
+    let input = t.path().join("in");
+    std::fs::create_dir_all(&input).unwrap();
+    std::fs::copy(fixture("synth/scene_0000/pano_00/rgb.jpg"), input.join("room.jpg")).unwrap();
+    let w = t.path().join("W");
+    Curate::fixtures_run(&input, &w).arg("--no-sam3").arg("--quiet").expect(0);
+    // An mmseg pack's images and label maps are 2:1 images the folder adapter would take.
+    pack(&w, &input.join("packs/mmseg"), "mmseg", &["--val-fraction", "0"]).expect(0);
+    assert!(input.join("packs/mmseg/ann_dir/train/folder__root__room.png").is_file());
+    let o = Curate::new("datasets").input(&input).expect(0);
+    assert!(o.stdout().contains("a curate pack"), "{}", o.stdout());
+    Curate::fixtures_run(&input, &w).arg("--no-sam3").arg("--quiet").expect(0);
+    let items: Vec<String> =
+        tree(&w.join("work")).keys().filter(|k| k.ends_with("item.json")).cloned().collect();
+    assert_eq!(items, ["folder/root/room/item.json"], "the pack's images are no items");
 }

@@ -127,3 +127,46 @@ fn an_undeclared_colour_or_label_is_refused_and_nothing_is_written() {
         tree(&w.join("work")).into_keys().filter(|k| k.contains("overrides")).collect();
     assert!(written.is_empty(), "nothing written: {written:?}");
 }
+
+/// PyPI Datumaro 1.x imports the VOC pack with the command the card and docs/pack.md give
+/// (`Dataset.import_from(PACK, "voc_segmentation")`), and its masks are the pack's, pixel
+/// for pixel. Datumaro needs its own venv (`make datumaro-test` makes it and runs this).
+#[test]
+#[ignore = "needs PyPI Datumaro in .venv-datumaro: run `make datumaro-test`"]
+fn pypi_datumaro_imports_the_voc_pack_with_the_documented_command() {
+    let py = std::env::var_os("CURATE_DATUMARO_PYTHON")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| root().join(".venv-datumaro/bin/python"));
+    assert!(py.exists(), "{} not found: run `make datumaro-test`", py.display());
+    let t = tmp();
+    let w = t.path().join("W");
+    Curate::fixtures_run(&fixture("synth"), &w).arg("--quiet").expect(0);
+    let voc = t.path().join("voc");
+    Curate::new("pack")
+        .out(&w)
+        .arg("--to")
+        .arg(&voc)
+        .args(["--format", "voc", "--val-fraction", "0.2"])
+        .expect(0);
+    let card = std::fs::read_to_string(voc.join("README.md")).unwrap();
+    assert!(card.contains(r#"import_from("PACK", "voc_segmentation")"#), "{card}");
+    let reader = root().join("tools/reference/pack_readers.py");
+    let o = run(std::process::Command::new(&py).arg(&reader).arg("datumaro").arg(&voc));
+    let line = text(&o.stdout).lines().last().unwrap_or("").to_string();
+    assert_eq!(code(&o), 0, "{line}\n{}", text(&o.stderr));
+    let v: serde_json::Value = serde_json::from_str(&line).unwrap();
+    assert_eq!(v["labels"], 101, "{v}");
+    assert_eq!(v["subsets"], serde_json::json!({"train": 2, "val": 4}), "{v}");
+    // An edit is what Datumaro reads: 64×32 pixels repainted as floor (none were floor:
+    // the box is the ceiling's) move to floor.
+    let floor = v["pixels"]["floor"].as_u64().unwrap_or(0);
+    repaint(&voc, "floor", (0, 0, 64, 32));
+    let o = run(std::process::Command::new(&py).arg(&reader).arg("datumaro").arg(&voc));
+    assert_eq!(code(&o), 0, "a repainted mask is still a valid VOC mask");
+    let v: serde_json::Value =
+        serde_json::from_str(text(&o.stdout).lines().last().unwrap_or("")).unwrap();
+    assert_eq!(v["pixels"]["floor"].as_u64(), Some(floor + 64 * 32), "{v}");
+    std::fs::write(voc.join("ImageSets/Segmentation/train.txt"), "no_such_item\n").unwrap();
+    let o = run(std::process::Command::new(&py).arg(&reader).arg("datumaro").arg(&voc));
+    assert_ne!(code(&o), 0, "a listed item without files must fail the import");
+}

@@ -10,13 +10,36 @@ what a trainer relies on. Test equipment for tests/cli/pack.rs; prints one JSON 
               ending in `img_suffix`, not hidden; `seg_map = img.replace(img_suffix,
               seg_map_suffix)` under `ann_dir`; sorted by path). mmseg itself needs torch and
               mmcv, too heavy for the test venv. Every image must find its annotation, sizes
-              equal, no orphan annotation, flat folders, `reduce_zero_label = False` in the card.
+              equal, no orphan annotation, flat folders, `reduce_zero_label = False` in the card;
+              then `mmseg_config.py` executed as mmengine's Config reads it (`{{ fileDirname }}`
+              substituted): METAINFO classes and palette = classes.json, num_classes, each
+              dataloader's data_root + data_prefix + img_suffix finding every image and its
+              annotation, the IoUMetric evaluator.
   coco DIR    COCO panoptic: `panopticapi.evaluation.pq_compute` (the real reader) of each
               split against itself — it raises on a PNG id missing from the JSON, a JSON id
               missing from the PNG, or an unknown category — and PQ must be 1; then per segment
               its area and bbox against the PNG, categories, `isthing`, the images by
               detectron2's rule (`load_coco_panoptic_json`: `<image_root>/<stem>.jpg` of each
-              annotation's `file_name`), and the semantic PNGs against the segments.
+              annotation's `file_name`), and the semantic PNGs against the segments; no
+              category id 0 (COCO's void: detectron2's prepare_panoptic_fpn.py maps it to 255),
+              image ids unique across the splits; and panopticapi's panoptic -> semantic
+              conversion (converters/panoptic2semantic_segmentation.py @ 140e3bb, not on PyPI,
+              its contract reproduced: zeros, then `category_id` under each segment) minus 1
+              (0 -> 255) equals the semantic PNG pixel for pixel; instances_{split}.json:
+              each thing segment's RLE decoded by pycocotools (the real decoder) equals its
+              pixels, and re-encoded gives the same string.
+  detectron2 DIR
+              The card's detectron2/Mask2Former snippet, executed as written (the `PACK = ...`
+              line pointed at DIR) with stand-ins for what it imports: detectron2's
+              DatasetCatalog/MetadataCatalog (a registry) and Mask2Former's
+              `load_coco_panoptic_json` (mask2former/data/datasets/
+              register_coco_panoptic_annos_semseg.py @ 161be51; its contract reproduced, the
+              same `_convert_category_id` as detectron2's data/datasets/coco_panoptic.py:
+              thing map first, else the stuff map; image `<stem>.jpg`; `int(image_id)`).
+              Checks: contiguous ids unique over thing + stuff, the thing map agrees with the
+              stuff map, door != ceiling, colours per class; every registered record's
+              segments, painted with their converted `category_id`, equal the semantic PNG
+              (`sem_seg_file_name`) pixel for pixel.
 
   voc DIR     Pascal VOC segmentation as CVAT's "Segmentation mask 1.1" importer reads it
               through Datumaro's `voc` format, transcribed (openvinotoolkit/datumaro @ 3d533b9,
@@ -25,9 +48,18 @@ what a trainer relies on. Test equipment for tests/cli/pack.rs; prints one JSON 
               labelmap.txt lines of exactly four `:` fields, `#` comments, unique names; every
               `SegmentationClass/<id>.png` decoded as colour, each colour looked up in the label
               map ("Undeclared color" otherwise); ids from `ImageSets/Segmentation/*.txt`, each
-              with `JPEGImages/<id>.jpg` of the mask's size.
+              with `JPEGImages/<id>.jpg` of the mask's size; `cvat-labels.json` = the label
+              map without background, as CVAT mask labels (`#rrggbb`).
+  datumaro DIR
+              PyPI Datumaro 1.x (the real package, run with .venv-datumaro's python: it pins
+              opencv < 5 and pillow 12, which the test venv cannot take) imports the VOC pack
+              with the documented command, `dm.Dataset.import_from(DIR, "voc_segmentation")`
+              (1.x names the VOC tasks apart; plain "voc" finds no segmentation source):
+              subsets train/val with the items of ImageSets/Segmentation, the label
+              categories = labelmap.txt, and per item its class masks, painted back with
+              their labels, equal SegmentationClass/<id>.png unpainted pixel for pixel.
 
-usage: pack_readers.py hf|mmseg|coco|voc DIR
+usage: pack_readers.py hf|mmseg|coco|detectron2|voc|datumaro DIR
 """
 import contextlib
 import io
@@ -148,7 +180,47 @@ def mmseg(root):
             check(all(x < classes or x == IGNORE for x in v), f"{d['seg_map_path']}: values {v}")
         check(not anns, f"{split}: annotations without an image: {sorted(anns)[:3]}")
         out["splits"][split] = len(data_list)
+    mmseg_config(root, out)
     print(json.dumps(out))
+
+
+def mmseg_config(root, out):
+    """mmseg_config.py as mmengine's Config.fromfile reads a pure-Python config: the
+    predefined `{{ fileDirname }}` replaced by the file's folder, then executed (mmengine
+    itself is not installed: it pulls opencv-python beside the venv's headless OpenCV)."""
+    import ast
+
+    path = os.path.join(root, "mmseg_config.py")
+    with open(path) as f:
+        text = f.read()
+    ast.parse(text)
+    scope = {"dict": dict}
+    exec(compile(text.replace("{{ fileDirname }}", root), path, "exec"), scope)
+    with open(os.path.join(root, "classes.json")) as f:
+        classes = json.load(f)
+    meta = scope["METAINFO"]
+    check(list(meta["classes"]) == [c["name"] for c in classes], "mmseg_config.py: METAINFO classes differ from classes.json")
+    check([list(p) for p in meta["palette"]] == [c["color"] for c in classes], "mmseg_config.py: palette differs from classes.json")
+    check(scope["num_classes"] == len(classes), f"mmseg_config.py: num_classes {scope['num_classes']}")
+    for split in ("train", "val"):
+        loader = scope.get(f"{split}_dataloader")
+        if not out["splits"][split]:
+            check(loader is None, f"mmseg_config.py: a {split} dataloader over an empty split")
+            continue
+        ds = loader["dataset"]
+        check(ds["type"] == "BaseSegDataset" and ds["reduce_zero_label"] is False and ds["ignore_index"] == 255,
+              f"mmseg_config.py: {split} dataset {ds['type']}")
+        img_dir = os.path.join(ds["data_root"], ds["data_prefix"]["img_path"])
+        ann_dir = os.path.join(ds["data_root"], ds["data_prefix"]["seg_map_path"])
+        found = list_dir_or_file(img_dir, ds["img_suffix"])
+        check(len(found) == out["splits"][split], f"mmseg_config.py: {split}: {len(found)} images with {ds['img_suffix']}")
+        for img in found:
+            check(os.path.isfile(os.path.join(ann_dir, img.replace(ds["img_suffix"], ds["seg_map_suffix"]))), f"{split}: {img} has no annotation")
+        steps = [d["type"] for d in ds["pipeline"]]
+        check(steps[0] == "LoadImageFromFile" and steps[-1] == "PackSegInputs", f"{split} pipeline {steps}")
+    if out["splits"]["val"]:
+        check(scope["val_evaluator"]["type"] == "IoUMetric", "mmseg_config.py: no IoUMetric evaluator")
+    out["config"] = "mmseg_config.py"
 
 
 def rgb2id(a):
@@ -160,6 +232,7 @@ def coco(root):
     from panopticapi.evaluation import pq_compute
 
     out = {"ok": True, "splits": {}}
+    all_image_ids = []
     for split in ("train", "val"):
         jf = os.path.join(root, "annotations", f"panoptic_{split}.json")
         pan_dir = os.path.join(root, "annotations", f"panoptic_{split}")
@@ -172,6 +245,8 @@ def coco(root):
         cats = {c["id"]: c for c in js["categories"]}
         check(len(cats) == len(js["categories"]), "duplicate category ids")
         check(all(c["isthing"] in (0, 1) and c["name"] for c in cats.values()), "bad categories")
+        check(0 not in cats, f"{split}: category id 0 ({cats.get(0, {}).get('name')}) is COCO's void")
+        all_image_ids += [im["id"] for im in js["images"]]
         check(any(c["isthing"] == 0 for c in cats.values()) and any(c["isthing"] == 1 for c in cats.values()),
               "no thing/stuff split")
         if js["annotations"]:
@@ -212,11 +287,160 @@ def coco(root):
                 classes = np.unique(sem[ids == s["id"]])
                 check(classes.tolist() == [s["category_id"]], f"segment {s['id']}: classes {classes}")
                 segments += 1
+            # panopticapi's panoptic2semantic_segmentation (save_as_png): 0 = void.
+            semantic = np.zeros(ids.shape, dtype=np.uint8)
+            for s in ann["segments_info"]:
+                semantic[ids == s["id"]] = s["category_id"]
+            back = np.where(semantic == 0, IGNORE, semantic.astype(np.int64) - 1)
+            check(np.array_equal(back, sem), f"{ann['file_name']}: panopticapi's semantic - 1 differs from the semantic PNG")
             stuff = [s["category_id"] for s in ann["segments_info"] if cats[s["category_id"]]["isthing"] == 0]
             check(len(stuff) == len(set(stuff)), f"{ann['file_name']}: a stuff class in several segments")
+        instances(root, split, js, pan_dir)
         out["splits"][split] = len(js["annotations"])
+        check(len(set(all_image_ids)) == len(all_image_ids), f"image ids repeat across the splits: {sorted(all_image_ids)}")
         out.setdefault("segments", 0)
         out["segments"] += segments
+    print(json.dumps(out))
+
+
+def instances(root, split, panoptic, pan_dir):
+    """instances_{split}.json: the panoptic images, the thing categories, one object per thing
+    segment whose RLE pycocotools decodes to that segment's pixels and re-encodes to the same
+    string."""
+    from pycocotools import mask as mask_util
+
+    with open(os.path.join(root, "annotations", f"instances_{split}.json")) as f:
+        js = json.load(f)
+    check(js["images"] == panoptic["images"], f"instances_{split}.json: images differ from the panoptic JSON")
+    things = {c["id"] for c in panoptic["categories"] if c["isthing"]}
+    check({c["id"] for c in js["categories"]} == things, f"instances_{split}.json: categories are not the things")
+    by_image = {}
+    for o in js["annotations"]:
+        by_image.setdefault(o["image_id"], []).append(o)
+    ids = [o["id"] for o in js["annotations"]]
+    check(len(set(ids)) == len(ids), f"instances_{split}.json: object ids repeat")
+    for ann in panoptic["annotations"]:
+        pan = rgb2id(np.asarray(Image.open(os.path.join(pan_dir, ann["file_name"])).convert("RGB")))
+        segs = [s for s in ann["segments_info"] if s["category_id"] in things]
+        objs = by_image.get(ann["image_id"], [])
+        check(len(objs) == len(segs), f"{ann['file_name']}: {len(objs)} instances for {len(segs)} thing segments")
+        for s, o in zip(segs, objs):
+            want = (pan == s["id"]).astype(np.uint8)
+            got = mask_util.decode(o["segmentation"])
+            check(np.array_equal(got, want), f"{ann['file_name']} segment {s['id']}: RLE decodes to other pixels")
+            again = mask_util.encode(np.asfortranarray(want))["counts"].decode()
+            check(again == o["segmentation"]["counts"], f"{ann['file_name']} segment {s['id']}: RLE string differs from pycocotools'")
+            check((o["category_id"], o["area"], o["bbox"], o["iscrowd"]) == (s["category_id"], s["area"], s["bbox"], s["iscrowd"]),
+                  f"{ann['file_name']} segment {s['id']}: instance fields differ")
+
+
+def card_snippet(root, heading="## Loading"):
+    """The first ```python block after `heading` in the pack's README.md."""
+    with open(os.path.join(root, "README.md")) as f:
+        card = f.read()
+    rest = card[card.index(heading):]
+    start = rest.index("```python\n") + len("```python\n")
+    return rest[start:rest.index("```", start)]
+
+
+def detectron2(root):
+    import types
+
+    code = card_snippet(root)
+    check('PACK = "PACK"' in code, "the snippet has no `PACK = \"PACK\"` line")
+    code = code.replace('PACK = "PACK"', f"PACK = {root!r}", 1)
+
+    class Catalog(dict):
+        def register(self, name, fn):
+            check(name not in self, f"{name} registered twice")
+            self[name] = fn
+
+        def get(self, name):
+            return self[name]()
+
+    class Meta(dict):
+        def get(self, name):
+            return self.setdefault(name, types.SimpleNamespace(set=lambda **kw: self[name].__dict__.update(kw)))
+
+    dataset_catalog, metadata_catalog = Catalog(), Meta()
+
+    def load_coco_panoptic_json(json_file, image_dir, gt_dir, semseg_dir, meta):
+        # Mask2Former's loader, its contract (see the module docstring).
+        def _convert_category_id(segment_info, meta):
+            if segment_info["category_id"] in meta["thing_dataset_id_to_contiguous_id"]:
+                segment_info["category_id"] = meta["thing_dataset_id_to_contiguous_id"][segment_info["category_id"]]
+                segment_info["isthing"] = True
+            else:
+                segment_info["category_id"] = meta["stuff_dataset_id_to_contiguous_id"][segment_info["category_id"]]
+                segment_info["isthing"] = False
+            return segment_info
+
+        with open(json_file) as f:
+            json_info = json.load(f)
+        ret = []
+        for ann in json_info["annotations"]:
+            ret.append(dict(
+                file_name=os.path.join(image_dir, os.path.splitext(ann["file_name"])[0] + ".jpg"),
+                image_id=int(ann["image_id"]),
+                pan_seg_file_name=os.path.join(gt_dir, ann["file_name"]),
+                sem_seg_file_name=os.path.join(semseg_dir, ann["file_name"]),
+                segments_info=[_convert_category_id(x, meta) for x in ann["segments_info"]],
+            ))
+        check(len(ret), f"No images found in {image_dir}!")
+        for k in ("file_name", "pan_seg_file_name", "sem_seg_file_name"):
+            check(os.path.isfile(ret[0][k]), ret[0][k])
+        return ret
+
+    mods = {
+        "detectron2": types.ModuleType("detectron2"),
+        "detectron2.data": types.ModuleType("detectron2.data"),
+        "mask2former": types.ModuleType("mask2former"),
+        "mask2former.data": types.ModuleType("mask2former.data"),
+        "mask2former.data.datasets": types.ModuleType("mask2former.data.datasets"),
+        "mask2former.data.datasets.register_coco_panoptic_annos_semseg": types.ModuleType("r"),
+    }
+    mods["detectron2.data"].DatasetCatalog = dataset_catalog
+    mods["detectron2.data"].MetadataCatalog = metadata_catalog
+    mods["mask2former.data.datasets.register_coco_panoptic_annos_semseg"].load_coco_panoptic_json = load_coco_panoptic_json
+    sys.modules.update(mods)
+    scope = {}
+    exec(compile(code, "README.md snippet", "exec"), scope)
+    meta = scope["meta"]
+    with open(os.path.join(root, "classes.json")) as f:
+        classes = json.load(f)
+    names = [c["name"] for c in classes]
+    stuff_map, thing_map = meta["stuff_dataset_id_to_contiguous_id"], meta["thing_dataset_id_to_contiguous_id"]
+    check(len(set(stuff_map.values())) == len(stuff_map) == len(classes), f"stuff contiguous ids not unique: {stuff_map}")
+    for k, v in thing_map.items():
+        check(stuff_map.get(k) == v, f"category {k}: thing contiguous {v}, stuff contiguous {stuff_map.get(k)}")
+    contiguous = {meta["stuff_classes"][v]: v for v in stuff_map.values()}
+    check(contiguous.get("door") != contiguous.get("ceiling"), f"door and ceiling share contiguous id {contiguous.get('door')}")
+    check(len(meta["stuff_colors"]) == len(classes) and len(meta["thing_colors"]) == len(thing_map), "colours per class")
+    check(meta["stuff_classes"] == names, "stuff_classes differ from classes.json")
+    out = {"ok": True, "registered": {}, "segments": 0}
+    for name in sorted(dataset_catalog):
+        records = dataset_catalog.get(name)
+        md = metadata_catalog[name].__dict__
+        check(md.get("ignore_label") == 255 and md.get("evaluator_type") == "coco_panoptic_seg", f"{name}: metadata {sorted(md)}")
+        for k in ("image_root", "panoptic_root", "sem_seg_root"):
+            check(os.path.isdir(md.get(k, "")), f"{name}: {k} {md.get(k)} is no folder")
+        for k in ("panoptic_json", "json_file"):
+            check(os.path.isfile(md.get(k, "")), f"{name}: {k} {md.get(k)} is no file")
+        ids = [r["image_id"] for r in records]
+        check(len(set(ids)) == len(ids), f"{name}: image ids repeat")
+        for r in records:
+            check(os.path.isfile(r["file_name"]), f"no image {r['file_name']}")
+            pan = rgb2id(np.asarray(Image.open(r["pan_seg_file_name"]).convert("RGB")))
+            sem = np.asarray(Image.open(r["sem_seg_file_name"]))
+            painted = np.full(sem.shape, IGNORE, dtype=np.int64)
+            for s in r["segments_info"]:
+                c = s["category_id"]
+                check(s["isthing"] == (c in thing_map.values()), f"{r['file_name']}: segment {s['id']} isthing")
+                painted[pan == s["id"]] = c
+                out["segments"] += 1
+            check(np.array_equal(painted, sem), f"{r['pan_seg_file_name']}: the converted category ids differ from the semantic PNG at {int((painted != sem).sum())} pixels")
+        out["registered"][name] = len(records)
+    check(out["registered"], "the snippet registered no dataset")
     print(json.dumps(out))
 
 
@@ -257,12 +481,58 @@ def voc(root):
             name = list(label_map)[inverse[c]]
             pixels[name] = pixels.get(name, 0) + int((packed == v).sum())
         masks += 1
+    # cvat-labels.json (CVAT's raw label format): every labelmap label but background, as a
+    # mask label with the same colour.
+    with open(os.path.join(root, "cvat-labels.json"), encoding="utf-8") as f:
+        cvat = json.load(f)
+    want = [(n, "#%02x%02x%02x" % c) for n, c in label_map.items() if n != "background"]
+    check([(l["name"], l["color"]) for l in cvat] == want, "cvat-labels.json differs from labelmap.txt")
+    check(all(l["type"] == "mask" and l["attributes"] == [] for l in cvat), "cvat-labels.json: not mask labels")
     on_disk = {os.path.splitext(f)[0] for f in os.listdir(os.path.join(root, "SegmentationClass"))}
     check(on_disk == set(ids), "SegmentationClass/ and ImageSets/Segmentation/ list different ids")
     print(json.dumps({"ok": True, "labels": len(label_map), "masks": masks, "pixels": pixels}))
 
 
+def datumaro(root):
+    import logging
+
+    logging.disable(logging.WARNING)
+    import datumaro as dm
+    from datumaro.components.annotation import AnnotationType, Mask
+
+    ds = dm.Dataset.import_from(root, "voc_segmentation")  # the documented command
+    labels = [l.name for l in ds.categories()[AnnotationType.label]]
+    colors = []
+    with open(os.path.join(root, "labelmap.txt"), encoding="utf-8") as f:
+        for line in f:
+            if line.strip() and not line.startswith("#"):
+                name, rgb, _, _ = line.strip().split(":")
+                colors.append((name, tuple(int(c) for c in rgb.split(","))))
+    check(labels == [n for n, _ in colors], f"Datumaro's labels differ from labelmap.txt: {labels[:5]}...")
+    out = {"ok": True, "datumaro": dm.__version__, "labels": len(labels), "subsets": {}, "pixels": {}}
+    for subset in ("train", "val"):
+        sets = os.path.join(root, "ImageSets", "Segmentation", f"{subset}.txt")
+        with open(sets) as f:
+            names = sorted(l.strip() for l in f if l.strip())
+        items = sorted(ds.get_subset(subset), key=lambda i: i.id) if names else []
+        check([i.id for i in items] == names, f"{subset}: Datumaro items {[i.id for i in items][:3]} vs {names[:3]}")
+        for item in items:
+            painted = np.asarray(Image.open(os.path.join(root, "SegmentationClass", item.id + ".png")).convert("RGB"))
+            want = np.full(painted.shape[:2], -1, dtype=np.int64)
+            for k, (_, c) in enumerate(colors):
+                want[(painted == c).all(axis=2)] = k
+            got = np.full(painted.shape[:2], 0, dtype=np.int64)  # background: no mask
+            masks = [a for a in item.annotations if isinstance(a, Mask)]
+            for a in masks:
+                got[a.image.astype(bool)] = a.label
+                out["pixels"][labels[a.label]] = out["pixels"].get(labels[a.label], 0) + int(a.image.astype(bool).sum())
+            check(np.array_equal(got, want), f"{item.id}: Datumaro's masks differ from the PNG at {int((got != want).sum())} pixels")
+        out["subsets"][subset] = len(items)
+    print(json.dumps(out))
+
+
 if __name__ == "__main__":
-    if len(sys.argv) != 3 or sys.argv[1] not in ("hf", "mmseg", "coco", "voc"):
+    readers = {"hf": hf, "mmseg": mmseg, "coco": coco, "detectron2": detectron2, "voc": voc, "datumaro": datumaro}
+    if len(sys.argv) != 3 or sys.argv[1] not in readers:
         sys.exit(__doc__)
-    {"hf": hf, "mmseg": mmseg, "coco": coco, "voc": voc}[sys.argv[1]](sys.argv[2])
+    readers[sys.argv[1]](sys.argv[2])

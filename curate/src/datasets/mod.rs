@@ -212,6 +212,10 @@ const SIGNATURES: &[&str] = &[
 /// descends into such a folder, wherever it sits under `--input`.
 pub const WORKDIR_MARKER: &str = ".curate-workdir";
 
+/// The marker file of a `curate pack` folder (`crate::pack::PACK_MARKER`); discovery
+/// never descends into a pack either: its images and label maps are no panoramas.
+pub const PACK_MARKER: &str = ".curate-pack";
+
 /// Whether `dir` is a curate work directory: it has the marker, or (work directories made
 /// before the marker existed) both `work/` and `runs/`.
 pub fn is_work_dir(dir: &Path) -> bool {
@@ -256,6 +260,13 @@ fn walk(input: &Path, skipped: &mut Vec<Skipped>) -> Result<Vec<String>, Dataset
             skipped.push(Skipped {
                 path: dir,
                 reason: "a curate work directory (an --out folder): never read as input".into(),
+            });
+            continue;
+        }
+        if dir.join(PACK_MARKER).is_file() {
+            skipped.push(Skipped {
+                path: dir,
+                reason: "a curate pack (`curate pack --to`): never read as input".into(),
             });
             continue;
         }

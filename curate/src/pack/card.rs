@@ -138,7 +138,7 @@ pub(super) fn card(
             s,
             "- panoptic PNG: RGB, segment id = R + 256·G + 65536·B (COCO's `rgb2id`), 0 = void; ids \
              1.. per image in raster order of first appearance; `segments_info` maps each id to \
-             its `category_id` (= the class id) with `area`, `bbox` [x, y, w, h] and `iscrowd` \
+             its `category_id` (= the class id + 1: COCO's 0 is void) with `area`, `bbox` [x, y, w, h] and `iscrowd` \
              (1 only for thing pixels without an instance). Stuff classes ({}) are one segment \
              per image; every kept SAM3 mask of a thing class is its own segment. The stuff \
              list and its rationale: `configs/vocab/scannetpp_top100_stuff.txt` in curate",
@@ -196,18 +196,19 @@ pub(super) fn card(
     let _ = writeln!(
         s,
         "| id | name |{} share of labelled pixels | images |",
-        if fmt == PackFormat::CocoPanoptic { " kind |" } else { "" }
+        if fmt == PackFormat::CocoPanoptic { " COCO id | kind |" } else { "" }
     );
     let _ = writeln!(
         s,
         "|---|---|{}---|---|",
-        if fmt == PackFormat::CocoPanoptic { "---|" } else { "" }
+        if fmt == PackFormat::CocoPanoptic { "---|---|" } else { "" }
     );
     for c in &total.classes {
         let kind = if fmt == PackFormat::CocoPanoptic {
-            if ctx.stuff.is_thing(c.id) { " thing |" } else { " stuff |" }
+            let kind = if ctx.stuff.is_thing(c.id) { "thing" } else { "stuff" };
+            format!(" {} | {kind} |", super::panoptic::coco_id(c.id))
         } else {
-            ""
+            String::new()
         };
         let _ = writeln!(s, "| {} | {} |{kind} {} | {} |", c.id, c.name, pct(c.share), c.images);
     }
@@ -235,8 +236,11 @@ Train with `ignore_index=255` (`torch.nn.CrossEntropyLoss(ignore_index=255)`), `
             classes - 1
         ),
         PackFormat::Mmseg => format!(
-            r#"MMSegmentation (`BaseSegDataset` pairs `img_dir/<split>/<name>.jpg|png` with
-`ann_dir/<split>/<name>.png` by stem):
+            r#"MMSegmentation 1.x: `mmseg_config.py` in this folder is the whole dataset config
+(`METAINFO` classes and palette, `num_classes = {classes}`, train/val dataloaders, the
+`IoUMetric` evaluator); use it as `_base_` of a model config — its `data_root` is
+mmengine's `{{{{ fileDirname }}}}`, this folder. By hand (`BaseSegDataset` pairs
+`img_dir/<split>/<name>.jpg|png` with `ann_dir/<split>/<name>.png` by stem):
 
 ```python
 import json
@@ -247,7 +251,8 @@ train_dataloader = dict(dataset=dict(
     seg_map_suffix=".png",
     reduce_zero_label=False,  # class 0 is a real class
     ignore_index=255,
-    metainfo=dict(classes=[c["name"] for c in json.load(open("PACK/classes.json"))]),
+    metainfo=dict(classes=[c["name"] for c in json.load(open("PACK/classes.json"))],
+                  palette=[c["color"] for c in json.load(open("PACK/classes.json"))]),
 ))
 # val: img_dir/val, ann_dir/val; model.decode_head.num_classes = {classes}
 ```
@@ -256,30 +261,63 @@ train_dataloader = dict(dataset=dict(
 "#
         ),
         PackFormat::CocoPanoptic => format!(
-            r#"detectron2 (and Mask2Former):
+            r#"detectron2 and Mask2Former. COCO reserves category id 0 for void, so the JSON's
+`category_id` is the class id + 1 (wall = 1; `classes.json` has both, `id` and `coco_id`);
+the semantic PNGs keep the class ids. The metadata is Mask2Former's `get_metadata()`
+(`register_coco_panoptic_annos_semseg.py`): one contiguous id space over things and stuff,
+contiguous id = position in `categories` = the class id of the semantic PNGs, so after
+`_convert_category_id` every segment's `category_id` is the semantic PNG's value.
 
 ```python
-import json
-from detectron2.data.datasets import register_coco_panoptic
-cats = json.load(open("PACK/annotations/panoptic_train.json"))["categories"]
-meta = dict(
-    thing_classes=[c["name"] for c in cats if c["isthing"]],
-    stuff_classes=[c["name"] for c in cats],
-    thing_dataset_id_to_contiguous_id={{c["id"]: i for i, c in enumerate(c for c in cats if c["isthing"])}},
-    stuff_dataset_id_to_contiguous_id={{c["id"]: c["id"] for c in cats}},
-)
-register_coco_panoptic("curate_train", meta, "PACK/train",
-                       "PACK/annotations/panoptic_train", "PACK/annotations/panoptic_train.json")
+import json, os
+PACK = "PACK"   # this folder
+
+def get_metadata(pack=PACK):
+    with open(os.path.join(pack, "annotations", "panoptic_train.json")) as f:
+        cats = json.load(f)["categories"]     # in class order, id = class id + 1
+    return dict(
+        thing_classes=[c["name"] for c in cats if c["isthing"]],
+        thing_colors=[c["color"] for c in cats if c["isthing"]],
+        stuff_classes=[c["name"] for c in cats],
+        stuff_colors=[c["color"] for c in cats],
+        thing_dataset_id_to_contiguous_id={{c["id"]: i for i, c in enumerate(cats) if c["isthing"]}},
+        stuff_dataset_id_to_contiguous_id={{c["id"]: i for i, c in enumerate(cats)}},
+    )
+
+from detectron2.data import DatasetCatalog, MetadataCatalog
+from mask2former.data.datasets.register_coco_panoptic_annos_semseg import load_coco_panoptic_json
+
+meta = get_metadata()
+for split in ("train", "val"):
+    p = lambda *a: os.path.join(PACK, *a)
+    panoptic_json = p("annotations", f"panoptic_{{split}}.json")
+    with open(panoptic_json) as f:
+        if not json.load(f)["images"]:
+            continue                          # an empty split: detectron2 asserts images
+    name = f"curate_{{split}}_panoptic_with_sem_seg"
+    DatasetCatalog.register(name, lambda s=split, j=panoptic_json: load_coco_panoptic_json(
+        j, p(s), p("annotations", f"panoptic_{{s}}"), p("annotations", f"panoptic_semseg_{{s}}"), meta))
+    MetadataCatalog.get(name).set(
+        image_root=p(split), panoptic_root=p("annotations", f"panoptic_{{split}}"),
+        panoptic_json=panoptic_json, sem_seg_root=p("annotations", f"panoptic_semseg_{{split}}"),
+        json_file=p("annotations", f"instances_{{split}}.json"),   # COCO instances, RLE
+        evaluator_type="coco_panoptic_seg", ignore_label=255, label_divisor=1000, **meta)
 ```
 
-`panopticapi` reads the same JSON and PNGs (`rgb2id`). Mask2Former's semantic companion
+Without Mask2Former, detectron2's own `register_coco_panoptic(name, meta, image_root,
+panoptic_root, panoptic_json)` takes the same `meta`. `panopticapi` reads the same JSON and
+PNGs (`rgb2id`); its `panoptic2semantic_segmentation` writes class id + 1 with 0 = void.
 `annotations/panoptic_semseg_{{train,val}}/` holds the class-id PNGs (255 = ignore,
-{classes} classes).
+{classes} classes) that Mask2Former's semantic evaluator and its
+`prepare_coco_semantic_annos_from_panoptic_annos.py` numbering give.
 "#
         ),
         PackFormat::Voc => format!(
             r#"Pascal VOC segmentation, as CVAT imports it ("Segmentation mask 1.1", a zip of this
-folder) and Datumaro reads it (`datum import -f voc PACK`):
+folder) and Datumaro reads it: PyPI Datumaro 1.x with
+`datumaro.Dataset.import_from("PACK", "voc_segmentation")` (1.x names the VOC tasks apart;
+plain `"voc"` finds no source there), CVAT's bundled Datumaro through its "Segmentation mask
+1.1" importer (its `voc` format):
 
 - `JPEGImages/<name>.jpg`, `SegmentationClass/<name>.png` (RGB, each pixel painted with its
   label's colour from `labelmap.txt`), `ImageSets/Segmentation/{{train,val}}.txt`.
@@ -287,7 +325,9 @@ folder) and Datumaro reads it (`datum import -f voc PACK`):
   other formats) are painted black, the colour CVAT reads as "no annotation" — then the
   {classes} classes in id order, `name:r,g,b::` (the colours of `classes.json`).
 
-In CVAT: create a task with these labels (or a project), upload `JPEGImages/`, then
+In CVAT: create a task (or a project) and paste `cvat-labels.json` into the label
+constructor's "Raw" tab (the {classes} classes as mask labels with their colours; CVAT adds
+`background` itself), upload `JPEGImages/`, then
 Actions → Upload annotations → "Segmentation mask 1.1" with a zip of `labelmap.txt`,
 `SegmentationClass/` and `ImageSets/`. Correct the masks, export them in the same format,
 unzip, and bring the corrections back with

@@ -160,6 +160,9 @@ struct HfRow<'a> {
     pose: String,
 }
 
+/// An entry of `images`: `id` is unique across the splits (the item's position in the
+/// pack's name order, from 1), so train and val can be merged; the dataset's own image
+/// name is `source_image_id` (a string, unlike COCO's integer ids).
 #[derive(Serialize)]
 struct CocoImage<'a> {
     id: usize,
@@ -168,7 +171,7 @@ struct CocoImage<'a> {
     height: u32,
     dataset: &'a str,
     scene_id: &'a str,
-    image_id: &'a str,
+    source_image_id: &'a str,
     #[serde(skip_serializing_if = "Option::is_none")]
     pose: Option<&'a crate::datasets::Pose>,
 }
@@ -178,6 +181,27 @@ struct CocoAnnotation<'a> {
     image_id: usize,
     file_name: String,
     segments_info: &'a [SegmentInfo],
+}
+
+/// An object of `instances_{split}.json` (COCO instances: the thing segments).
+#[derive(Serialize)]
+struct CocoInstance<'a> {
+    id: u64,
+    image_id: usize,
+    category_id: usize,
+    segmentation: &'a panoptic::Rle,
+    area: u64,
+    bbox: [u32; 4],
+    iscrowd: u8,
+}
+
+#[derive(Serialize)]
+struct CocoInstances<'a> {
+    info: CocoInfo,
+    licenses: Vec<()>,
+    images: &'a [CocoImage<'a>],
+    annotations: Vec<CocoInstance<'a>>,
+    categories: Vec<&'a panoptic::Category>,
 }
 
 #[derive(Serialize)]
@@ -241,7 +265,10 @@ pub(super) fn write_format_index(dir: &Path, ctx: &IndexCtx<'_>) -> Result<(), P
             text.push_str("}\n");
             write_atomic(&dir.join("id2label.json"), text.as_bytes())?;
         }
-        PackFormat::Mmseg => {}
+        PackFormat::Mmseg => {
+            let text = super::mmseg::config(ctx.items, ctx.vocab);
+            write_atomic(&dir.join("mmseg_config.py"), text.as_bytes())?;
+        }
         PackFormat::Voc => super::voc::write_index(dir, ctx.items, ctx.vocab)?,
         PackFormat::CocoPanoptic => {
             let categories = panoptic::categories(ctx.vocab, ctx.stuff);
@@ -249,8 +276,15 @@ pub(super) fn write_format_index(dir: &Path, ctx: &IndexCtx<'_>) -> Result<(), P
                 let s = fmt.split_dir(split);
                 let mut images = Vec::new();
                 let mut annotations = Vec::new();
-                let chosen = ctx.items.iter().zip(ctx.written).filter(|(i, _)| i.split == split);
-                for (n, (item, w)) in chosen.enumerate() {
+                let mut objects = Vec::new();
+                // Ids over the whole pack (items are in name order), not per split.
+                let chosen = ctx
+                    .items
+                    .iter()
+                    .zip(ctx.written)
+                    .enumerate()
+                    .filter(|(_, (i, _))| i.split == split);
+                for (n, (item, w)) in chosen {
                     let r = &item.states.record;
                     images.push(CocoImage {
                         id: n + 1,
@@ -259,23 +293,43 @@ pub(super) fn write_format_index(dir: &Path, ctx: &IndexCtx<'_>) -> Result<(), P
                         height: item.label_h,
                         dataset: &r.dataset,
                         scene_id: &r.scene_id,
-                        image_id: &r.image_id,
+                        source_image_id: &r.image_id,
                         pose: r.pose.as_ref(),
                     });
+                    for (seg, rle) in &w.rles {
+                        let Some(info) = w.segments.iter().find(|s| s.id == *seg) else { continue };
+                        objects.push(CocoInstance {
+                            // Unique over the pack: image id × 2^20 + segment id.
+                            id: ((n as u64 + 1) << 20) + u64::from(*seg),
+                            image_id: n + 1,
+                            category_id: info.category_id,
+                            segmentation: rle,
+                            area: info.area,
+                            bbox: info.bbox,
+                            iscrowd: info.iscrowd,
+                        });
+                    }
                     annotations.push(CocoAnnotation {
                         image_id: n + 1,
                         file_name: format!("{}.png", item.name),
                         segments_info: &w.segments,
                     });
                 }
+                let info = || CocoInfo {
+                    description: format!("curate pack ({} labels), {s} split", ctx.source.name()),
+                    version: crate::store::TOOL_VERSION,
+                };
+                let instances = CocoInstances {
+                    info: info(),
+                    licenses: Vec::new(),
+                    images: &images,
+                    annotations: objects,
+                    categories: categories.iter().filter(|c| c.isthing == 1).collect(),
+                };
+                let rel = format!("annotations/instances_{s}.json");
+                write_atomic(&dir.join(&rel), &json_bytes("instances json", &instances)?)?;
                 let json = CocoPanoptic {
-                    info: CocoInfo {
-                        description: format!(
-                            "curate pack ({} labels), {s} split",
-                            ctx.source.name()
-                        ),
-                        version: crate::store::TOOL_VERSION,
-                    },
+                    info: info(),
                     licenses: Vec::new(),
                     images,
                     annotations,

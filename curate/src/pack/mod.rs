@@ -6,6 +6,7 @@
 
 mod card;
 mod layout;
+mod mmseg;
 pub mod panoptic;
 pub mod split;
 pub mod stats;
@@ -38,7 +39,7 @@ pub(crate) use write::working_map;
 use write::write_item;
 
 /// The marker file of a pack: a folder holding it may be replaced by a new pack.
-pub const PACK_MARKER: &str = ".curate-pack";
+pub const PACK_MARKER: &str = crate::datasets::PACK_MARKER;
 
 /// How images get into the pack.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -283,6 +284,8 @@ impl Item {
 struct Written {
     counts: Counts,
     segments: Vec<panoptic::SegmentInfo>,
+    /// The RLE of each thing segment, by segment id (coco-panoptic).
+    rles: Vec<(u32, panoptic::Rle)>,
     verify: Option<VerifyRecord>,
 }
 
@@ -450,6 +453,20 @@ pub fn pack(work: &WorkDir, config: &Config, opts: &PackOptions) -> Result<PackR
         }
     }
     opts.format.check_images(items.iter().map(|i| (i.key(), i.image.ext())))?;
+    if opts.val_fraction < 1.0 && !items.iter().any(|i| i.split == Split::Train) {
+        let scenes: std::collections::BTreeSet<(&str, &str)> = items
+            .iter()
+            .map(|i| (i.states.record.dataset.as_str(), i.states.record.scene_id.as_str()))
+            .collect();
+        return Err(PackError::Usage(format!(
+            "the train split would be empty: all {} scene(s) ({} panoramas) fall in validation \
+             at --val-fraction {} (the split is by scene); lower --val-fraction, pack more \
+             scenes, or pass --val-fraction 1 to pack everything as validation on purpose",
+            scenes.len(),
+            items.len(),
+            opts.val_fraction
+        )));
+    }
 
     // Built beside `--to`, renamed into place at the end.
     let staging = sibling(&opts.to, "partial");
@@ -591,8 +608,12 @@ fn write_index(
         write_atomic(&dir.join(format!("splits/{}.txt", split.name())), text.as_bytes())?;
     }
     write_atomic(&dir.join("manifest.jsonl"), manifest.as_bytes())?;
-    let classes = crate::stages::export::classes_json(ctx.vocab)
-        .map_err(|source| PackError::Json { what: "classes.json", source })?;
+    let classes = if fmt == PackFormat::CocoPanoptic {
+        json_bytes("classes.json", &panoptic::pack_classes(ctx.vocab, ctx.stuff))?
+    } else {
+        crate::stages::export::classes_json(ctx.vocab)
+            .map_err(|source| PackError::Json { what: "classes.json", source })?
+    };
     write_atomic(&dir.join("classes.json"), &classes)?;
     let stats = StatsFile {
         label_source: ctx.source,

@@ -2,12 +2,25 @@
 //! image in raster order of first appearance, stored as RGB with COCO's `rgb2id`
 //! (`id = R + 256·G + 65536·B`), void 0; one segment per instance of a thing class, one per
 //! stuff class; `segments_info` with id, category_id, area, bbox and iscrowd.
+//!
+//! COCO reserves category id 0 for void (detectron2's `prepare_panoptic_fpn.py` maps 0 to
+//! 255; panopticapi's `panoptic2semantic_segmentation` writes void as 0), so a COCO
+//! category id is the class id + [`COCO_ID_OFFSET`]: no real class is 0 in a COCO file,
+//! while the semantic PNGs keep the class ids.
 
 use std::collections::BTreeMap;
 
 use serde::Serialize;
 
 use crate::vocab::Vocabulary;
+
+/// COCO category id = class id + this (0 is COCO's void).
+pub const COCO_ID_OFFSET: usize = 1;
+
+/// The COCO category id of class `id`.
+pub fn coco_id(class: usize) -> usize {
+    class + COCO_ID_OFFSET
+}
 
 /// Which classes are stuff (`isthing = 0`).
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -47,7 +60,7 @@ impl StuffClasses {
 pub struct SegmentInfo {
     /// The segment id (`rgb2id` of its PNG colour).
     pub id: u32,
-    /// The class id.
+    /// The COCO category id ([`coco_id`] of the class id).
     pub category_id: usize,
     /// Pixels.
     pub area: u64,
@@ -98,7 +111,7 @@ pub fn segments(sem: &[u8], inst: &[u16], width: u32, stuff: &StuffClasses) -> P
         .enumerate()
         .map(|(i, (c, crowd, area, [x0, y0, x1, y1]))| SegmentInfo {
             id: i as u32 + 1,
-            category_id: c as usize,
+            category_id: coco_id(c as usize),
             area,
             bbox: [x0, y0, x1 - x0 + 1, y1 - y0 + 1],
             iscrowd: u8::from(crowd),
@@ -107,10 +120,85 @@ pub fn segments(sem: &[u8], inst: &[u16], width: u32, stuff: &StuffClasses) -> P
     Panoptic { rgb, segments }
 }
 
+/// COCO's run-length encoding of a `width × height` mask: runs in column-major order,
+/// starting with a (possibly empty) run of 0s, ending at the last pixel.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct Rle {
+    /// `[height, width]`.
+    pub size: [u32; 2],
+    /// The runs in COCO's compressed string form (pycocotools' `counts` after `encode`).
+    pub counts: String,
+}
+
+/// The RLE of every segment of `p` whose id is in `wanted`, in `wanted`'s order.
+pub fn segment_rles(p: &Panoptic, width: u32, height: u32, wanted: &[u32]) -> Vec<Rle> {
+    let (w, h) = (width as usize, height as usize);
+    // Per segment: its runs so far and the column-major position where its last 1-run ends.
+    let mut slot = vec![usize::MAX; p.segments.len() + 1];
+    for (k, &id) in wanted.iter().enumerate() {
+        slot[id as usize] = k;
+    }
+    let mut runs: Vec<(Vec<u32>, usize)> = vec![(Vec::new(), 0); wanted.len()];
+    for x in 0..w {
+        for y in 0..h {
+            let i = (y * w + x) * 3;
+            let id = usize::from(p.rgb[i])
+                | (usize::from(p.rgb[i + 1]) << 8)
+                | (usize::from(p.rgb[i + 2]) << 16);
+            let k = slot.get(id).copied().unwrap_or(usize::MAX);
+            if id == 0 || k == usize::MAX {
+                continue;
+            }
+            let pos = x * h + y;
+            let (counts, end) = &mut runs[k];
+            if let (true, Some(last)) = (*end == pos, counts.last_mut()) {
+                *last += 1;
+            } else {
+                counts.push((pos - *end) as u32);
+                counts.push(1);
+            }
+            *end = pos + 1;
+        }
+    }
+    runs.into_iter()
+        .map(|(mut counts, end)| {
+            if counts.is_empty() || end < w * h {
+                counts.push((w * h - end) as u32);
+            }
+            Rle { size: [height, width], counts: rle_string(&counts) }
+        })
+        .collect()
+}
+
+/// COCO's compressed RLE string (`rleToString` of the COCO mask API): each count, minus the
+/// count two before it from the fourth on, in 5-bit groups with a continuation bit, + 48.
+pub fn rle_string(counts: &[u32]) -> String {
+    let mut out = String::new();
+    for (i, &c) in counts.iter().enumerate() {
+        let mut x = i64::from(c);
+        if i > 2 {
+            x -= i64::from(counts[i - 2]);
+        }
+        loop {
+            let mut b = x & 0x1f;
+            x >>= 5;
+            let more = if b & 0x10 != 0 { x != -1 } else { x != 0 };
+            if more {
+                b |= 0x20;
+            }
+            out.push(char::from((b + 48) as u8));
+            if !more {
+                break;
+            }
+        }
+    }
+    out
+}
+
 /// One entry of `categories`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
 pub struct Category {
-    /// The class id (the semantic label value).
+    /// The COCO category id: the class id (the semantic label value) + [`COCO_ID_OFFSET`].
     pub id: usize,
     /// Its name.
     pub name: String,
@@ -131,12 +219,43 @@ pub fn categories(vocab: &Vocabulary, stuff: &StuffClasses) -> Vec<Category> {
         .map(|(id, name)| {
             let thing = stuff.is_thing(id);
             Category {
-                id,
+                id: coco_id(id),
                 name: name.clone(),
                 supercategory: if thing { "thing" } else { "stuff" },
                 isthing: u8::from(thing),
                 color: crate::stages::export::class_color(id),
             }
+        })
+        .collect()
+}
+
+/// A class of a coco-panoptic pack's `classes.json`: the semantic id with its COCO
+/// category id beside it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct PackClass {
+    /// The class id (the semantic PNG value).
+    pub id: usize,
+    /// Its name.
+    pub name: String,
+    /// Its colour.
+    pub color: [u8; 3],
+    /// Its COCO category id (`id` + [`COCO_ID_OFFSET`]).
+    pub coco_id: usize,
+    /// 1 for things, 0 for stuff.
+    pub isthing: u8,
+}
+
+/// The classes of a coco-panoptic pack, with their COCO ids.
+pub fn pack_classes(vocab: &Vocabulary, stuff: &StuffClasses) -> Vec<PackClass> {
+    categories(vocab, stuff)
+        .into_iter()
+        .enumerate()
+        .map(|(id, c)| PackClass {
+            id,
+            name: c.name,
+            color: c.color,
+            coco_id: c.id,
+            isthing: c.isthing,
         })
         .collect()
 }
@@ -159,10 +278,10 @@ mod tests {
         assert_eq!(
             got,
             vec![
-                (1, 0, 3, [0, 0, 2, 2], 0),
-                (2, 4, 2, [2, 0, 2, 1], 0),
-                (3, 4, 1, [2, 1, 1, 1], 0),
-                (4, 4, 1, [3, 1, 1, 1], 1),
+                (1, 1, 3, [0, 0, 2, 2], 0),
+                (2, 5, 2, [2, 0, 2, 1], 0),
+                (3, 5, 1, [2, 1, 1, 1], 0),
+                (4, 5, 1, [3, 1, 1, 1], 1),
             ]
         );
         let id_at = |i: usize| {
@@ -170,5 +289,15 @@ mod tests {
         };
         assert_eq!((0..8).map(id_at).collect::<Vec<_>>(), vec![1, 1, 2, 2, 1, 0, 3, 4]);
         assert!(StuffClasses::parse("wal\n", &v, true).unwrap_err().contains("wal"));
+        // Column-major runs of door instance 3 (ids 2: (2,0),(3,0)) and the crowd (4: (3,1)):
+        // pixels 4 and 6 for id 2 → runs [4, 1, 1, 1, 1]; id 4 at pixel 7 → [7, 1].
+        let rles = segment_rles(&p, 4, 2, &[2, 4]);
+        assert_eq!(rles[0].size, [2, 4]);
+        assert_eq!(rles[0].counts, rle_string(&[4, 1, 1, 1, 1]));
+        assert_eq!(rles[1].counts, rle_string(&[7, 1]));
+        // No real class is COCO's void 0: wall (class 0) is category 1.
+        let cats = categories(&v, &stuff);
+        assert_eq!((cats[0].id, cats[0].name.as_str(), cats[0].isthing), (1, "wall", 0));
+        assert!(cats.iter().enumerate().all(|(i, c)| c.id == i + 1));
     }
 }

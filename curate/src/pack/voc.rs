@@ -72,6 +72,7 @@ pub fn labelmap(vocab: &Vocabulary) -> Result<String, PackError> {
 /// `labelmap.txt` and `ImageSets/Segmentation/{train,val}.txt` (one image id per line).
 pub(super) fn write_index(dir: &Path, items: &[Item], vocab: &Vocabulary) -> Result<(), PackError> {
     write_atomic(&dir.join("labelmap.txt"), labelmap(vocab)?.as_bytes())?;
+    write_atomic(&dir.join("cvat-labels.json"), &cvat_labels(vocab)?)?;
     for split in Split::ALL {
         let mut text = String::new();
         for item in items.iter().filter(|i| i.split == split) {
@@ -84,6 +85,31 @@ pub(super) fn write_index(dir: &Path, items: &[Item], vocab: &Vocabulary) -> Res
         )?;
     }
     Ok(())
+}
+
+/// `cvat-labels.json`: the classes in CVAT's raw label format (the "Raw" tab of a task's or
+/// project's label constructor, and the `labels` of its REST API): one mask label per class,
+/// in id order, with its `classes.json` colour as `#rrggbb`. `background` is not a label:
+/// CVAT adds it to every "Segmentation mask" label map itself.
+pub fn cvat_labels(vocab: &Vocabulary) -> Result<Vec<u8>, PackError> {
+    #[derive(serde::Serialize)]
+    struct Label<'a> {
+        name: &'a str,
+        color: String,
+        #[serde(rename = "type")]
+        kind: &'static str,
+        attributes: [(); 0],
+    }
+    let labels: Vec<Label<'_>> = vocab
+        .names()
+        .iter()
+        .enumerate()
+        .map(|(id, name)| {
+            let [r, g, b] = class_color(id);
+            Label { name, color: format!("#{r:02x}{g:02x}{b:02x}"), kind: "mask", attributes: [] }
+        })
+        .collect();
+    super::json_bytes("cvat-labels.json", &labels)
 }
 
 /// A label map parsed by Datumaro's rules: colour → curate's value (class id, 255 for

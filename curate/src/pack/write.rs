@@ -113,8 +113,17 @@ pub(super) fn write_item(
         write_atomic(&dir.join(&label_rel), &png_gray(&label_rel, &gray).map_err(image_err)?)?;
     }
     let mut segments = Vec::new();
+    let mut rles = Vec::new();
     if let (Some(inst), Some(rel)) = (inst, fmt.panoptic_rel(item.split, &item.name)) {
         let p = panoptic::segments(&sem, &inst, w, stuff);
+        // The thing segments as COCO instances (`instances_{split}.json`).
+        let things: Vec<u32> = p
+            .segments
+            .iter()
+            .filter(|s| stuff.is_thing(s.category_id - panoptic::COCO_ID_OFFSET))
+            .map(|s| s.id)
+            .collect();
+        rles = things.iter().copied().zip(panoptic::segment_rles(&p, w, h, &things)).collect();
         let rgb = projection::Rgb8::from_raw(w, h, p.rgb)
             .map_err(|e| PackError::Usage(format!("{key}: the panoptic map: {e}")))?;
         write_atomic(&dir.join(&rel), &png_rgb(&rel, &rgb).map_err(image_err)?)?;
@@ -162,5 +171,5 @@ pub(super) fn write_item(
     } else {
         None
     };
-    Ok(Written { counts, segments, verify })
+    Ok(Written { counts, segments, rles, verify })
 }
