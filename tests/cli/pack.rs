@@ -282,7 +282,11 @@ fn pack_leaves_out_what_is_not_fresh_and_writes_images_at_the_label_size() {
     assert!(!again.join("validation").exists(), "an earlier pack at --to is replaced whole");
     // An empty train split is refused (unless everything in validation is asked for).
     let o = pack(&w, &t.path().join("allval"), "hf", &["--val-fraction", "0.999"]).expect(1);
-    assert!(o.stderr().contains("the train split would be empty: all 2 scene(s)"), "{}", o.stderr());
+    assert!(
+        o.stderr().contains("the train split would be empty: all 2 scene(s)"),
+        "{}",
+        o.stderr()
+    );
     assert!(!t.path().join("allval").exists());
     pack(&w, &t.path().join("allval"), "hf", &["--val-fraction", "1"]).expect(0);
     // What cannot be served is refused with a reason.

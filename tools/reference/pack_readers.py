@@ -285,7 +285,8 @@ def coco(root):
                 check(s["bbox"] == bbox, f"{ann['file_name']} segment {s['id']}: bbox {s['bbox']} vs {bbox}")
                 check(s["iscrowd"] in (0, 1), "iscrowd")
                 classes = np.unique(sem[ids == s["id"]])
-                check(classes.tolist() == [s["category_id"]], f"segment {s['id']}: classes {classes}")
+                # COCO category id = class id + 1 (0 is COCO's void).
+                check(classes.tolist() == [s["category_id"] - 1], f"segment {s['id']}: classes {classes}, category {s['category_id']}")
                 segments += 1
             # panopticapi's panoptic2semantic_segmentation (save_as_png): 0 = void.
             semantic = np.zeros(ids.shape, dtype=np.uint8)
