@@ -13,8 +13,10 @@ CARGO ?= cargo
 DEMO_OUT ?= out/demo
 
 TRAIN_VENV := .venv-train
+MODELS_VENV := .venv-models
+SAM3_TINY := .cache/models/sam3_tracker_tiny
 
-.PHONY: setup chromium test demo lint fmt bench bench-pipeline slurm-test fixtures clean train-example
+.PHONY: setup chromium test demo lint fmt bench bench-pipeline slurm-test fixtures clean train-example test-models
 
 $(VENV)/.installed: tools/requirements.txt tools/requirements-nodeps.txt
 	$(PY) -m venv $(VENV)
@@ -79,6 +81,25 @@ $(TRAIN_VENV)/.installed: tools/requirements-train.txt
 	$(TRAIN_VENV)/bin/python -m pip install --quiet --disable-pip-version-check -r tools/requirements-train.txt
 	touch $@
 
+## The sam3 stage on the real SAM3 tracker architecture: a tiny random Sam3TrackerModel
+## (transformers) exported to ONNX in three variants (tools/export/sam3_tracker_tiny.py, into
+## $(SAM3_TINY), rebuilt when the script changes), then the tests that need those graphs
+## (they report skipped in `make test`, where the graphs are absent). torch and transformers
+## come from PyPI into their own venv, never into `make test`'s.
+$(MODELS_VENV)/.installed: tools/requirements-models.txt
+	$(PY) -m venv $(MODELS_VENV)
+	$(MODELS_VENV)/bin/python -m pip install --quiet --disable-pip-version-check -r tools/requirements-models.txt
+	touch $@
+
+$(SAM3_TINY)/.built: tools/export/sam3_tracker_tiny.py $(MODELS_VENV)/.installed
+	$(MODELS_VENV)/bin/python tools/export/sam3_tracker_tiny.py --out $(SAM3_TINY)
+	touch $@
+
+test-models: setup $(SAM3_TINY)/.built
+	$(CARGO) build --release -p curate -p testkit
+	CURATE_SAM3_TINY=$(CURDIR)/$(SAM3_TINY) CURATE_MODELS_PYTHON=$(CURDIR)/$(MODELS_VENV)/bin/python \
+	  $(CARGO) nextest run -p curate --test cli --no-fail-fast -E 'test(/sam3_tracker_tiny/)'
+
 train-example: $(TRAIN_VENV)/.installed
 	$(CARGO) build --release -p curate
 	./tools/train_example.sh out/train-example
@@ -92,4 +113,4 @@ fixtures: setup
 	$(VPY) tools/fixtures/make_gt_samples.py
 
 clean:
-	rm -rf out target $(VENV) $(TRAIN_VENV)
+	rm -rf out target $(VENV) $(TRAIN_VENV) $(MODELS_VENV) .cache/models

@@ -21,4 +21,5 @@ mod pack;
 mod panst3r;
 mod project;
 mod runner;
+mod sam3_tracker_tiny;
 mod scale;

@@ -84,7 +84,50 @@ fn ignored(model: &Model, contract: &Contract) -> Option<String> {
     (!names.is_empty()).then(|| format!("outputs not read (ignored): {}", names.join(", ")))
 }
 
-fn trials(model: &Model, config: &Config) -> Vec<Trial> {
+/// Whether the encoder's `image_embeddings.2` has the no-memory embedding added (as
+/// Hugging Face's `get_image_embeddings` does), read from the graph's nodes.
+fn no_memory_note(file: &Path) -> String {
+    use crate::models::onnx_graph::{AddedConstant, parse};
+    const LIMIT: u64 = 512 << 20;
+    let size = std::fs::metadata(file).map(|m| m.len()).unwrap_or(0);
+    if size > LIMIT {
+        return format!(
+            "no-memory embedding in image_embeddings.2: cannot be told (the .onnx is {} MiB, over the {} MiB read for this; check the export, docs/models.md)",
+            size >> 20,
+            LIMIT >> 20
+        );
+    }
+    let graph = match std::fs::read(file)
+        .map_err(|e| e.to_string())
+        .and_then(|b| parse(&b).map_err(|e| e.to_string()))
+    {
+        Ok(g) => g,
+        Err(e) => {
+            return format!("no-memory embedding in image_embeddings.2: cannot be told ({e})");
+        }
+    };
+    match graph.added_constant(sam3::EMBEDDINGS[2]) {
+        AddedConstant::Found { name, elements } => format!(
+            "image_embeddings.2 includes an added constant `{name}` ({} values): the no-memory embedding, as Hugging Face's get_image_embeddings adds it",
+            elements.map_or("?".into(), |n| n.to_string())
+        ),
+        AddedConstant::None { op } => format!(
+            "image_embeddings.2 comes straight from a `{op}` with no constant added: this export leaves out the no-memory embedding, so the decoder sees other embeddings than Hugging Face's model (docs/models.md)"
+        ),
+        AddedConstant::Unknown(why) => {
+            format!("no-memory embedding in image_embeddings.2: cannot be told ({why})")
+        }
+    }
+}
+
+/// The encoder to probe a decoder with: `vision_encoder.onnx` beside it, else the
+/// configuration's `sam3.encoder`.
+fn probe_encoder(file: &Path, config: &Config) -> Option<std::path::PathBuf> {
+    let beside = file.with_file_name("vision_encoder.onnx");
+    [beside, config.sam3.encoder.clone()].into_iter().find(|p| p.is_file())
+}
+
+fn trials(model: &Model, config: &Config, file: &Path) -> Vec<Trial> {
     let enc = sam3::encoder_contract();
     let dec = sam3::decoder_contract();
     let pan = panst3r::contract();
@@ -97,9 +140,10 @@ fn trials(model: &Model, config: &Config) -> Vec<Trial> {
                 });
             }
             notes.push("embeddings bound to the decoder by name".into());
+            notes.push(no_memory_note(file));
             notes.extend(ignored(model, &enc));
         }),
-        trial(model, &dec, |_, notes| {
+        trial(model, &dec, |problems, notes| {
             if let Some(t) = model.input("input_points") {
                 notes.push(match t.shape.get(1) {
                     Some(&p) if p > 0 => format!(
@@ -112,6 +156,29 @@ fn trials(model: &Model, config: &Config) -> Vec<Trial> {
                 notes.push(format!("mask logits {}", t.shape_text()));
             }
             notes.extend(ignored(model, &dec));
+            match probe_encoder(file, config) {
+                None => notes.push(format!(
+                    "repeatability probe not run: no vision_encoder.onnx beside it and sam3.encoder ({}) is not a file",
+                    config.sam3.encoder.display()
+                )),
+                Some(enc) => match sam3::Sam3Models::load_unprobed(&config.runtime, &enc, file)
+                    .and_then(|m| m.probe())
+                {
+                    Ok(r) => notes.push(format!(
+                        "repeatability probe passed with encoder {}: same prompts, same outputs around a differently sized call, one prompt alone as in a batch (max difference {:.1e} of the output scale); embeddings {}; masks {}×{}",
+                        enc.display(),
+                        r.max_rel_diff,
+                        r.embeddings
+                            .iter()
+                            .map(|(n, s)| format!("{n} {s:?}"))
+                            .collect::<Vec<_>>()
+                            .join(", "),
+                        r.mask_side,
+                        r.mask_side
+                    )),
+                    Err(e) => problems.push(format!("with encoder {}: {e}", enc.display())),
+                },
+            }
         }),
         trial(model, &pan, |problems, notes| {
             let crops = &config.projection;
@@ -143,7 +210,7 @@ pub(super) fn inspect(file: &Path, config: &Config, json: bool) -> Result<u8, Ap
     let model =
         crate::models::load(&config.runtime, "ONNX", file, HINT).map_err(LoadError::from)?;
     let rt = crate::models::runtime(&config.runtime).map_err(LoadError::from)?;
-    let contracts = trials(&model, config);
+    let contracts = trials(&model, config, file);
     let fits: Vec<&'static str> = contracts.iter().filter(|t| t.fits).map(|t| t.contract).collect();
     let closest = if fits.is_empty() {
         contracts.iter().min_by_key(|t| t.problems.len()).map(|t| t.contract)

@@ -3,6 +3,7 @@
 //! graph's tensors against the contract before any work.
 
 pub mod npy;
+pub mod onnx_graph;
 pub mod preprocess;
 
 use std::path::{Path, PathBuf};

@@ -2,6 +2,7 @@
 //! on the SAM3 tracker graphs (SPEC section 3), seam-aware, written as COCO RLE.
 
 pub mod amg;
+pub mod probe;
 
 use serde::{Deserialize, Serialize};
 
@@ -73,13 +74,26 @@ pub struct Sam3Models {
 }
 
 impl Sam3Models {
-    /// Loads and checks both graphs.
+    /// Loads and checks both graphs: the contracts, then the repeatability probe
+    /// ([`probe`]).
     pub fn load(config: &Config) -> Result<Self, ModelError> {
-        let rt = &config.runtime;
+        let models =
+            Self::load_unprobed(&config.runtime, &config.sam3.encoder, &config.sam3.decoder)?;
+        models.probe()?;
+        Ok(models)
+    }
+
+    /// Loads both graphs and checks them against the contracts and each other's declared
+    /// shapes, without running them.
+    pub fn load_unprobed(
+        rt: &crate::config::RuntimeConfig,
+        encoder_path: &std::path::Path,
+        decoder_path: &std::path::Path,
+    ) -> Result<Self, ModelError> {
         let enc = encoder_contract();
         let dec = decoder_contract();
-        let encoder = crate::models::load(rt, enc.what, &config.sam3.encoder, SAM3_HINT)?;
-        let decoder = crate::models::load(rt, dec.what, &config.sam3.decoder, SAM3_HINT)?;
+        let encoder = crate::models::load(rt, enc.what, encoder_path, SAM3_HINT)?;
+        let decoder = crate::models::load(rt, dec.what, decoder_path, SAM3_HINT)?;
         encoder.check(&enc)?;
         decoder.check(&dec)?;
         // The embeddings the encoder produces must be the ones the decoder takes.
@@ -92,7 +106,7 @@ impl Sam3Models {
             if clash {
                 return Err(ModelError::Contract {
                     what: "SAM3 encoder/decoder pair".into(),
-                    path: config.sam3.decoder.clone(),
+                    path: decoder_path.to_path_buf(),
                     detail: format!(
                         "encoder output `{a}` does not fit decoder input `{b}`: the two graphs are not from the same export"
                     ),

@@ -1,0 +1,156 @@
+//! The `sam3` stage on the real SAM3 tracker architecture: a tiny random transformers
+//! `Sam3TrackerModel` exported in the onnx-community split by
+//! tools/export/sam3_tracker_tiny.py (exact, flawed and gain decoders). `make test-models`
+//! builds the graphs and runs these with `--run-ignored only`; in `make test` they report
+//! skipped (ignored), as the graphs and torch are not there.
+
+use std::path::{Path, PathBuf};
+
+use crate::util::*;
+
+/// The graphs' folder (`CURATE_SAM3_TINY`, set by `make test-models`).
+fn tiny() -> PathBuf {
+    let dir = std::env::var_os("CURATE_SAM3_TINY")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join(".cache/models/sam3_tracker_tiny"));
+    assert!(
+        dir.join("manifest.json").is_file(),
+        "{} holds no tiny SAM3 tracker export; run `make test-models`",
+        dir.display()
+    );
+    dir
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn inspect(file: &Path) -> std::process::Output {
+    let cfg = root().join("configs/fixtures.toml");
+    run(curate().args(["models", "inspect", s(file), "--config", s(&cfg)]))
+}
+
+/// The fixture scenes with `scene_0000/pano_00` as a PNG (lossless, so the reference reads
+/// the pixels the stage reads, whatever its JPEG decoder).
+fn png_input(t: &Path) -> PathBuf {
+    let input = t.join("input");
+    copy_dir(&root().join("fixtures/synth"), &input);
+    let pano = input.join("scene_0000/pano_00");
+    rgb(&pano.join("rgb.jpg")).save(pano.join("rgb.png")).unwrap();
+    std::fs::remove_file(pano.join("rgb.jpg")).unwrap();
+    input
+}
+
+/// `--only sam3` on one fixture panorama with the pair in `variant`, a coarse grid and no
+/// hole filling (the reference does none).
+fn run_stage(input: &Path, w: &Path, variant: &str) -> std::process::Output {
+    let dir = tiny().join(variant);
+    let cfg = root().join("configs/fixtures.toml");
+    let enc = format!("sam3.encoder={}", dir.join("vision_encoder.onnx").display());
+    let dec = format!("sam3.decoder={}", dir.join("prompt_encoder_mask_decoder.onnx").display());
+    run(curate().args([
+        "run",
+        "--input",
+        s(input),
+        "--out",
+        s(w),
+        "--config",
+        s(&cfg),
+        "--filter",
+        "synth/scene_0000/pano_00",
+        "--only",
+        "sam3",
+        "--set",
+        &enc,
+        "--set",
+        &dec,
+        "--set",
+        "sam3.points_per_side=8",
+        "--set",
+        "sam3.points_per_side_y=4",
+        "--set",
+        "sam3.max_hole_area=0",
+    ]))
+}
+
+#[test]
+#[ignore = "needs the tiny SAM3 tracker graphs and torch: make test-models"]
+fn sam3_tracker_tiny_inspect_refuses_the_flawed_decoder_and_accepts_the_exact_one() {
+    let dir = tiny();
+    let o = inspect(&dir.join("exact/prompt_encoder_mask_decoder.onnx"));
+    let out = text(&o.stdout);
+    assert_eq!(code(&o), 0, "{out}{}", text(&o.stderr));
+    assert!(out.contains("fits: SAM3 prompt encoder/mask decoder"), "{out}");
+    assert!(out.contains("repeatability probe passed"), "{out}");
+    assert!(out.contains("image_embeddings.2 [1, 256, 72, 72]"), "{out}");
+
+    let o = inspect(&dir.join("flawed/prompt_encoder_mask_decoder.onnx"));
+    let out = text(&o.stdout);
+    assert_eq!(code(&o), 1, "{out}");
+    assert!(out.contains("repeatability probe failed"), "{out}");
+    assert!(out.contains("empty-box flaw"), "{out}");
+    assert!(out.contains("[B,P,-1,C]"), "{out}");
+
+    // The encoder: the no-memory embedding is added to image_embeddings.2, as HF does.
+    let o = inspect(&dir.join("vision_encoder.onnx"));
+    let out = text(&o.stdout);
+    assert_eq!(code(&o), 0, "{out}");
+    assert!(out.contains("fits: SAM3 vision encoder"), "{out}");
+    assert!(out.contains("image_embeddings.2 includes an added constant"), "{out}");
+    assert!(out.contains("(256 values)"), "{out}");
+}
+
+#[test]
+#[ignore = "needs the tiny SAM3 tracker graphs and torch: make test-models"]
+fn sam3_tracker_tiny_stage_refuses_the_flawed_decoder_before_any_work() {
+    let t = tmp();
+    let w = t.path().join("W");
+    let o = run_stage(&png_input(t.path()), &w, "flawed");
+    let err = text(&o.stderr);
+    assert_ne!(code(&o), 0, "{err}");
+    assert!(err.contains("repeatability probe failed"), "{err}");
+    assert!(err.contains("empty-box flaw"), "{err}");
+    assert!(err.contains("prompt_encoder_mask_decoder.onnx"), "{err}");
+    assert!(!w.join("work/synth/scene_0000/pano_00/sam3/masks.json").exists());
+}
+
+#[test]
+#[ignore = "needs the tiny SAM3 tracker graphs and torch: make test-models"]
+fn sam3_tracker_tiny_masks_repeat_and_match_the_transformers_model() {
+    let dir = tiny();
+    let t = tmp();
+    let (w1, w2) = (t.path().join("A"), t.path().join("B"));
+    let input = png_input(t.path());
+    for w in [&w1, &w2] {
+        let o = run_stage(&input, w, "gain");
+        assert_eq!(code(&o), 0, "{}", text(&o.stderr));
+    }
+    let rel = "work/synth/scene_0000/pano_00/sam3/masks.json";
+    let (a, b) = (std::fs::read(w1.join(rel)).unwrap(), std::fs::read(w2.join(rel)).unwrap());
+    assert_eq!(a, b, "masks differ between two runs");
+    let masks: Vec<serde_json::Value> = serde_json::from_slice(&a).unwrap();
+    assert!(masks.len() >= 3, "only {} masks: the gain variant should pass the thresholds", masks.len());
+
+    let manifest = json(&dir.join("manifest.json"));
+    let py = std::env::var_os("CURATE_MODELS_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join(".venv-models/bin/python"));
+    let o = run(std::process::Command::new(py)
+        .arg(root().join("tools/export/sam3_tracker_reference.py"))
+        .args(["--model", s(&dir.join("hf"))])
+        .args(["--image", s(&input.join("scene_0000/pano_00/rgb.png"))])
+        .args(["--masks", s(&w1.join(rel))])
+        .args(["--mask-gain", &manifest["mask_gain"].to_string()])
+        .args(["--iou-power", &manifest["iou_power"].to_string()]));
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let reference: Vec<serde_json::Value> = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(reference.len() >= 3, "{reference:?}");
+    for r in &reference {
+        let m = &masks[r["id"].as_u64().unwrap() as usize];
+        assert_eq!(r["fragile"], 0, "pixels at the threshold: the comparison would be luck {r}");
+        let iou = m["predicted_iou"].as_f64().unwrap();
+        assert!((r["predicted_iou"].as_f64().unwrap() - iou).abs() < 1e-5, "{r} vs {iou}");
+        assert_eq!(m["segmentation"]["counts"], r["counts"], "mask {} differs from transformers'", r["id"]);
+        assert_eq!(m["area"], r["area"]);
+    }
+}
