@@ -393,7 +393,13 @@ fn models_inspect_names_the_contract_each_fixture_graph_fits() {
         (
             "sam3/vision_encoder.onnx",
             "SAM3 vision encoder",
-            &["pixel_values", "f32  [1, 3, 1008, 1008]", "input images 1008×1008"],
+            &[
+                "pixel_values",
+                "f32  [1, 3, 1008, 1008]",
+                "input images 1008×1008",
+                // The stand-in has no no-memory embedding, and inspect reads that off the graph.
+                "image_embeddings.2 comes straight from a `Concat` with no constant added",
+            ],
         ),
         (
             "sam3/prompt_encoder_mask_decoder.onnx",
@@ -403,6 +409,8 @@ fn models_inspect_names_the_contract_each_fixture_graph_fits() {
                 "i64  [1, num_points, points_per_prompt]",
                 "prompt axis dynamic ([1, num_points, points_per_prompt, 2])",
                 "mask logits [1, num_points, 3, 288, 288]",
+                "repeatability probe passed with encoder",
+                "image_embeddings.0 [1, 32, 288, 288]",
             ],
         ),
         (
@@ -413,7 +421,12 @@ fn models_inspect_names_the_contract_each_fixture_graph_fits() {
         (
             "sam3_variants/prompt_encoder_mask_decoder_p16.onnx",
             "SAM3 prompt encoder/mask decoder",
-            &["f32  [1, 16, points_per_prompt, 2]", "prompt axis fixed at 16"],
+            &[
+                "f32  [1, 16, points_per_prompt, 2]",
+                "prompt axis fixed at 16",
+                // No encoder beside it, none configured (the default config's is absent).
+                "repeatability probe not run: no vision_encoder.onnx beside it",
+            ],
         ),
         (
             "panst3r/panst3r.onnx",
@@ -547,4 +560,12 @@ fn decoders_that_fail_the_repeatability_probe_are_refused_by_inspect_and_by_the_
     let o = inspect(&fixture("models/sam3/prompt_encoder_mask_decoder.onnx"), &[]);
     assert_eq!(code(&o), 0);
     assert!(text(&o.stdout).contains("repeatability probe passed"), "{}", text(&o.stdout));
+    // A fixed prompt axis (16): every probe call has 16 prompts; with sam3.encoder from the
+    // configuration, as nothing is beside it.
+    let p16 = fixture("models/sam3_variants/prompt_encoder_mask_decoder_p16.onnx");
+    let o = inspect(&p16, &["--config", s(&cfg)]);
+    assert_eq!(code(&o), 0, "{}", text(&o.stdout));
+    let out = text(&o.stdout);
+    assert!(out.contains("repeatability probe passed with encoder"), "{out}");
+    assert!(out.contains("fixtures/models/sam3/vision_encoder.onnx"), "{out}");
 }

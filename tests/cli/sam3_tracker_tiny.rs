@@ -91,13 +91,17 @@ fn sam3_tracker_tiny_inspect_refuses_the_flawed_decoder_and_accepts_the_exact_on
     assert!(out.contains("empty-box flaw"), "{out}");
     assert!(out.contains("[B,P,-1,C]"), "{out}");
 
-    // The encoder: the no-memory embedding is added to image_embeddings.2, as HF does.
+    // The encoder: the exporter folded the no-memory add into the last conv's bias (the
+    // export script checks the outputs equal HF's, embedding included), so the graph
+    // cannot tell, and inspect says so rather than guessing.
     let o = inspect(&dir.join("vision_encoder.onnx"));
     let out = text(&o.stdout);
     assert_eq!(code(&o), 0, "{out}");
     assert!(out.contains("fits: SAM3 vision encoder"), "{out}");
-    assert!(out.contains("image_embeddings.2 includes an added constant"), "{out}");
-    assert!(out.contains("(256 values)"), "{out}");
+    assert!(
+        out.contains("no-memory embedding in image_embeddings.2: cannot be told (it comes from a `Conv` with a bias"),
+        "{out}"
+    );
 }
 
 #[test]

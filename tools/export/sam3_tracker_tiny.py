@@ -192,6 +192,15 @@ def main():
     )
     with torch.no_grad():
         embeddings = [e.numpy() for e in model.get_image_embeddings(pixels)]
+    # The encoder against the model, no-memory embedding included (the exporter folds that
+    # add into the last conv's bias, so the graph does not show it).
+    enc = ort.InferenceSession(enc_path, providers=["CPUExecutionProvider"])
+    onnx_emb = enc.run(emb_names, {"pixel_values": pixels.numpy()})
+    enc_diffs = [float(np.max(np.abs(o - e))) for o, e in zip(onnx_emb, embeddings)]
+    no_mem = float(model.no_memory_embedding.abs().max())
+    print(f"encoder: vs HF {enc_diffs}; no-memory embedding up to {no_mem}", file=sys.stderr)
+    if max(enc_diffs) > 1e-4 or enc_diffs[2] > no_mem / 10:
+        sys.exit("the ONNX encoder does not match the PyTorch model")
 
     # Traced with one box per prompt (eager torch cannot Concat an empty box list); the
     # prompt, point and box axes are dynamic.
@@ -248,6 +257,8 @@ def main():
                 "transformers": transformers.__version__,
                 "onnx": onnx.__version__,
                 "onnxruntime": ort.__version__,
+                "encoder_max_abs_diff_vs_hf": enc_diffs,
+                "no_memory_embedding_max_abs": no_mem,
                 "checks": checks,
             },
             f,

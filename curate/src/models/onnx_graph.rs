@@ -231,6 +231,16 @@ impl Graph {
                 }
                 return AddedConstant::Unknown("an Add of two computed values".into());
             }
+            // A constant added after a biased linear op can be folded into its bias (the
+            // TorchScript exporter does so): the graph alone cannot tell.
+            let biased = matches!(node.op.as_str(), "Conv" | "ConvTranspose" | "Gemm")
+                && node.inputs.get(2).is_some_and(|b| !b.is_empty());
+            if biased {
+                return AddedConstant::Unknown(format!(
+                    "it comes from a `{}` with a bias, into which an exporter may have folded a constant",
+                    node.op
+                ));
+            }
             return AddedConstant::None { op: node.op.clone() };
         }
         AddedConstant::Unknown("too many layout ops".into())
@@ -286,7 +296,10 @@ mod tests {
             g.added_constant("out"),
             AddedConstant::Found { name: "mem".into(), elements: Some(4) }
         );
+        // A Conv without bias: nothing added; with a bias: the add may be folded into it.
         assert_eq!(g.added_constant("f"), AddedConstant::None { op: "Conv".into() });
+        let m = model(&[node("Conv", &["x", "w", "b"], &["f"])], "b", &[4]);
+        assert!(matches!(parse(&m).unwrap().added_constant("f"), AddedConstant::Unknown(w) if w.contains("bias")));
         assert!(matches!(g.added_constant("nothing"), AddedConstant::Unknown(_)));
     }
 
