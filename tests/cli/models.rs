@@ -533,10 +533,17 @@ fn decoders_that_fail_the_repeatability_probe_are_refused_by_inspect_and_by_the_
     // Fresh random values on every call (as uninitialised memory gives), and a prompt whose
     // outputs depend on the other prompts of its call: right names and shapes, both refused.
     for (fault, says) in [
-        ("noise", "the same 3 prompts gave different outputs before and after a call with 5 prompts"),
-        ("crosstalk", "one prompt gave different outputs alone (1 prompt(s), empty input_boxes) than inside a call of 3"),
+        (
+            "noise",
+            "the same 3 prompts gave different outputs before and after a call with 5 prompts",
+        ),
+        (
+            "crosstalk",
+            "one prompt gave different outputs alone (1 prompt(s), empty input_boxes) than inside a call of 3",
+        ),
     ] {
-        let file = fixture(&format!("models/sam3_variants/prompt_encoder_mask_decoder_{fault}.onnx"));
+        let file =
+            fixture(&format!("models/sam3_variants/prompt_encoder_mask_decoder_{fault}.onnx"));
         let o = inspect(&file, &["--config", s(&cfg)]);
         let out = text(&o.stdout);
         assert_eq!(code(&o), 1, "{fault}: {out}");
@@ -546,12 +553,25 @@ fn decoders_that_fail_the_repeatability_probe_are_refused_by_inspect_and_by_the_
         let w = t.path().join(format!("W-{fault}"));
         let dec = format!("sam3.decoder={}", s(&file));
         let o = run(curate().args([
-            "run", "--input", s(&input), "--out", s(&w), "--config", s(&cfg), "--only", "sam3",
-            "--set", &dec,
+            "run",
+            "--input",
+            s(&input),
+            "--out",
+            s(&w),
+            "--config",
+            s(&cfg),
+            "--only",
+            "sam3",
+            "--set",
+            &dec,
         ]));
         let err = text(&o.stderr);
         assert_eq!(code(&o), 1, "{fault}: {err}");
-        for n in ["repeatability probe failed", says, &format!("prompt_encoder_mask_decoder_{fault}.onnx")] {
+        for n in [
+            "repeatability probe failed",
+            says,
+            &format!("prompt_encoder_mask_decoder_{fault}.onnx"),
+        ] {
             assert!(err.contains(n), "{fault}: {n:?} not in {err}");
         }
         assert!(!w.join("work").exists(), "{fault}: nothing ran");

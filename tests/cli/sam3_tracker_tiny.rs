@@ -133,7 +133,11 @@ fn sam3_tracker_tiny_masks_repeat_and_match_the_transformers_model() {
     let (a, b) = (std::fs::read(w1.join(rel)).unwrap(), std::fs::read(w2.join(rel)).unwrap());
     assert_eq!(a, b, "masks differ between two runs");
     let masks: Vec<serde_json::Value> = serde_json::from_slice(&a).unwrap();
-    assert!(masks.len() >= 3, "only {} masks: the gain variant should pass the thresholds", masks.len());
+    assert!(
+        masks.len() >= 3,
+        "only {} masks: the gain variant should pass the thresholds",
+        masks.len()
+    );
 
     let manifest = json(&dir.join("manifest.json"));
     let py = std::env::var_os("CURATE_MODELS_PYTHON")
@@ -154,7 +158,11 @@ fn sam3_tracker_tiny_masks_repeat_and_match_the_transformers_model() {
         assert_eq!(r["fragile"], 0, "pixels at the threshold: the comparison would be luck {r}");
         let iou = m["predicted_iou"].as_f64().unwrap();
         assert!((r["predicted_iou"].as_f64().unwrap() - iou).abs() < 1e-5, "{r} vs {iou}");
-        assert_eq!(m["segmentation"]["counts"], r["counts"], "mask {} differs from transformers'", r["id"]);
+        assert_eq!(
+            m["segmentation"]["counts"], r["counts"],
+            "mask {} differs from transformers'",
+            r["id"]
+        );
         assert_eq!(m["area"], r["area"]);
     }
 }

@@ -299,7 +299,9 @@ mod tests {
         // A Conv without bias: nothing added; with a bias: the add may be folded into it.
         assert_eq!(g.added_constant("f"), AddedConstant::None { op: "Conv".into() });
         let m = model(&[node("Conv", &["x", "w", "b"], &["f"])], "b", &[4]);
-        assert!(matches!(parse(&m).unwrap().added_constant("f"), AddedConstant::Unknown(w) if w.contains("bias")));
+        assert!(
+            matches!(parse(&m).unwrap().added_constant("f"), AddedConstant::Unknown(w) if w.contains("bias"))
+        );
         assert!(matches!(g.added_constant("nothing"), AddedConstant::Unknown(_)));
     }
 
