@@ -24,5 +24,6 @@ mod panst3r;
 mod project;
 mod runner;
 mod safety;
+mod sam3_tracker_tiny;
 mod scale;
 mod stalls;
