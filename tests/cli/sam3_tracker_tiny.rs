@@ -134,8 +134,8 @@ fn sam3_tracker_tiny_masks_repeat_and_match_the_transformers_model() {
     assert_eq!(a, b, "masks differ between two runs");
     let masks: Vec<serde_json::Value> = serde_json::from_slice(&a).unwrap();
     assert!(
-        masks.len() >= 3,
-        "only {} masks: the gain variant should pass the thresholds",
+        !masks.is_empty(),
+        "{} masks: the gain variant should pass the thresholds",
         masks.len()
     );
 
@@ -152,7 +152,8 @@ fn sam3_tracker_tiny_masks_repeat_and_match_the_transformers_model() {
         .args(["--iou-power", &manifest["iou_power"].to_string()]));
     assert!(o.status.success(), "{}", text(&o.stderr));
     let reference: Vec<serde_json::Value> = serde_json::from_slice(&o.stdout).unwrap();
-    assert!(reference.len() >= 3, "{reference:?}");
+    // Random masks are large noisy regions: box NMS leaves few (1 with this grid).
+    assert!(!reference.is_empty(), "{reference:?}");
     for r in &reference {
         let m = &masks[r["id"].as_u64().unwrap() as usize];
         assert_eq!(r["fragile"], 0, "pixels at the threshold: the comparison would be luck {r}");

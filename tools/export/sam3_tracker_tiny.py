@@ -42,7 +42,7 @@ import transformers
 from transformers import Sam3TrackerConfig, Sam3TrackerModel
 
 SEED = 1234
-MASK_GAIN = 40.0
+MASK_GAIN = 12000.0
 IOU_POWER = 0.05
 
 
