@@ -98,7 +98,7 @@ $(SAM3_TINY)/.built: tools/export/sam3_tracker_tiny.py $(MODELS_VENV)/.installed
 test-models: setup $(SAM3_TINY)/.built
 	$(CARGO) build --release -p curate -p testkit
 	CURATE_SAM3_TINY=$(CURDIR)/$(SAM3_TINY) CURATE_MODELS_PYTHON=$(CURDIR)/$(MODELS_VENV)/bin/python \
-	  $(CARGO) nextest run -p curate --test cli --no-fail-fast -E 'test(/sam3_tracker_tiny/)'
+	  $(CARGO) nextest run -p curate --test cli --no-fail-fast --run-ignored only -E 'test(/sam3_tracker_tiny/)'
 
 train-example: $(TRAIN_VENV)/.installed
 	$(CARGO) build --release -p curate
