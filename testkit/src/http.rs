@@ -260,7 +260,8 @@ fn completion(state: &State, req: &Req, mut message: Value, finish: &str) -> Str
     let words = |k: &str| {
         message.get(k).and_then(Value::as_str).map_or(0, |s| s.split_whitespace().count())
     };
-    let completion_tokens = words("content") + words("reasoning") + words("reasoning_content");
+    let completion_tokens =
+        (words("content") + words("reasoning") + words("reasoning_content")) as u64;
     let mut resp = json!({
         "id": "chatcmpl-test", "object": "chat.completion", "created": 0, "model": state.model,
         "choices": [{"index": 0, "message": message, "finish_reason": finish}],
@@ -597,6 +598,7 @@ async fn chat(state: &State, body: &[u8]) -> Option<Reply> {
                     200,
                     completion(
                         state,
+                        &req,
                         with_reasoning(state, &trace, Some("Let me think about the label.")),
                         "stop",
                     ),

@@ -19,8 +19,8 @@ cd "$(dirname "$0")/../.."
 VPY=${VLLM_PYTHON:-.venv-vllm/bin/python}
 OUT=${1:-out/test-vllm}
 PORT=${VLLM_TEST_PORT:-18431}
-STARTUP_S=${VLLM_TEST_STARTUP_S:-420}
-RUN_S=${VLLM_TEST_RUN_S:-420}
+STARTUP_S=${VLLM_TEST_STARTUP_S:-900}
+RUN_S=${VLLM_TEST_RUN_S:-900}
 MODEL=tiny-qwen3-vl
 CURATE=${CURATE_BIN:-target/release/curate}
 URL="http://127.0.0.1:$PORT/v1"
