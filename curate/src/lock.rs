@@ -89,9 +89,12 @@ fn read_lock(path: &Path) -> Result<LockInfo, String> {
     };
     let name = path.file_stem().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let shard = name.strip_prefix("shard-").and_then(|r| r.split_once("-of-"));
-    let (Some(pid), Some(host)) = (field("pid").and_then(|p| p.parse().ok()), field("host"))
-    else {
-        let why = if bytes.is_empty() { "it is empty".to_string() } else { "it names no pid and host".into() };
+    let (Some(pid), Some(host)) = (field("pid").and_then(|p| p.parse().ok()), field("host")) else {
+        let why = if bytes.is_empty() {
+            "it is empty".to_string()
+        } else {
+            "it names no pid and host".into()
+        };
         return Err(why);
     };
     Ok(LockInfo {
@@ -504,7 +507,10 @@ mod tests {
         }
         // Torn after the host: its pid is alive (this process), so it is held.
         let me = std::process::id();
-        let torn = format!("{{\"index\":0,\"count\":1,\"pid\":{me},\"start_ticks\":0,\"host\":\"{}\",\"si", hostname());
+        let torn = format!(
+            "{{\"index\":0,\"count\":1,\"pid\":{me},\"start_ticks\":0,\"host\":\"{}\",\"si",
+            hostname()
+        );
         std::fs::write(&path, &torn).unwrap();
         assert!(acquire(d.path(), 0, 1).unwrap_err().contains("already being processed"));
         // The same with a pid that is gone: stale, taken over.

@@ -155,10 +155,11 @@ pub fn apply(
                 read_json::<crate::stages::matching::Matches>(&artifacts::MATCHES.path(&dir))
                     .map_err(|e| fail(e.to_string()))?;
             let labels = matches.masks.iter().map(|m| (m.mask, m.label)).collect();
-            let fp = crate::store::StageRecord::read(&dir.join(crate::stages::StageId::Sam3.name()))
-                .ok()
-                .flatten()
-                .map(|r| r.fingerprint);
+            let fp =
+                crate::store::StageRecord::read(&dir.join(crate::stages::StageId::Sam3.name()))
+                    .ok()
+                    .flatten()
+                    .map(|r| r.fingerprint);
             cache.insert(d.item.clone(), (masks.iter().map(|m| m.id).collect(), labels, fp));
         }
         let (ids, matched, fp) = &cache[&d.item];

@@ -474,7 +474,8 @@ impl StageWriter {
     /// previous result: call it only when [`StageWriter::previous_is_fresh`] is false).
     pub fn fail(mut self, mut record: StageRecord) -> Result<(), StoreError> {
         remove_dir_if_there(&self.staging)?;
-        fs::create_dir_all(&self.staging).map_err(store_err("creating directory", &self.staging))?;
+        fs::create_dir_all(&self.staging)
+            .map_err(store_err("creating directory", &self.staging))?;
         record.artifacts.clear();
         let path = self.staging.join(STAGE_RECORD);
         write_atomic(&path, &record_bytes(&record, &path)?)?;
@@ -487,7 +488,8 @@ impl StageWriter {
         if self.dir.is_dir() {
             fs::rename(&self.dir, &old).map_err(store_err("setting aside", &self.dir))?;
         }
-        fs::rename(&self.staging, &self.dir).map_err(store_err("renaming into place", &self.dir))?;
+        fs::rename(&self.staging, &self.dir)
+            .map_err(store_err("renaming into place", &self.dir))?;
         self.done = true;
         remove_dir_if_there(&old)
     }

@@ -57,7 +57,11 @@ fn datasets_lists_every_collision_every_non_image_hidden_folder_and_bad_viewpoin
     assert!(out.contains(".hidden: hidden folder"), "{out}");
     // `run` refuses the input and names both collisions.
     let o = Curate::fixtures_run(&input, &t.path().join("W")).only("project").expect(1);
-    assert!(o.stderr().contains("folder/s/a_b") && o.stderr().contains("folder/s/c_d"), "{}", o.stderr());
+    assert!(
+        o.stderr().contains("folder/s/a_b") && o.stderr().contains("folder/s/c_d"),
+        "{}",
+        o.stderr()
+    );
 
     // Realsee3D: a viewpoints.txt entry naming no panorama is said.
     let r = t.path().join("realsee/scene_00001");
@@ -75,13 +79,18 @@ fn synth_into_an_existing_folder_is_refused_and_bad_options_are_usage_errors() {
     let t = tmp();
     let out = t.path().join("s");
     let synth = |extra: &[&str]| {
-        Curate::new("synth").arg("--out").arg(&out).args(["--scenes", "1", "--panos", "1", "--width", "64"]).args(extra)
+        Curate::new("synth")
+            .arg("--out")
+            .arg(&out)
+            .args(["--scenes", "1", "--panos", "1", "--width", "64"])
+            .args(extra)
     };
     synth(&[]).expect(0);
     let before = tree(&out);
     let o = synth(&["--seed", "9"]).expect(1);
     assert!(o.stderr().contains("exists and is not empty"), "{}", o.stderr());
     assert_eq!(tree(&out), before, "nothing mixed in");
-    let o = Curate::new("synth").arg("--out").arg(t.path().join("n")).args(["--width", "63"]).expect(1);
+    let o =
+        Curate::new("synth").arg("--out").arg(t.path().join("n")).args(["--width", "63"]).expect(1);
     assert!(o.stderr().contains("--width"), "{}", o.stderr());
 }

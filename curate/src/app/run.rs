@@ -179,9 +179,7 @@ pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
         // The exit says what happened: a signal that came when every item had finished
         // cut nothing short.
         if summary.totals.values().any(|t| t.aborted > 0) {
-            crate::say!(
-                "stopped by {sig}: finished items are kept; run the same command to go on"
-            );
+            crate::say!("stopped by {sig}: finished items are kept; run the same command to go on");
             return Ok(code);
         }
         crate::say!("{sig} received after every item had finished: nothing was cut short");

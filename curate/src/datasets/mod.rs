@@ -189,7 +189,9 @@ pub enum DatasetError {
         known: String,
     },
     /// Inputs map to the same sanitised key.
-    #[error("{count} item name(s) are taken by more than one input: {list}; rename all but one of each")]
+    #[error(
+        "{count} item name(s) are taken by more than one input: {list}; rename all but one of each"
+    )]
     Collision {
         /// How many keys collide.
         count: usize,
@@ -343,7 +345,11 @@ pub fn discover_listing(input: &Path, only: Option<&str>) -> Result<Discovery, D
     discover_with(input, only, true)
 }
 
-fn discover_with(input: &Path, only: Option<&str>, listing: bool) -> Result<Discovery, DatasetError> {
+fn discover_with(
+    input: &Path,
+    only: Option<&str>,
+    listing: bool,
+) -> Result<Discovery, DatasetError> {
     if let Some(name) = only
         && !ADAPTERS.contains(&name)
     {
@@ -485,7 +491,11 @@ fn check_collisions(disc: &Discovery) -> Result<(), DatasetError> {
         list: format!(
             "{}{}",
             list.join("; "),
-            if more > 0 { format!("; … and {more} more (`curate datasets` lists all)") } else { String::new() }
+            if more > 0 {
+                format!("; … and {more} more (`curate datasets` lists all)")
+            } else {
+                String::new()
+            }
         ),
     })
 }

@@ -359,7 +359,9 @@ impl StageRun for VerifyStage {
                     h.abort();
                     break None;
                 }
-                let tick = tokio::time::timeout(std::time::Duration::from_millis(100), &mut h);
+                let tick = async {
+                    tokio::time::timeout(std::time::Duration::from_millis(100), &mut h).await
+                };
                 if let Ok(r) = verifier.runtime.block_on(tick) {
                     break Some(r);
                 }
