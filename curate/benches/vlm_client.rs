@@ -31,7 +31,7 @@ fn client(url: String, concurrency: usize) -> Client {
         breaker_threshold: 1000,
         breaker_wait: Duration::from_secs(1),
         endpoint_cooldown: Duration::from_secs(30),
-        sampling: Sampling { temperature: 0.0, top_p: 1.0, max_tokens: 64, seed: 0 },
+        sampling: Sampling::greedy(0.0, 1.0, 64, 0),
         ..ClientConfig::new(Vec::new(), "")
     })
     .unwrap_or_else(|e| panic!("{e}"))
@@ -111,7 +111,7 @@ fn bench(c: &mut Criterion) {
     g.bench_function("encode_jpeg_q92", |b| {
         b.iter(|| black_box(curate::imageio::jpeg_rgb("crop", &crop, 92).map(|v| v.len())))
     });
-    let s = Sampling { temperature: 0.0, top_p: 1.0, max_tokens: 512, seed: 0 };
+    let s = Sampling::greedy(0.0, 1.0, 512, 0);
     g.bench_function("request_body_base64", |b| {
         b.iter(|| {
             black_box(

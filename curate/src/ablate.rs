@@ -306,7 +306,12 @@ pub fn markdown(a: &Ablation) -> String {
     {
         md.push_str(&format!("\nPaper: {src}.\n"));
     }
-    md.push_str("\n### Curation steps (mIoU in %; verifier removals)\n\n| setting | PanSt3R raw | + SAM3 | + VLM | wrong removed | correct removed |\n|---|---|---|---|---|---|\n");
+    // Relabelling settings (`verify.on_incorrect = "relabel"`) add what the class question did.
+    let relabels = a.scores.iter().filter_map(|x| x.verifier.as_ref()).any(|v| {
+        v.relabelled_right + v.relabelled_wrong > 0
+    });
+    md.push_str("\n### Curation steps (mIoU in %; verifier removals)\n\n| setting | PanSt3R raw | + SAM3 | + VLM | wrong removed | correct removed |");
+    md.push_str(if relabels { " relabelled right | relabelled wrong | recovered |\n|---|---|---|---|---|---|---|---|---|\n" } else { "\n|---|---|---|---|---|---|\n" });
     let frac = |a: u64, b: u64| {
         if b == 0 {
             "-".to_string()
@@ -322,12 +327,22 @@ pub fn markdown(a: &Ablation) -> String {
             None => ("-".into(), "-".into()),
         };
         md.push_str(&format!(
-            "| {} | {} | {} | {} | {wr} | {cr} |\n",
+            "| {} | {} | {} | {} | {wr} | {cr} |",
             s.name,
             m("raw"),
             m("matched"),
             m("verified")
         ));
+        if relabels {
+            match &v {
+                Some(v) => md.push_str(&format!(
+                    " {} | {} | {} |",
+                    v.relabelled_right, v.relabelled_wrong, v.recovered
+                )),
+                None => md.push_str(" - | - | - |"),
+            }
+        }
+        md.push('\n');
     }
     if let Some(c) = a.paper.as_ref().and_then(|p| p.get("curation")).filter(|c| !c.is_null()) {
         let g =
@@ -339,12 +354,13 @@ pub fn markdown(a: &Ablation) -> String {
             })
         };
         md.push_str(&format!(
-            "| paper | {} | {} | {} | {} | {} |\n",
+            "| paper | {} | {} | {} | {} | {} |{}\n",
             g("raw"),
             g("matched"),
             g("verified"),
             r("wrong_removed"),
-            r("correct_removed")
+            r("correct_removed"),
+            if relabels { " - | - | - |" } else { "" }
         ));
         if let Some(src) =
             a.paper.as_ref().and_then(|p| p.get("curation_source")).and_then(|s| s.as_str())

@@ -271,6 +271,10 @@ pub static INSTANCES_MATCHED: Artifact<Gray16Png> =
 /// `verify/verdicts.jsonl`.
 pub static VERDICTS: Artifact<Jsonl<VerdictRecord>> =
     Artifact::new(StageId::Verify, "verdicts.jsonl");
+/// `verify/labelled.jsonl`: unlabelled masks asked the class question
+/// (`verify.label_unlabelled`; absent otherwise).
+pub static LABELLED: Artifact<Jsonl<crate::stages::verify::LabelledRecord>> =
+    Artifact::new(StageId::Verify, "labelled.jsonl");
 /// `verify/semantic_verified.png`.
 pub static SEMANTIC_VERIFIED: Artifact<GrayPng> =
     Artifact::new(StageId::Verify, "semantic_verified.png");

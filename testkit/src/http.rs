@@ -341,6 +341,67 @@ fn honoured_constraint(p: Profile, v: &Value) -> Option<bool> {
     }
 }
 
+/// Whether the first request carries the answer schema (`reasoning` string with a
+/// `maxLength`, `answer` enum exactly Correct/Incorrect) where this server reads it: vLLM
+/// `structured_outputs.json` or `response_format`, llama-server top-level `json_schema` or
+/// `response_format`, SGLang `response_format` with a `name`, Ollama and a generic server
+/// `response_format`. A schema elsewhere is dropped, as the real server drops it.
+fn honoured_schema(p: Profile, v: &Value) -> bool {
+    let rf = (v.pointer("/response_format/type").and_then(Value::as_str) == Some("json_schema"))
+        .then(|| v.pointer("/response_format/json_schema/schema"))
+        .flatten();
+    let named = v.pointer("/response_format/json_schema/name").is_some_and(Value::is_string);
+    let schema = match p {
+        Profile::Vllm => v.pointer("/structured_outputs/json").or(rf),
+        Profile::Llamacpp => v.get("json_schema").or(rf),
+        Profile::Sglang => rf.filter(|_| named),
+        Profile::Ollama | Profile::Generic => rf,
+    };
+    schema.is_some_and(|s| {
+        s.pointer("/properties/answer/enum") == Some(&json!(["Correct", "Incorrect"]))
+            && s.pointer("/properties/reasoning/type") == Some(&json!("string"))
+            && s.pointer("/properties/reasoning/maxLength").is_some_and(Value::is_u64)
+    })
+}
+
+/// The options a class question's reply is constrained to, where this server reads the
+/// constraint: vLLM `structured_outputs.choice`, SGLang `regex` (a plain alternation),
+/// else a `response_format` schema with a `class` enum. `Some((options, json))`.
+fn class_constraint(p: Profile, v: &Value) -> Option<(Vec<String>, bool)> {
+    let strings = |a: &Value| -> Option<Vec<String>> {
+        a.as_array().map(|a| a.iter().filter_map(Value::as_str).map(str::to_string).collect())
+    };
+    let rf_enum = (v.pointer("/response_format/type").and_then(Value::as_str) == Some("json_schema"))
+        .then(|| v.pointer("/response_format/json_schema/schema/properties/class/enum"))
+        .flatten()
+        .and_then(strings)
+        .map(|o| (o, true));
+    match p {
+        Profile::Vllm => v.pointer("/structured_outputs/choice").and_then(strings).map(|o| (o, false)).or(rf_enum),
+        Profile::Sglang => {
+            let re = v.get("regex").and_then(Value::as_str)?;
+            let inner = re.strip_prefix('(')?.strip_suffix(')')?;
+            let opts = inner.split('|').map(|o| o.replace('\\', "")).collect();
+            Some((opts, false))
+        }
+        Profile::Llamacpp | Profile::Ollama | Profile::Generic => rf_enum,
+    }
+}
+
+/// The options a class question lists (the quoted names after "Which of these").
+fn listed_options(question: &str) -> Option<Vec<String>> {
+    let rest = &question[question.find("Which of these")?..];
+    let line = rest.lines().next()?;
+    Some(line.split('"').skip(1).step_by(2).map(str::to_string).collect())
+}
+
+/// The error model: whether the judge errs on this question (a seeded hash of the image
+/// and the question against `error_rate`).
+fn errs(state: &State, image: &[u8], question: &str, salt: &str) -> bool {
+    crate::errs(state.options.error_rate, state.options.error_seed, image, question, salt)
+}
+
+
 /// Whether the request turns thinking off the way this server takes it.
 fn thinking_off(p: Profile, v: &Value) -> bool {
     let effort_none = v.get("reasoning_effort").and_then(Value::as_str) == Some("none")
@@ -419,6 +480,9 @@ async fn chat(state: &State, body: &[u8]) -> Option<Reply> {
     if let Some(text) = state.fixed_reply.lock().ok().and_then(|r| r.clone()) {
         return Some(Reply::json(200, completion(state, plain(&text), "stop")));
     }
+    if let Some(listed) = listed_options(&question) {
+        return class_answer(state, &v, &question, image.as_deref(), &listed);
+    }
     let Some(label) = label_of(&question) else {
         return error(p, 400, "no quoted label in the question");
     };
@@ -432,7 +496,7 @@ async fn chat(state: &State, body: &[u8]) -> Option<Reply> {
     let rgb = img.to_rgb8();
     let (w, h) = (rgb.width() as usize, rgb.height() as usize);
     let j = judge(rgb.as_raw(), w, h);
-    let ok = j.class == Some(label.as_str());
+    let ok = (j.class == Some(label.as_str())) != errs(state, &bytes, &question, "verdict");
     let word = if ok { "Correct" } else { "Incorrect" };
     let other = if ok { "Incorrect" } else { "Correct" };
     let thinking = state.options.style == Style::Thinking;
@@ -531,6 +595,18 @@ async fn chat(state: &State, body: &[u8]) -> Option<Reply> {
             _ => {}
         }
     }
+    if honoured_schema(p, &v) {
+        state.schema_answers.fetch_add(1, Ordering::SeqCst);
+        let reasoning = steps.trim_end_matches("\n3.").replace('\n', " ");
+        let answer = json!({"reasoning": reasoning, "answer": word}).to_string();
+        if thinking {
+            return Some(Reply::json(
+                200,
+                completion(state, with_reasoning(state, &trace, Some(&answer)), "stop"),
+            ));
+        }
+        return Some(Reply::json(200, completion(state, plain(&answer), "stop")));
+    }
     if thinking {
         let answer = format!("**Answer: {word}**");
         return Some(Reply::json(
@@ -539,4 +615,45 @@ async fn chat(state: &State, body: &[u8]) -> Option<Reply> {
         ));
     }
     Some(Reply::json(200, completion(state, plain(&format!("{steps} {word}")), "stop")))
+}
+
+/// The class question: the judge's class if listed, else "none of these" (the last
+/// option), or, where the error model errs, another option; constrained replies are the
+/// bare option (choice, regex) or `{"class": …}` (schema), an unconstrained one is a
+/// sentence.
+fn class_answer(
+    state: &State,
+    v: &Value,
+    question: &str,
+    image: Option<&[u8]>,
+    listed: &[String],
+) -> Option<Reply> {
+    let p = state.options.profile;
+    state.class_questions.fetch_add(1, Ordering::SeqCst);
+    let Some(bytes) = image else { return error(p, 400, "no image in the request") };
+    let Ok(img) = image::load_from_memory(bytes) else {
+        return error(p, 400, "image does not decode");
+    };
+    let rgb = img.to_rgb8();
+    let j = judge(rgb.as_raw(), rgb.width() as usize, rgb.height() as usize);
+    let none = listed.last().cloned().unwrap_or_default();
+    let right = j
+        .class
+        .and_then(|c| listed.iter().find(|o| o.as_str() == c).cloned())
+        .unwrap_or(none);
+    let chosen = if errs(state, bytes, question, "class") && listed.len() > 1 {
+        let k = listed.iter().position(|o| *o == right).unwrap_or(0);
+        listed[(k + 1) % listed.len()].clone()
+    } else {
+        right
+    };
+    let plain = |text: &str| json!({"role": "assistant", "content": text});
+    let text = match class_constraint(p, v) {
+        Some((options, json)) if options == listed => {
+            state.class_constrained.fetch_add(1, Ordering::SeqCst);
+            if json { json!({"class": chosen}).to_string() } else { chosen }
+        }
+        _ => format!("The outlined object looks like a {chosen}, I think."),
+    };
+    Some(Reply::json(200, completion(state, plain(&text), "stop")))
 }

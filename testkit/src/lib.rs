@@ -125,6 +125,49 @@ impl Rule {
     }
 }
 
+/// The error model: whether a judge erring on `rate` of the questions errs on this one. A
+/// seeded hash of the image, the question and `salt` (the kind of question) decides, so the
+/// same question errs the same way on every run.
+pub fn errs(rate: f64, seed: u64, image: &[u8], question: &str, salt: &str) -> bool {
+    if rate <= 0.0 {
+        return false;
+    }
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325 ^ seed.wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    for b in image.iter().chain(question.as_bytes()).chain(salt.as_bytes()) {
+        h ^= u64::from(*b);
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h ^= h >> 33;
+    h = h.wrapping_mul(0xff51_afd7_ed55_8ccd);
+    h ^= h >> 33;
+    ((h >> 11) as f64 / (1u64 << 53) as f64) < rate
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_error_model_errs_on_its_share_the_same_way_every_time() {
+        let n = 4000;
+        let erring = (0..n)
+            .filter(|i| super::errs(0.2, 7, format!("img{i}").as_bytes(), "q", "verdict"))
+            .count();
+        assert!((700..=900).contains(&erring), "{erring} of {n} at 20%");
+        let again = (0..n)
+            .filter(|i| super::errs(0.2, 7, format!("img{i}").as_bytes(), "q", "verdict"))
+            .count();
+        assert_eq!(erring, again, "seeded");
+        let other_seed = (0..n)
+            .filter(|i| {
+                super::errs(0.2, 7, format!("img{i}").as_bytes(), "q", "verdict")
+                    != super::errs(0.2, 8, format!("img{i}").as_bytes(), "q", "verdict")
+            })
+            .count();
+        assert!(other_seed > 100, "another seed errs on other questions");
+        assert!(!super::errs(0.0, 7, b"x", "q", "verdict"));
+        assert!(super::errs(1.0, 7, b"x", "q", "verdict"));
+    }
+}
+
 /// Which real server the test server behaves like.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Profile {
@@ -197,6 +240,13 @@ pub struct ServerOptions {
     pub aliases: Vec<String>,
     /// Ollama's `OLLAMA_MAX_QUEUE`.
     pub max_queue: usize,
+    /// The judge errs on this share of questions, both ways (a right label judged
+    /// Incorrect, a wrong one Correct, a class question answered with another option):
+    /// decided per question by a hash of `error_seed`, the image and the question, so a
+    /// rerun errs on the same ones.
+    pub error_rate: f64,
+    /// The error model's seed.
+    pub error_seed: u64,
 }
 
 impl Default for ServerOptions {
@@ -210,6 +260,8 @@ impl Default for ServerOptions {
             loading_ms: 0,
             aliases: Vec::new(),
             max_queue: 512,
+            error_rate: 0.0,
+            error_seed: 0,
         }
     }
 }
@@ -228,6 +280,9 @@ pub struct State {
     followups: AtomicU64,
     followups_constrained: AtomicU64,
     followups_thinking_off: AtomicU64,
+    schema_answers: AtomicU64,
+    class_questions: AtomicU64,
+    class_constrained: AtomicU64,
     /// Base latency of every answer, ms.
     pub latency_ms: AtomicU64,
     rules: Mutex<Vec<Rule>>,
@@ -273,6 +328,9 @@ impl TestServer {
             followups: AtomicU64::new(0),
             followups_constrained: AtomicU64::new(0),
             followups_thinking_off: AtomicU64::new(0),
+            schema_answers: AtomicU64::new(0),
+            class_questions: AtomicU64::new(0),
+            class_constrained: AtomicU64::new(0),
             options,
             latency_ms: AtomicU64::new(0),
             rules: Mutex::new(Vec::new()),
@@ -339,6 +397,9 @@ impl TestServer {
             &self.state.followups,
             &self.state.followups_constrained,
             &self.state.followups_thinking_off,
+            &self.state.schema_answers,
+            &self.state.class_questions,
+            &self.state.class_constrained,
         ] {
             c.store(0, Ordering::SeqCst);
         }
@@ -354,6 +415,20 @@ impl TestServer {
             self.state.followups.load(Ordering::SeqCst),
             self.state.followups_constrained.load(Ordering::SeqCst),
             self.state.followups_thinking_off.load(Ordering::SeqCst),
+        )
+    }
+
+    /// First requests that carried the answer schema the way this profile reads it (and
+    /// were answered by it).
+    pub fn schema_answers(&self) -> u64 {
+        self.state.schema_answers.load(Ordering::SeqCst)
+    }
+
+    /// Class questions received, and those constrained the way this profile reads it.
+    pub fn class_questions(&self) -> (u64, u64) {
+        (
+            self.state.class_questions.load(Ordering::SeqCst),
+            self.state.class_constrained.load(Ordering::SeqCst),
         )
     }
 

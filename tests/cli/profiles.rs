@@ -300,3 +300,27 @@ fn a_huge_reply_is_a_failed_request_and_nothing_large_is_written() {
         "peak RSS {small} KiB with 10 MB replies, {large} KiB with 200 MB"
     );
 }
+
+#[test]
+fn schema_answers_reach_every_profile_through_its_own_mechanism() {
+    for profile in PROFILES {
+        for style in [Style::Instruct, Style::Thinking] {
+            let (srv, model) = server(profile, style, |_| {});
+            let t = tmp();
+            let w = t.path().join("W");
+            let what = format!("{profile:?} {style:?} schema");
+            let o = run_with(&w, &srv.base_url(), &model, &["--set", "verify.answer=\"schema\""]);
+            assert_eq!(code(&o), 0, "{what}: {}", text(&o.stderr));
+            let recs = assert_judged(&w, &what);
+            // The server read the schema where it reads one, so every answer is the JSON
+            // object and none needs the follow-up.
+            assert_eq!(srv.schema_answers(), recs.len() as u64, "{what}");
+            assert_eq!(srv.followups().0, 0, "{what}");
+            for r in &recs {
+                let reply: serde_json::Value =
+                    serde_json::from_str(r["reply"].as_str().unwrap()).unwrap();
+                assert!(reply["reasoning"].is_string() && reply["answer"].is_string(), "{what}: {r}");
+            }
+        }
+    }
+}

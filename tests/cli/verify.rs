@@ -415,3 +415,83 @@ fn crops_of_a_real_room_outline_the_mask_and_show_context() {
     }
     assert!(checked >= 4, "{checked} masks checked");
 }
+
+#[test]
+fn relabel_asks_the_candidate_classes_and_takes_the_answer_and_eval_counts_it() {
+    let srv = server();
+    let t = tmp();
+    let w = t.path().join("W");
+    let sets = ["--set", "verify.on_incorrect=\"relabel\"", "--set", "verify.label_unlabelled=true"];
+    let o = pipeline(&w, "synth/scene_0000/*", &srv, &sets);
+    assert_eq!(code(&o), 0, "{}", text(&o.stderr));
+    let (asked, constrained) = srv.class_questions();
+    assert!(asked > 0, "class questions asked");
+    assert_eq!(asked, constrained, "every class question carries the constraint");
+    let none = "none of these";
+    let mut relabelled = 0u64;
+    let mut class_records = Vec::new();
+    for (k, v) in tree(&w.join("work")) {
+        let Some(item) = k.strip_suffix("verify/verdicts.jsonl").or(k.strip_suffix("verify/labelled.jsonl")) else {
+            continue;
+        };
+        let item = w.join("work").join(item);
+        for line in String::from_utf8(v).unwrap().lines() {
+            let r: serde_json::Value = serde_json::from_str(line).unwrap();
+            let answer = if k.ends_with("labelled.jsonl") { r.clone() } else {
+                let Some(a) = r.get("relabel") else {
+                    // Only an Incorrect verdict is asked again.
+                    continue;
+                };
+                assert_eq!(r["verdict"], "incorrect", "{r}");
+                a.clone()
+            };
+            class_records.push((item.clone(), r.clone(), answer));
+        }
+    }
+    assert!(!class_records.is_empty());
+    for (item, r, a) in &class_records {
+        let cands: Vec<&str> = a["candidates"].as_array().unwrap().iter().map(|c| c.as_str().unwrap()).collect();
+        assert_eq!(cands.last(), Some(&none), "{a}");
+        if let Some(l) = r["label"].as_str() {
+            assert!(!cands.contains(&l), "the label itself is no candidate: {r}");
+        }
+        let crop = rgb(&item.join(r["crop"].as_str().unwrap()));
+        let j = testkit::judge(crop.as_raw(), crop.width() as usize, crop.height() as usize);
+        let want = j.class.filter(|c| cands.contains(c)).unwrap_or(none);
+        assert_eq!(a["chosen"], want, "the judge's class when offered, else none: {r}");
+        let took = want != none;
+        assert_eq!(a["label_id"].is_u64(), took, "{a}");
+        if r.get("verdict").is_some() {
+            assert_eq!(r["removed"], !took, "{r}");
+        }
+        relabelled += u64::from(took);
+    }
+    assert!(relabelled > 0, "some masks took another class");
+    let o = curate_out(&["eval", "--out", s(&w), "--gt", s(&fixture("synth")), "--dataset", "synth", "--json"]);
+    let e: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let ver = &e["verifier"];
+    let counted = ver["relabelled_right"].as_u64().unwrap() + ver["relabelled_wrong"].as_u64().unwrap();
+    assert_eq!(counted, relabelled, "{ver}");
+    assert!(ver["recovered"].as_u64().unwrap() <= ver["relabelled_right"].as_u64().unwrap());
+}
+
+#[test]
+fn an_erring_judge_errs_both_ways() {
+    let opts = testkit::ServerOptions { error_rate: 1.0, error_seed: 3, ..Default::default() };
+    let srv = TestServer::start_with(0, "curate-test-vlm", opts).unwrap();
+    let t = tmp();
+    let w = t.path().join("W");
+    let o = pipeline(&w, "synth/scene_0000/pano_00", &srv, &[]);
+    assert_eq!(code(&o), 0, "{}", text(&o.stderr));
+    let item = w.join("work/synth/scene_0000/pano_00");
+    let v = verdicts(&w);
+    let (mut flipped_right, mut flipped_wrong) = (0, 0);
+    for r in &v {
+        let crop = rgb(&item.join(r["crop"].as_str().unwrap()));
+        let j = testkit::judge(crop.as_raw(), crop.width() as usize, crop.height() as usize);
+        let right = j.class == r["label"].as_str();
+        assert_eq!(r["verdict"], if right { "incorrect" } else { "correct" }, "{r}");
+        if right { flipped_right += 1 } else { flipped_wrong += 1 }
+    }
+    assert!(flipped_right > 0 && flipped_wrong > 0, "{flipped_right} right, {flipped_wrong} wrong");
+}

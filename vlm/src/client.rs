@@ -59,6 +59,9 @@ pub struct ClientConfig {
     /// How long [`Client::wait_ready`] waits for a server that is still loading (closed
     /// port, 503 "Loading model").
     pub ready_timeout: Duration,
+    /// The first request carries [`crate::answer_schema`] (`verify.answer = "schema"`), with
+    /// each server's own mechanism; off, the answer is free text (the paper's).
+    pub schema_answer: bool,
 }
 
 impl ClientConfig {
@@ -79,11 +82,12 @@ impl ClientConfig {
             breaker_threshold: 16,
             breaker_wait: Duration::from_secs(60),
             endpoint_cooldown: Duration::from_secs(30),
-            sampling: Sampling { temperature: 0.0, top_p: 1.0, max_tokens: 512, seed: 0 },
+            sampling: Sampling::greedy(0.0, 1.0, 512, 0),
             server: None,
             max_reply_bytes: 256 * 1024,
             stored_reply_bytes: 16 * 1024,
             ready_timeout: Duration::from_secs(300),
+            schema_answer: false,
         }
     }
 }
@@ -902,7 +906,13 @@ impl Client {
         let failed = |what: (u16, String)| {
             if what.0 == 0 { what.1 } else { format!("HTTP {}: {}", what.0, what.1) }
         };
-        let v = match self.send(Body::Fixed(&body), &mut attempts, &mut endpoint).await? {
+        let with_schema = |server: ServerKind| {
+            let mut b = body.clone();
+            server.apply_answer_schema(&mut b);
+            b
+        };
+        let first = if self.cfg.schema_answer { Body::PerServer(&with_schema) } else { Body::Fixed(&body) };
+        let v = match self.send(first, &mut attempts, &mut endpoint).await? {
             Ok(v) => v,
             Err(why) => {
                 return Ok(Outcome {
@@ -971,5 +981,6 @@ impl Client {
     }
 }
 
+pub(crate) mod choose;
 #[cfg(test)]
 mod tests;

@@ -15,11 +15,18 @@ mod profile;
 mod request;
 mod text;
 
+pub use client::choose::{Choice, class_question, read_choice};
 pub use client::{Client, ClientConfig, EndpointHealth, Health, Outcome, Usage, Verdict};
 pub use error::VlmError;
 pub use parse::{Parsed, answer_text, parse_verdict, strip_think};
-pub use profile::{Constraint, Listing, ServerKind};
-pub use request::{FOLLOWUP_MAX_TOKENS, PROBE_PNG, Sampling, chat_body, followup_body, probe_body};
+pub use profile::{
+    Constraint, Listing, REASONING_MAX_CHARS, ServerKind, alternatives_regex, answer_schema,
+    class_schema,
+};
+pub use request::{
+    FOLLOWUP_MAX_TOKENS, PROBE_PNG, Preset, Sampling, THINKING_MAX_TOKENS, chat_body, followup_body,
+    probe_body,
+};
 pub use text::bound_text;
 
 /// The paper's verifier prompt (PanoSeg3R appendix, "VLM Filtering"), verbatim; `{lbl}` is

@@ -78,6 +78,19 @@ fn normalize(s: &str) -> String {
         };
         out.extend(m.to_lowercase());
     }
+    // Chinese writes no spaces: the verdict words and "whether" become words of their own.
+    for (zh, en) in [
+        ("是否正确", " whether correct "),
+        ("是否", " whether "),
+        ("不正确", " incorrect "),
+        ("不对", " incorrect "),
+        ("错误", " incorrect "),
+        ("正确", " correct "),
+    ] {
+        if out.contains(zh) {
+            out = out.replace(zh, en);
+        }
+    }
     out
 }
 
@@ -118,8 +131,20 @@ fn tokenize(s: &str) -> Vec<Token<'_>> {
             out.push(Token { tok: Tok::Word(&s[at..end]), at });
             i = j;
         } else {
+            let spaced = |k: Option<&(usize, char)>| k.is_none_or(|n| n.1.is_whitespace());
             if c == '\n' {
                 out.push(Token { tok: Tok::Newline, at });
+            } else if c == '-'
+                && (spaced(i.checked_sub(1).and_then(|k| chars.get(k)))
+                    || spaced(chars.get(i + 1))
+                    || chars.get(i + 1).is_some_and(|n| n.1 == '-'))
+            {
+                // A dash between words ("not a table - the label is correct") ends a
+                // clause; a hyphen inside a word ("semi-correct") does not.
+                while chars.get(i + 1).is_some_and(|n| n.1 == '-') {
+                    i += 1;
+                }
+                out.push(Token { tok: Tok::Sym(DASH), at });
             } else if !c.is_whitespace() {
                 out.push(Token { tok: Tok::Sym(c), at });
             }
@@ -128,6 +153,9 @@ fn tokenize(s: &str) -> Vec<Token<'_>> {
     }
     out
 }
+
+/// A dash standing between words (`-`, `--`, `—` with space around).
+const DASH: char = '\u{2014}';
 
 /// Quotes, emphasis and brackets: what wraps a word without changing what it says.
 fn decoration(t: Tok<'_>) -> bool {
@@ -143,7 +171,7 @@ fn sentence_end(t: Tok<'_>) -> bool {
 
 fn clause_end(t: Tok<'_>) -> bool {
     sentence_end(t)
-        || matches!(t, Tok::Sym(',' | ':' | '(' | ')'))
+        || matches!(t, Tok::Sym(',' | ':' | '(' | ')' | DASH))
         || matches!(
             t,
             Tok::Word("but" | "however" | "although" | "though" | "whereas" | "yet" | "while")
@@ -157,10 +185,22 @@ fn word(t: Tok<'_>) -> Option<&str> {
     }
 }
 
+/// The verdict words, also in Spanish and German (Chinese is rewritten by [`normalize`]).
 fn verdict_word(t: Tok<'_>) -> Option<bool> {
     match t {
-        Tok::Word("correct") => Some(true),
-        Tok::Word("incorrect") => Some(false),
+        Tok::Word("correct" | "correcto" | "correcta" | "korrekt" | "richtig") => Some(true),
+        Tok::Word(
+            "incorrect" | "incorrecto" | "incorrecta" | "inkorrekt" | "unrichtig" | "falsch",
+        ) => Some(false),
+        _ => None,
+    }
+}
+
+/// `yes`/`no` (also Spanish and German): `Some(true)` for yes.
+fn yes_no(t: Tok<'_>) -> Option<bool> {
+    match t {
+        Tok::Word("yes" | "sí" | "si" | "ja") => Some(true),
+        Tok::Word("no" | "nein") => Some(false),
         _ => None,
     }
 }
@@ -190,7 +230,89 @@ fn negator(w: &str) -> bool {
             | "shouldnt"
             | "couldnt"
             | "aint"
+            | "no"
+            | "nothing"
+            | "none"
+            | "nobody"
+            | "nowhere"
+            | "nicht"
+            | "kein"
+            | "keine"
+            | "nie"
+            | "nunca"
     ) || w.ends_with("n't")
+}
+
+/// Negators that put the whole clause under them: a negative subject (`nothing suggests
+/// …`, `no part of it makes … correct`, `none of …`), or a negated opinion (`I do not
+/// think … is correct`, `it is not true that …`).
+fn raises_negation(w: &str, next: Option<&str>) -> bool {
+    let opinion = matches!(
+        next,
+        Some(
+            "think"
+                | "believe"
+                | "consider"
+                | "say"
+                | "agree"
+                | "feel"
+                | "find"
+                | "see"
+                | "deem"
+                | "regard"
+                | "true"
+                | "accept"
+                | "call"
+                | "claim"
+        )
+    );
+    let evidence = matches!(
+        next,
+        Some(
+            "reason"
+                | "part"
+                | "sign"
+                | "evidence"
+                | "way"
+                | "aspect"
+                | "feature"
+                | "indication"
+                | "cue"
+                | "cues"
+                | "basis"
+                | "grounds"
+                | "means"
+                | "element"
+        )
+    );
+    matches!(w, "nothing" | "none" | "nobody")
+        || matches!(w, "no" | "kein" | "keine") && evidence
+        || negator(w) && opinion
+}
+
+/// `no doubt`, `nothing wrong`, `not only`: a negator that negates something else.
+fn negates_other(w: &str, next: Option<&str>) -> bool {
+    let Some(n) = next else { return false };
+    let other = matches!(
+        n,
+        "doubt"
+            | "question"
+            | "questions"
+            | "wonder"
+            | "problem"
+            | "problems"
+            | "issue"
+            | "issues"
+            | "mistake"
+            | "wrong"
+            | "amiss"
+            | "off"
+            | "objection"
+            | "concern"
+            | "concerns"
+    );
+    let only = matches!(w, "not" | "nicht") && matches!(n, "only" | "just" | "merely" | "nur");
+    only || other && matches!(w, "no" | "nothing" | "not" | "none" | "isn't" | "isnt")
 }
 
 fn hedge(w: &str) -> bool {
@@ -218,6 +340,14 @@ fn hedge(w: &str) -> bool {
             | "sort"
             | "borderline"
             | "debatably"
+            | "could"
+            | "might"
+            | "quizás"
+            | "quizá"
+            | "quizas"
+            | "probablemente"
+            | "vielleicht"
+            | "wahrscheinlich"
     )
 }
 
@@ -473,8 +603,24 @@ impl<'a> Reader<'a> {
         (start, end)
     }
 
+    /// Where the clause holding `i` starts: after a clause end, except the `but` of
+    /// `anything but`; `and` before a new subject (`and the label is…`) also starts one.
     fn clause_start(&self, i: usize) -> usize {
-        (0..i).rev().find(|&j| clause_end(self.tok(j))).map_or(0, |j| j + 1)
+        (0..i)
+            .rev()
+            .find(|&j| {
+                let t = self.tok(j);
+                let prev = j.checked_sub(1).map(|p| self.tok(p));
+                let next = self.toks.get(j + 1).map(|n| n.tok);
+                let anything_but = t == Tok::Word("but") && prev == Some(Tok::Word("anything"));
+                let and_new_subject = t == Tok::Word("and")
+                    && matches!(
+                        next,
+                        Some(Tok::Word("the" | "it" | "this" | "that" | "so" | "thus" | "hence"))
+                    );
+                clause_end(t) && !anything_but || and_new_subject
+            })
+            .map_or(0, |j| j + 1)
     }
 
     /// The mention at `i` is a question: `is it correct?`.
@@ -490,16 +636,29 @@ impl<'a> Reader<'a> {
         let recent = &words[words.len().saturating_sub(6)..];
         let mut negated = false;
         let mut hedged = recent.iter().rev().take(3).any(|w| hedge(w));
-        for (k, w) in recent.iter().enumerate() {
-            if negator(w) {
+        // Further back in the clause, only a negation that scopes over all of it counts.
+        let far = words.len() - recent.len();
+        for (k, w) in words[..far].iter().enumerate() {
+            let next = words.get(k + 1).copied();
+            if raises_negation(w, next) && !negates_other(w, next) {
                 negated = !negated;
-                if recent.get(k + 1).is_some_and(|n| softener(n)) {
+            }
+        }
+        for (k, w) in recent.iter().enumerate() {
+            let next = recent.get(k + 1).copied();
+            // A determiner `no` negates what follows it (`no sofa`), not the verdict, unless
+            // it stands right before it (`no es correcta`) or scopes over the clause.
+            let determiner = matches!(*w, "no" | "kein" | "keine")
+                && k + 2 < recent.len()
+                && !raises_negation(w, next);
+            if negator(w) && !negates_other(w, next) && !determiner {
+                negated = !negated;
+                if next.is_some_and(softener) {
                     hedged = true;
                 }
             }
-            let next = recent.get(k + 1).copied();
-            let no_way = *w == "no" && matches!(next, Some("way" | "longer" | "means"));
-            if no_way || *w == "far" && next == Some("from") {
+            let anything_but = *w == "anything" && next == Some("but");
+            if anything_but || *w == "far" && next == Some("from") {
                 negated = !negated;
             }
         }
@@ -564,18 +723,105 @@ impl<'a> Reader<'a> {
         opens && closes
     }
 
+    /// `the correct label`, `the **correct** one`, `a more _correct_ name`: the word names
+    /// something else (emphasis and quotes around it change nothing).
     fn attributive(&self, i: usize) -> bool {
         let next_is_noun =
-            self.toks.get(i + 1).and_then(|t| word(t.tok)).is_some_and(attributive_noun);
-        let after_article = i > 0 && matches!(self.tok(i - 1), Tok::Word("the" | "a" | "an"));
+            self.next_sig(i).and_then(|j| word(self.tok(j))).is_some_and(attributive_noun);
+        let prev = self.prev_sig(i).map(|j| self.tok(j));
+        let after_article = matches!(prev, Some(Tok::Word("the" | "a" | "an" | "more" | "most")));
         next_is_noun || after_article
     }
 
+    /// `correct: no`, `Is the label correct? -> Yes`, `correct = yes`: a key answered with
+    /// yes or no, the answer ending its sentence or clause. `Some(true)` when the key holds.
+    fn keyed_yes_no(&self, i: usize) -> Option<bool> {
+        let mut j = i + 1;
+        let mut joins = 0;
+        while j < self.toks.len() {
+            match self.tok(j) {
+                t if decoration(t) => {}
+                Tok::Sym(':' | '?' | '=' | '-' | '>' | '→' | '⇒' | DASH) => joins += 1,
+                _ => break,
+            }
+            j += 1;
+        }
+        if joins == 0 || j >= self.toks.len() {
+            return None;
+        }
+        let yes = yes_no(self.tok(j))?;
+        let ends = self.next_sig(j).is_none_or(|k| {
+            let t = self.tok(k);
+            sentence_end(t) || matches!(t, Tok::Sym(',' | ')'))
+        });
+        ends.then_some(yes)
+    }
+
+    /// A bare `yes` or `no` opening the reply or following a marker (`Answer: No`), alone in
+    /// its clause: `Some(true)` for yes.
+    fn bare_yes_no(&self, i: usize) -> Option<(bool, u8)> {
+        let yes = yes_no(self.tok(i))?;
+        let opens = self.prev_sig(i).is_none();
+        let marker = self.marker_tier(i);
+        if !opens && marker.is_none() {
+            return None;
+        }
+        let ends = self.next_sig(i).is_none_or(|k| {
+            let t = self.tok(k);
+            sentence_end(t) || matches!(t, Tok::Sym(','))
+        });
+        ends.then_some((yes, marker.unwrap_or(2)))
+    }
+
+    /// `…, so correct.`: a conclusion closing its sentence.
+    fn so_conclusion(&self, i: usize) -> bool {
+        let before = self.prev_sig(i).and_then(|j| word(self.tok(j)));
+        let concludes = matches!(before, Some("so" | "hence" | "thus" | "therefore"));
+        let ends = self.next_sig(i).is_none_or(|k| sentence_end(self.tok(k)));
+        concludes && ends
+    }
+
     fn hypothetical_context(&self, i: usize) -> bool {
-        let (start, _) = self.sentence_bounds(i);
+        let (start, end) = self.sentence_bounds(i);
         let cs = self.clause_start(i);
         (start..i).filter_map(|j| word(self.tok(j))).any(hypothetical)
             || (cs..i).filter_map(|j| word(self.tok(j))).any(asking)
+            || self.counterfactual(i)
+            || self.condition_after(i, end)
+    }
+
+    /// `would be correct`, `would have been incorrect`, `would only be Incorrect`: a modal
+    /// right before the word, with no marker naming it the answer (`the answer would be
+    /// Correct` is a verdict).
+    fn counterfactual(&self, i: usize) -> bool {
+        let cs = self.clause_start(i);
+        let words: Vec<&str> = (cs..i).filter_map(|j| word(self.tok(j))).collect();
+        let tail = &words[words.len().saturating_sub(4)..];
+        let Some(m) = tail.iter().position(|w| matches!(*w, "would" | "could" | "might")) else {
+            return false;
+        };
+        let rest_is_be = tail[m + 1..]
+            .iter()
+            .all(|w| matches!(*w, "be" | "have" | "been" | "only" | "also" | "then" | "still"));
+        rest_is_be && !tail[m + 1..].is_empty() && self.marker_tier(i).is_none()
+    }
+
+    /// A condition after the word in its clause: `it would be correct if …`, `correct
+    /// had it been …`, `correct were the outline …`.
+    fn condition_after(&self, i: usize, end: usize) -> bool {
+        let mut j = i + 1;
+        while j < end {
+            match self.tok(j) {
+                Tok::Word(w) if hypothetical(w) => return true,
+                Tok::Word("had" | "were") => {
+                    return self.prev_sig(j) == Some(i) || j > i + 1 && j == self.next_sig(i).unwrap_or(0);
+                }
+                t if clause_end(t) => return false,
+                _ => {}
+            }
+            j += 1;
+        }
+        false
     }
 }
 
@@ -626,24 +872,77 @@ fn json_verdicts(text: &str) -> Vec<(usize, usize, Option<bool>)> {
     out
 }
 
+/// Keys whose value is free text about the image, never the verdict.
+fn free_text_key(k: &str) -> bool {
+    matches!(
+        k,
+        "reasoning"
+            | "reason"
+            | "explanation"
+            | "why"
+            | "analysis"
+            | "thought"
+            | "thoughts"
+            | "thinking"
+            | "object"
+            | "label"
+            | "description"
+            | "notes"
+            | "note"
+            | "comment"
+            | "region"
+            | "step1"
+            | "step2"
+    )
+}
+
+/// The verdict of one JSON object: `{"verdict": "Correct"}` and the forms a model writes
+/// instead: any key but free text whose value is only a verdict word (`{"status":
+/// "Incorrect"}`), a yes/no or boolean under a key that names the label's fitness
+/// (`{"label_is_correct": true}`, `{"reasonable": "no"}`). Keys that disagree decide
+/// nothing.
 fn json_verdict(map: &serde_json::Map<String, serde_json::Value>) -> Option<bool> {
-    for key in ["verdict", "final_answer", "answer", "judgement", "judgment", "decision", "result"]
-    {
-        if let Some(serde_json::Value::String(s)) = map.get(key) {
-            let s: String = s.chars().filter(|c| c.is_alphanumeric() || *c == ' ').collect();
-            match s.trim() {
-                "correct" => return Some(true),
-                "incorrect" | "not correct" => return Some(false),
-                _ => {}
+    let mut seen: Option<bool> = None;
+    let mut conflict = false;
+    for (key, value) in map {
+        let k = key.to_lowercase();
+        if free_text_key(&k) {
+            continue;
+        }
+        // `incorrect` holds `correct`: the negative names first.
+        let negative_key = ["incorrect", "wrong", "mismatch", "invalid"].iter().any(|n| k.contains(n));
+        let fitness_key = negative_key
+            || ["correct", "reasonable", "valid", "match", "fits", "accurate", "appropriate", "ok"]
+                .iter()
+                .any(|n| k.contains(n));
+        let v = match value {
+            serde_json::Value::String(s) => {
+                let s: String = s.chars().filter(|c| c.is_alphanumeric() || *c == ' ').collect();
+                let s = normalize(s.trim());
+                let toks = tokenize(&s);
+                match toks.as_slice() {
+                    [t] if verdict_word(t.tok).is_some() => verdict_word(t.tok),
+                    [n, t] if n.tok == Tok::Word("not") => verdict_word(t.tok).map(|c| !c),
+                    [t] if fitness_key => {
+                        yes_no(t.tok).or(match t.tok {
+                            Tok::Word("true") => Some(true),
+                            Tok::Word("false") => Some(false),
+                            _ => None,
+                        })
+                        .map(|y| y != negative_key)
+                    }
+                    _ => None,
+                }
             }
+            serde_json::Value::Bool(b) if fitness_key => Some(*b != negative_key),
+            _ => None,
+        };
+        if let Some(v) = v {
+            conflict |= seen.is_some_and(|s| s != v);
+            seen = Some(v);
         }
     }
-    for key in ["correct", "is_correct"] {
-        if let Some(serde_json::Value::Bool(b)) = map.get(key) {
-            return Some(*b);
-        }
-    }
-    None
+    if conflict { None } else { seen }
 }
 
 fn decide(text: &str) -> Parsed {
@@ -662,8 +961,23 @@ fn decide(text: &str) -> Parsed {
         .collect();
     let mut skip = vec![false; r.toks.len()];
     for i in 0..r.toks.len() {
+        if let Some((yes, tier)) = r.bare_yes_no(i) {
+            let polarity = if yes { Polarity::Correct } else { Polarity::Incorrect };
+            found.push((r.toks[i].at, Mention { tier, polarity }));
+            continue;
+        }
         let Some(correct) = verdict_word(r.tok(i)) else { continue };
         if skip[i] {
+            continue;
+        }
+        if let Some(yes) = r.keyed_yes_no(i) {
+            let (negated, hedged) = r.modifiers(i);
+            let polarity = match (hedged, correct == yes, negated) {
+                (true, _, _) => Polarity::Ambiguous,
+                (false, holds, neg) if holds != neg => Polarity::Correct,
+                _ => Polarity::Incorrect,
+            };
+            found.push((r.toks[i].at, Mention { tier: 2, polarity }));
             continue;
         }
         if let Some(k) = r.pair_after(i) {
@@ -688,7 +1002,7 @@ fn decide(text: &str) -> Parsed {
             (true, false, false) => Polarity::Correct,
             (true, true, false) | (false, false, false) => Polarity::Incorrect,
         };
-        let explicit = r.stands_alone(i) || chosen_over.is_some();
+        let explicit = r.stands_alone(i) || chosen_over.is_some() || r.so_conclusion(i);
         let tier = marker.unwrap_or(if explicit { 2 } else { 1 });
         found.push((r.toks[i].at, Mention { tier, polarity }));
     }

@@ -111,6 +111,80 @@ impl ServerKind {
     }
 }
 
+/// Longest `reasoning` a schema answer may hold, in characters: room for the paper's three
+/// steps inside a 512-token reply, so the answer is never cut off.
+pub const REASONING_MAX_CHARS: u32 = 1200;
+
+/// The JSON schema of a schema answer (`verify.answer = "schema"`): the chain of thought
+/// first, bounded, then the verdict, one of two words.
+pub fn answer_schema() -> Value {
+    json!({
+        "type": "object",
+        "properties": {
+            "reasoning": {"type": "string", "maxLength": REASONING_MAX_CHARS},
+            "answer": {"type": "string", "enum": ["Correct", "Incorrect"]},
+        },
+        "required": ["reasoning", "answer"],
+        "additionalProperties": false,
+    })
+}
+
+/// The JSON schema of a class answer: `{"class": one of options}`.
+pub fn class_schema(options: &[String]) -> Value {
+    json!({
+        "type": "object",
+        "properties": {"class": {"type": "string", "enum": options}},
+        "required": ["class"],
+        "additionalProperties": false,
+    })
+}
+
+/// A regex that matches exactly one of `options` (SGLang's `regex`).
+pub fn alternatives_regex(options: &[String]) -> String {
+    let escaped: Vec<String> = options
+        .iter()
+        .map(|o| {
+            o.chars()
+                .map(|c| if c.is_alphanumeric() || c == ' ' { c.to_string() } else { format!("\\{c}") })
+                .collect()
+        })
+        .collect();
+    format!("({})", escaped.join("|"))
+}
+
+fn response_format(name: &str, schema: Value) -> Value {
+    json!({"type": "json_schema", "json_schema": {"name": name, "schema": schema}})
+}
+
+impl ServerKind {
+    /// Makes the request's answer follow [`answer_schema`] with this server's own mechanism:
+    /// vLLM `structured_outputs.json` (`StructuredOutputsParams.json`), llama-server's
+    /// top-level `json_schema`, and `response_format` with a nested, named `json_schema`
+    /// for SGLang, Ollama (turned into its native `format`) and a generic server.
+    pub fn apply_answer_schema(self, body: &mut Value) {
+        let schema = answer_schema();
+        match self {
+            ServerKind::Vllm => body["structured_outputs"] = json!({"json": schema}),
+            ServerKind::Llamacpp => body["json_schema"] = schema,
+            ServerKind::Sglang | ServerKind::Ollama | ServerKind::Openai => {
+                body["response_format"] = response_format("verdict_answer", schema);
+            }
+        }
+    }
+
+    /// Constrains the reply to one of `options` with this server's own mechanism: vLLM
+    /// `structured_outputs.choice`, SGLang's `regex`, else a JSON schema `{"class": …}`.
+    pub fn apply_choice(self, options: &[String], body: &mut Value) {
+        match self {
+            ServerKind::Vllm => body["structured_outputs"] = json!({"choice": options}),
+            ServerKind::Sglang => body["regex"] = json!(alternatives_regex(options)),
+            ServerKind::Llamacpp | ServerKind::Ollama | ServerKind::Openai => {
+                body["response_format"] = response_format("class", class_schema(options));
+            }
+        }
+    }
+}
+
 impl std::fmt::Display for ServerKind {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.name())
@@ -247,6 +321,34 @@ mod tests {
         let mut b = json!({});
         ServerKind::Openai.thinking_off(&mut b);
         assert_eq!(b, json!({}));
+    }
+
+    #[test]
+    fn each_server_gets_the_answer_schema_and_the_class_choice_its_own_way() {
+        let enum_of = |s: &Value| s["properties"]["answer"]["enum"].clone();
+        let mut b = json!({});
+        ServerKind::Vllm.apply_answer_schema(&mut b);
+        assert_eq!(enum_of(&b["structured_outputs"]["json"]), json!(["Correct", "Incorrect"]));
+        assert!(b.get("response_format").is_none());
+        let mut b = json!({});
+        ServerKind::Llamacpp.apply_answer_schema(&mut b);
+        assert_eq!(b["json_schema"]["properties"]["reasoning"]["maxLength"], REASONING_MAX_CHARS);
+        for k in [ServerKind::Sglang, ServerKind::Ollama, ServerKind::Openai] {
+            let mut b = json!({});
+            k.apply_answer_schema(&mut b);
+            assert_eq!(b["response_format"]["json_schema"]["name"], "verdict_answer");
+            assert_eq!(enum_of(&b["response_format"]["json_schema"]["schema"]), json!(["Correct", "Incorrect"]));
+        }
+        let opts = vec!["chair".to_string(), "tv (screen)".into(), "none of these".into()];
+        let mut b = json!({});
+        ServerKind::Vllm.apply_choice(&opts, &mut b);
+        assert_eq!(b["structured_outputs"]["choice"], json!(opts));
+        let mut b = json!({});
+        ServerKind::Sglang.apply_choice(&opts, &mut b);
+        assert_eq!(b["regex"], json!("(chair|tv \\(screen\\)|none of these)"));
+        let mut b = json!({});
+        ServerKind::Ollama.apply_choice(&opts, &mut b);
+        assert_eq!(b["response_format"]["json_schema"]["schema"]["properties"]["class"]["enum"], json!(opts));
     }
 
     #[test]

@@ -17,6 +17,62 @@ pub struct Sampling {
     pub max_tokens: u32,
     /// Seed (sent modulo 2^31, the range every server takes).
     pub seed: u64,
+    /// Top-k (sent only when set: the greedy default's body is unchanged).
+    pub top_k: Option<u32>,
+    /// Presence penalty (sent only when set).
+    pub presence_penalty: Option<f64>,
+}
+
+impl Sampling {
+    /// Greedy decoding with these limits: no top-k, no presence penalty.
+    pub fn greedy(temperature: f64, top_p: f64, max_tokens: u32, seed: u64) -> Sampling {
+        Sampling { temperature, top_p, max_tokens, seed, top_k: None, presence_penalty: None }
+    }
+}
+
+/// Named sampling presets (`verify.sampling`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Preset {
+    /// The configured temperature and top_p as they are (the defaults, 0 and 1: greedy, the
+    /// paper's setting as curate reproduces it).
+    Greedy,
+    /// The Qwen3-VL model card's Instruct settings: temperature 0.7, top_p 0.8, top_k 20,
+    /// presence_penalty 1.5.
+    Qwen3VlInstruct,
+    /// The Qwen3-VL model card's Thinking settings: temperature 0.6, top_p 0.95, top_k 20,
+    /// and room for a long trace: at least [`THINKING_MAX_TOKENS`].
+    Qwen3VlThinking,
+}
+
+/// The completion budget of the Thinking preset: a trace that reasons about one crop and
+/// ends with the answer fits, so the follow-up is the exception (a cut trace is
+/// `finish_reason: "length"` and goes to the follow-up).
+pub const THINKING_MAX_TOKENS: u32 = 8192;
+
+impl Preset {
+    /// The sampling this preset sends; `temperature`, `top_p` are the configured values
+    /// (used by `Greedy` only), `max_tokens` the configured budget (a floor for Thinking).
+    pub fn sampling(self, temperature: f64, top_p: f64, max_tokens: u32, seed: u64) -> Sampling {
+        match self {
+            Preset::Greedy => Sampling::greedy(temperature, top_p, max_tokens, seed),
+            Preset::Qwen3VlInstruct => Sampling {
+                temperature: 0.7,
+                top_p: 0.8,
+                max_tokens,
+                seed,
+                top_k: Some(20),
+                presence_penalty: Some(1.5),
+            },
+            Preset::Qwen3VlThinking => Sampling {
+                temperature: 0.6,
+                top_p: 0.95,
+                max_tokens: max_tokens.max(THINKING_MAX_TOKENS),
+                seed,
+                top_k: Some(20),
+                presence_penalty: None,
+            },
+        }
+    }
 }
 
 /// The follow-up's token budget for an instruct reply: one word, or `{"verdict": "…"}`.
@@ -28,7 +84,7 @@ fn data_url(image: &[u8], mime: &str) -> String {
 
 /// The verification request: one user message with the image and the question.
 pub fn chat_body(model: &str, image: &[u8], mime: &str, question: &str, s: &Sampling) -> Value {
-    json!({
+    let mut body = json!({
         "model": model,
         "messages": [{
             "role": "user",
@@ -42,7 +98,14 @@ pub fn chat_body(model: &str, image: &[u8], mime: &str, question: &str, s: &Samp
         "max_tokens": s.max_tokens,
         "seed": wire_seed(s.seed),
         "stream": false,
-    })
+    });
+    if let Some(k) = s.top_k {
+        body["top_k"] = json!(k);
+    }
+    if let Some(p) = s.presence_penalty {
+        body["presence_penalty"] = json!(p);
+    }
+    body
 }
 
 /// The constrained follow-up: the same conversation, the model's answer (or, when it had
@@ -67,6 +130,11 @@ pub fn followup_body(
     body["temperature"] = json!(0.0);
     body["top_p"] = json!(1.0);
     body["seed"] = json!(wire_seed(s.seed));
+    // The follow-up is greedy: one constrained word.
+    if let Some(b) = body.as_object_mut() {
+        b.remove("top_k");
+        b.remove("presence_penalty");
+    }
     server.constraint().apply(&mut body);
     server.thinking_off(&mut body);
     body
@@ -88,7 +156,7 @@ pub const PROBE_PNG: &[u8] = &[
 
 /// The readiness probe: the probe image, one token.
 pub fn probe_body(model: &str) -> Value {
-    let s = Sampling { temperature: 0.0, top_p: 1.0, max_tokens: 1, seed: 0 };
+    let s = Sampling::greedy(0.0, 1.0, 1, 0);
     chat_body(model, PROBE_PNG, "image/png", "Is this image \"blank\"? Reply with one word.", &s)
 }
 
@@ -97,7 +165,7 @@ mod tests {
     use super::*;
 
     fn sampling() -> Sampling {
-        Sampling { temperature: 0.0, top_p: 1.0, max_tokens: 512, seed: 7 }
+        Sampling::greedy(0.0, 1.0, 512, 7)
     }
 
     #[test]
@@ -123,6 +191,25 @@ mod tests {
         }
         let thinking = followup_body(&first, "…", &sampling(), ServerKind::Vllm, true);
         assert_eq!(thinking["max_tokens"], 512, "a thinking model gets room to finish");
+    }
+
+    #[test]
+    fn presets_send_the_model_cards_values_and_greedy_sends_none_of_them() {
+        let greedy = chat_body("m", b"x", "image/png", "q", &Preset::Greedy.sampling(0.0, 1.0, 512, 0));
+        assert!(greedy.get("top_k").is_none() && greedy.get("presence_penalty").is_none());
+        let s = Preset::Qwen3VlInstruct.sampling(0.0, 1.0, 512, 0);
+        let b = chat_body("m", b"x", "image/png", "q", &s);
+        assert_eq!(
+            (&b["temperature"], &b["top_p"], &b["top_k"], &b["presence_penalty"], &b["max_tokens"]),
+            (&json!(0.7), &json!(0.8), &json!(20), &json!(1.5), &json!(512))
+        );
+        let t = Preset::Qwen3VlThinking.sampling(0.0, 1.0, 512, 0);
+        let b = chat_body("m", b"x", "image/png", "q", &t);
+        assert_eq!((&b["temperature"], &b["top_p"], &b["top_k"]), (&json!(0.6), &json!(0.95), &json!(20)));
+        assert_eq!(b["max_tokens"], THINKING_MAX_TOKENS, "a thinking trace gets room");
+        assert!(b.get("presence_penalty").is_none());
+        let f = followup_body(&b, "…", &t, ServerKind::Vllm, true);
+        assert!(f.get("top_k").is_none(), "the follow-up is greedy");
     }
 
     #[test]

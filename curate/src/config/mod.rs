@@ -9,7 +9,10 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-pub use modes::{Affinity, ExportFormat, ImageFormat, Provider, Regions, Seam, Server, Unparsed};
+pub use modes::{
+    Affinity, AnswerMode, ExportFormat, ImageFormat, OnIncorrect, Provider, Regions, SamplingPreset,
+    Seam, Server, Unparsed,
+};
 
 /// A configuration problem, always naming the key or file involved.
 #[derive(Debug, thiserror::Error)]
@@ -356,6 +359,17 @@ pub struct VerifyConfig {
     pub ready_timeout_s: f64,
     /// Bytes read of one reply at most; a longer reply is a failed request.
     pub max_reply_bytes: u64,
+    /// How the first reply is written: `free` (the paper's) or `schema` (JSON constrained
+    /// to `{"reasoning", "answer"}`).
+    pub answer: AnswerMode,
+    /// Sampling preset: `greedy` (temperature/top_p as set), `qwen3-vl-instruct`,
+    /// `qwen3-vl-thinking`.
+    pub sampling: SamplingPreset,
+    /// A mask judged Incorrect: `remove` (the paper) or `relabel` (ask which candidate class
+    /// it is).
+    pub on_incorrect: OnIncorrect,
+    /// Also ask the class question about unlabelled masks that have candidates.
+    pub label_unlabelled: bool,
 }
 
 impl Default for VerifyConfig {
@@ -386,6 +400,10 @@ impl Default for VerifyConfig {
             server: Server::Auto,
             ready_timeout_s: 300.0,
             max_reply_bytes: 256 * 1024,
+            answer: AnswerMode::Free,
+            sampling: SamplingPreset::Greedy,
+            on_incorrect: OnIncorrect::Remove,
+            label_unlabelled: false,
         }
     }
 }

@@ -126,6 +126,43 @@ mode! {
 }
 
 mode! {
+    /// `verify.answer`: how the verifier's first reply is written.
+    AnswerMode {
+        /// Free text, the paper's: the parser reads the verdict, the follow-up asks when it
+        /// cannot.
+        Free = "free",
+        /// A JSON object `{"reasoning": …, "answer": "Correct" | "Incorrect"}` the server is
+        /// constrained to, with each server's own mechanism.
+        Schema = "schema",
+    }
+}
+
+mode! {
+    /// `verify.sampling`: a named sampling preset.
+    SamplingPreset {
+        /// `verify.temperature` and `verify.top_p` as configured (0 and 1: greedy).
+        Greedy = "greedy",
+        /// The Qwen3-VL model card's Instruct values: temperature 0.7, top_p 0.8, top_k 20,
+        /// presence_penalty 1.5.
+        Qwen3VlInstruct = "qwen3-vl-instruct",
+        /// The Qwen3-VL model card's Thinking values: temperature 0.6, top_p 0.95, top_k 20,
+        /// at least 8192 completion tokens.
+        Qwen3VlThinking = "qwen3-vl-thinking",
+    }
+}
+
+mode! {
+    /// `verify.on_incorrect`: what happens to a mask judged Incorrect.
+    OnIncorrect {
+        /// Drop it (the paper).
+        Remove = "remove",
+        /// Ask which of its candidate classes it is (or none of them) and take the answer;
+        /// "none of these" drops it.
+        Relabel = "relabel",
+    }
+}
+
+mode! {
     /// `runtime.providers`: ONNX Runtime execution providers.
     Provider {
         /// The CPU provider.

@@ -63,6 +63,14 @@ pub struct VerifierStats {
     pub wrong_removed_fraction: Option<f64>,
     /// correct_removed / correct.
     pub correct_removed_fraction: Option<f64>,
+    /// Masks that took another class from the class question (`verify.on_incorrect =
+    /// "relabel"`, `verify.label_unlabelled`) whose new class is the ground truth's.
+    pub relabelled_right: u64,
+    /// Those whose new class is not.
+    pub relabelled_wrong: u64,
+    /// Masks without a right label after `match` (mislabelled or unlabelled) that carry the
+    /// right one after `verify`.
+    pub recovered: u64,
 }
 
 /// The result, as `--json` prints it.
@@ -173,6 +181,9 @@ pub fn evaluate(opts: &EvalOptions, config: &Config) -> Result<EvalReport, EvalE
         correct_removed: 0,
         wrong_removed_fraction: None,
         correct_removed_fraction: None,
+        relabelled_right: 0,
+        relabelled_wrong: 0,
+        recovered: 0,
     };
     let mut verifier_seen = false;
     let is_selected: Vec<bool> = (0..n).map(|c| selected.contains(&c)).collect();
@@ -207,9 +218,9 @@ pub fn evaluate(opts: &EvalOptions, config: &Config) -> Result<EvalReport, EvalE
             let masks = artifacts::MASKS.read(item)?;
             let by_id: BTreeMap<u32, &crate::stages::sam3::MaskRecord> =
                 masks.iter().map(|m| (m.id, m)).collect();
-            for v in &verdicts {
-                let (id, label, removed) = (v.mask, v.label_id, v.removed);
-                let Some(m) = by_id.get(&id) else { continue };
+            // The ground truth's majority class inside a mask, if it has ground truth.
+            let majority_of = |id: u32| -> Result<Option<u8>, EvalError> {
+                let Some(m) = by_id.get(&id) else { return Ok(None) };
                 let bits = m.decode().map_err(|detail| {
                     EvalError::Usage(format!("{key}: masks.json mask {id}: {detail}"))
                 })?;
@@ -220,21 +231,35 @@ pub fn evaluate(opts: &EvalOptions, config: &Config) -> Result<EvalReport, EvalE
                         hist[g as usize] += 1;
                     }
                 }
-                let Some((majority, &count)) =
-                    hist.iter().enumerate().max_by_key(|(i, c)| (**c, std::cmp::Reverse(*i)))
-                else {
-                    continue;
-                };
-                if count == 0 {
-                    continue;
-                }
-                let mapped = space.from_vocab.get(label as usize).copied().flatten();
-                if mapped == Some(majority as u8) {
+                let best = hist.iter().enumerate().max_by_key(|(i, c)| (**c, std::cmp::Reverse(*i)));
+                Ok(best.filter(|(_, c)| **c > 0).map(|(g, _)| g as u8))
+            };
+            let maps_to = |label: u32| space.from_vocab.get(label as usize).copied().flatten();
+            for v in &verdicts {
+                let Some(majority) = majority_of(v.mask)? else { continue };
+                let right = maps_to(v.label_id) == Some(majority);
+                if right {
                     verifier.correct += 1;
-                    verifier.correct_removed += u64::from(removed);
+                    verifier.correct_removed += u64::from(v.removed);
                 } else {
                     verifier.mislabeled += 1;
-                    verifier.wrong_removed += u64::from(removed);
+                    verifier.wrong_removed += u64::from(v.removed);
+                }
+                if let Some(new) = v.relabel.as_ref().and_then(|r| r.label_id) {
+                    let now_right = maps_to(new) == Some(majority);
+                    verifier.relabelled_right += u64::from(now_right);
+                    verifier.relabelled_wrong += u64::from(!now_right);
+                    verifier.recovered += u64::from(now_right && !right);
+                }
+            }
+            if artifacts::LABELLED.path(&item.dir).is_file() {
+                for l in artifacts::LABELLED.read(item)? {
+                    let Some(new) = l.answer.label_id else { continue };
+                    let Some(majority) = majority_of(l.mask)? else { continue };
+                    let now_right = maps_to(new) == Some(majority);
+                    verifier.relabelled_right += u64::from(now_right);
+                    verifier.relabelled_wrong += u64::from(!now_right);
+                    verifier.recovered += u64::from(now_right);
                 }
             }
         }
@@ -335,6 +360,12 @@ pub fn table(r: &EvalReport) -> String {
             v.correct,
             pct(v.correct_removed_fraction)
         ));
+        if v.relabelled_right + v.relabelled_wrong > 0 {
+            s.push_str(&format!(
+                "  relabelled: right {}, wrong {}; masks recovered {}\n",
+                v.relabelled_right, v.relabelled_wrong, v.recovered
+            ));
+        }
     }
     s
 }

@@ -4,7 +4,7 @@
 //! usage: curate-test-vlm [--port 18080] [--model curate-test-vlm] [--latency-ms 0]
 //!   [--profile generic|vllm|sglang|llamacpp|ollama] [--style instruct|thinking]
 //!   [--inline-think] [--ignores-thinking-off] [--no-vision] [--loading-ms N]
-//!   [--alias NAME]... [--max-queue N] [--fault SPEC]...
+//!   [--alias NAME]... [--max-queue N] [--error-rate P] [--error-seed S] [--fault SPEC]...
 //! SPEC: see `testkit::Rule::parse`, e.g. `429:every=3:retry_after=1`, `hang:label=door`.
 
 use testkit::{Profile, ServerOptions, Style};
@@ -38,6 +38,14 @@ fn main() -> std::process::ExitCode {
             "--loading-ms" => o.loading_ms = v.parse().unwrap_or(0),
             "--alias" => o.aliases.push(v),
             "--max-queue" => o.max_queue = v.parse().unwrap_or(512),
+            "--error-rate" => match v.parse::<f64>() {
+                Ok(p) if (0.0..=1.0).contains(&p) => o.error_rate = p,
+                _ => return fail(format!("--error-rate {v}: a share between 0 and 1")),
+            },
+            "--error-seed" => match v.parse() {
+                Ok(s) => o.error_seed = s,
+                Err(_) => return fail(format!("--error-seed {v}: an integer")),
+            },
             "--inline-think" => (o.inline_think, takes_value) = (true, false),
             "--ignores-thinking-off" => (o.ignores_thinking_off, takes_value) = (true, false),
             "--no-vision" => (o.no_vision, takes_value) = (true, false),

@@ -5,6 +5,8 @@
 
 use super::{Parsed, parse_verdict, strip_think};
 
+mod heldout;
+
 const C: Parsed = Parsed::Correct;
 const I: Parsed = Parsed::Incorrect;
 const U: Parsed = Parsed::Unparsed;
@@ -241,6 +243,87 @@ const CORPUS: &[(&str, &str, Parsed)] = &[
     ("conclusion", "Answer: INCORRECT", I),
     ("conclusion", "3. Answer \"Correct\"", C),
     ("conclusion", "The label \"door\" is correct. Final answer: Correct.", C),
+    // --- Issue 21: the kinds a reader decides at once (tuned on; the held-out part is
+    // `tests/heldout.rs`) ---
+    // emphasis on a verdict word used attributively after the answer
+    ("attributive-emphasis", "Incorrect. The **correct** label would be \"sofa\".", I),
+    ("attributive-emphasis", "Answer: Incorrect\n\nThe *correct* category is `cabinet`.", I),
+    ("attributive-emphasis", "3. **Incorrect** — the __correct__ term is \"stool\".", I),
+    ("attributive-emphasis", "Correct. An *incorrect* label would have been \"table\".", C),
+    // a note after the answer that uses the other word hypothetically
+    ("hypothetical-note", "Incorrect. It would be correct if the label were \"cabinet\".", I),
+    ("hypothetical-note", "Answer: Correct.\nIt would only be Incorrect if the outline covered the wall.", C),
+    ("hypothetical-note", "Incorrect\n\n(\"armchair\" would have been correct.)", I),
+    ("hypothetical-note", "Correct — a label such as \"bed\" would be incorrect.", C),
+    // `key: yes/no`
+    ("key-yes-no", "Correct: No", I),
+    ("key-yes-no", "Correct: yes", C),
+    ("key-yes-no", "Is the label correct: no, it is a shelf.", I),
+    ("key-yes-no", "**Label correct?** Yes", C),
+    ("key-yes-no", "Incorrect: no", C),
+    ("key-yes-no", "Reasonable and correct: YES.", C),
+    // negators other than `not`
+    ("negator", "Nothing about the outlined region makes \"sofa\" correct.", I),
+    ("negator", "There is no reason to consider the label correct.", I),
+    ("negator", "No part of this label is correct.", I),
+    ("negator", "None of the evidence makes the label correct.", I),
+    ("negator", "In no way is \"table\" correct for this object.", I),
+    ("negator", "The label is nowhere near correct.", I),
+    ("negator", "No doubt: the label is correct.", C),
+    ("negator", "No question about it, the label is correct.", C),
+    // clause boundaries at dashes
+    ("dash", "This is not a table — the label \"chair\" is correct.", C),
+    ("dash", "Not the wall - the label \"door\" is correct.", C),
+    ("dash", "It isn't a sofa -- it is a bed, and \"bed\" is correct.", C),
+    ("dash", "It is a chair – the label is not correct.", I),
+    // `not only … but also`
+    ("not-only", "The label is not only correct but also precise.", C),
+    ("not-only", "Not only does the outline fit, the label is also correct.", C),
+    ("not-only", "\"Chair\" is not only incorrect but misleading.", I),
+    // a negation several words before the verdict word
+    ("distant-negation", "I do not think the label \"chair\" for this outlined region is correct.", I),
+    ("distant-negation", "I don't believe the label \"wall\" given to this red region is correct.", I),
+    ("distant-negation", "I cannot say that the label assigned to the highlighted object is correct.", I),
+    ("distant-negation", "I do not see how the label for the outlined region could be incorrect.", U),
+    // bare yes or no
+    ("bare", "Yes", C),
+    ("bare", "No.", I),
+    ("bare", "**Yes**", C),
+    ("bare", "No, the label does not fit.", I),
+    ("bare", "Yes, \"chair\" is a reasonable label.", C),
+    // JSON whose keys are not `verdict`
+    ("json-keys", "{\"label_correct\": true}", C),
+    ("json-keys", "{\"assessment\": \"Incorrect\"}", I),
+    ("json-keys", "{\"correct\": \"no\"}", I),
+    ("json-keys", "{\"evaluation\": \"correct\", \"object\": \"chair\"}", C),
+    ("json-keys", "{\"reasoning\": \"a chair\", \"answer\": \"Correct\"}", C),
+    ("json-keys", "{\"is_reasonable\": \"yes\"}", C),
+    ("json-keys", "{\"object\": \"chair\", \"label\": \"chair\"}", U),
+    // other languages
+    ("language", "Correcto", C),
+    ("language", "Incorrecto.", I),
+    ("language", "La etiqueta \"silla\" es correcta.", C),
+    ("language", "La etiqueta no es correcta.", I),
+    ("language", "Respuesta: Correcta", C),
+    ("language", "Richtig", C),
+    ("language", "Falsch", I),
+    ("language", "Die Beschriftung ist korrekt.", C),
+    ("language", "Das Label ist nicht richtig.", I),
+    ("language", "Antwort: Falsch", I),
+    ("language", "正确", C),
+    ("language", "不正确", I),
+    ("language", "答案：错误", I),
+    ("language", "这个标签是正确的。", C),
+    // a verdict word closing a sentence after "so"
+    ("so-word", "The outline encloses a chair, so correct.", C),
+    ("so-word", "It is a bed, not a sofa, so incorrect.", I),
+    ("so-word", "Is it a sofa? No, it is a bed, so incorrect.", I),
+    ("so-word", "The label says table but it is not a table, so Incorrect.", I),
+    // still ambiguous: the follow-up decides
+    ("ambiguous", "Yes or no? Hard to say.", U),
+    ("ambiguous", "No idea.", U),
+    ("ambiguous", "{\"label_correct\": null}", U),
+    ("ambiguous", "Quizás correcto.", U),
 ];
 
 #[test]
@@ -269,3 +352,26 @@ fn strip_think_keeps_what_follows_the_last_block() {
     assert_eq!(strip_think("a</think>b</think> c"), " c");
     assert_eq!(strip_think("no tags"), "no tags");
 }
+
+#[test]
+fn the_held_out_corpus_has_no_opposite_verdict() {
+    let (mut right, mut opposite, mut missed) = (0, Vec::new(), Vec::new());
+    for (kind, reply, want) in heldout::HELD_OUT {
+        let got = parse_verdict(Some(reply));
+        if got == *want {
+            right += 1;
+        } else if got != U && *want != U {
+            opposite.push(format!("[{kind}] {reply:?}: want {want:?}, got {got:?}"));
+        } else {
+            missed.push(format!("[{kind}] {reply:?}: want {want:?}, got {got:?}"));
+        }
+    }
+    let n = heldout::HELD_OUT.len();
+    eprintln!("held-out: {right}/{n} read as a reader would; misses:\n{}", missed.join("\n"));
+    assert!(opposite.is_empty(), "opposite verdicts:\n{}", opposite.join("\n"));
+    assert!(right * 100 >= n * HELD_OUT_FLOOR, "held-out {right}/{n} below {HELD_OUT_FLOOR}%");
+}
+
+/// A floor under the held-out score: 52/52 measured when the kinds were fixed (16/52, 15
+/// opposite, before), see docs/verify.md.
+const HELD_OUT_FLOOR: usize = 95;

@@ -1,5 +1,6 @@
 //! Stage `verify`: every labelled mask is shown to a VLM as a red-outlined crop with the
-//! paper's question; masks judged Incorrect are dropped (SPEC section 6).
+//! paper's question; masks judged Incorrect are dropped (SPEC section 6), or, with
+//! `verify.on_incorrect = "relabel"`, asked which of their candidate classes they are.
 
 pub mod crop;
 
@@ -14,11 +15,13 @@ use super::{
     ItemCtx, LoadError, StageError, StageId, StageRun, StageSpec, Stats, Workers, to_json,
 };
 use crate::artifacts;
-use crate::config::{Config, ImageFormat, Server, Unparsed};
+use crate::config::{
+    AnswerMode, Config, ImageFormat, OnIncorrect, SamplingPreset, Server, Unparsed,
+};
 use crate::imageio::{jpeg_rgb, png_gray, png_gray16, png_rgb};
 use crate::masks::BitMask;
 use crate::store::{StageWriter, hash_bytes, hash_json, write_atomic};
-use vlm::{Client, ClientConfig, Sampling, ServerKind, Usage, Verdict};
+use vlm::{Client, ClientConfig, Preset, Sampling, ServerKind, Usage, Verdict};
 
 /// One line of `verdicts.jsonl`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -62,7 +65,42 @@ pub struct VerdictRecord {
     /// The server profile that answered (when it was asked).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub server: Option<ServerKind>,
+    /// The class question asked after an Incorrect verdict (`on_incorrect = "relabel"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub relabel: Option<ClassAnswer>,
 }
+
+/// The class question about one mask and its answer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ClassAnswer {
+    /// The options offered, "none of these" last.
+    pub candidates: Vec<String>,
+    /// The option chosen (`None`: the request failed or named no option).
+    pub chosen: Option<String>,
+    /// The class id the mask now has (`None`: removed).
+    pub label_id: Option<u32>,
+    /// The model's reply.
+    pub reply: String,
+    /// Why it failed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+}
+
+/// One line of `labelled.jsonl` (`verify.label_unlabelled`): an unlabelled mask asked the
+/// class question.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LabelledRecord {
+    /// Mask id.
+    pub mask: u32,
+    /// The question and its answer.
+    #[serde(flatten)]
+    pub answer: ClassAnswer,
+    /// The crop, relative to the item directory.
+    pub crop: String,
+}
+
+/// The option that leaves a mask without a class.
+pub const NONE_OF_THESE: &str = "none of these";
 
 /// A verifier's answer to one question, as the cache keeps it and `verdicts.jsonl` shows it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -109,6 +147,16 @@ pub struct VerifySummary {
     pub removed: u64,
     /// Replies without a verdict.
     pub unparsed: u64,
+    /// Masks judged Incorrect that took another class (`on_incorrect = "relabel"`).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub relabelled: u64,
+    /// Unlabelled masks that took a class (`label_unlabelled`).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub newly_labelled: u64,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
 }
 
 /// What `verify` records per item.
@@ -132,6 +180,15 @@ pub struct VerifyRecord {
     pub prompt_tokens: u64,
     /// Completion tokens (reasoning included) the server reported.
     pub completion_tokens: u64,
+    /// Class questions asked (relabel, unlabelled masks).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub class_questions: u64,
+    /// Masks judged Incorrect that took another class.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub relabelled: u64,
+    /// Unlabelled masks that took a class.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub newly_labelled: u64,
 }
 
 const CACHE_FILE: &str = "verify-cache.jsonl";
@@ -196,6 +253,7 @@ impl Verifier {
             },
             ready_timeout: std::time::Duration::from_secs_f64(v.ready_timeout_s),
             max_reply_bytes: usize::try_from(v.max_reply_bytes).unwrap_or(usize::MAX),
+            schema_answer: v.answer == AnswerMode::Schema,
             ..ClientConfig::new(v.base_url.0.clone(), v.model.clone())
         };
         let client = Client::new(cfg).map_err(|e| e.to_string())?;
@@ -222,7 +280,12 @@ impl Verifier {
 
 fn sampling(config: &Config) -> Sampling {
     let v = &config.verify;
-    Sampling { temperature: v.temperature, top_p: v.top_p, max_tokens: v.max_tokens, seed: v.seed }
+    let preset = match v.sampling {
+        SamplingPreset::Greedy => Preset::Greedy,
+        SamplingPreset::Qwen3VlInstruct => Preset::Qwen3VlInstruct,
+        SamplingPreset::Qwen3VlThinking => Preset::Qwen3VlThinking,
+    };
+    preset.sampling(v.temperature, v.top_p, v.max_tokens, v.seed)
 }
 
 /// What decides a verdict: the question, the model, the sampling, the crops and the policy
@@ -236,6 +299,21 @@ struct VerifyParams {
     margin: f64,
     image_format: ImageFormat,
     unparsed: Unparsed,
+    /// Left out at the default (`free`), so the paper's setting keeps its fingerprint.
+    #[serde(skip_serializing_if = "is_free")]
+    answer: AnswerMode,
+    #[serde(skip_serializing_if = "is_remove")]
+    on_incorrect: OnIncorrect,
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    label_unlabelled: bool,
+}
+
+fn is_free(a: &AnswerMode) -> bool {
+    *a == AnswerMode::Free
+}
+
+fn is_remove(o: &OnIncorrect) -> bool {
+    *o == OnIncorrect::Remove
 }
 
 /// The `verify` stage's spec.
@@ -243,8 +321,13 @@ pub fn spec(config: &Config) -> Result<StageSpec, LoadError> {
     let v = &config.verify;
     let prompt = if v.prompt.is_empty() { vlm::PAPER_PROMPT.to_string() } else { v.prompt.clone() };
     let s = sampling(config);
-    let sampling = hash_json(&(s.temperature, s.top_p, s.max_tokens, s.seed))
-        .map_err(|e| LoadError::Config(format!("verify sampling parameters: {e}")))?;
+    // Greedy hashes what it always did; a preset adds its top_k and presence penalty.
+    let sampling = if s.top_k.is_none() && s.presence_penalty.is_none() {
+        hash_json(&(s.temperature, s.top_p, s.max_tokens, s.seed))
+    } else {
+        hash_json(&(s.temperature, s.top_p, s.max_tokens, s.seed, s.top_k, s.presence_penalty))
+    }
+    .map_err(|e| LoadError::Config(format!("verify sampling parameters: {e}")))?;
     let params = VerifyParams {
         prompt,
         model: v.model.clone(),
@@ -253,6 +336,9 @@ pub fn spec(config: &Config) -> Result<StageSpec, LoadError> {
         margin: v.margin,
         image_format: v.image_format,
         unparsed: v.unparsed,
+        answer: v.answer,
+        on_incorrect: v.on_incorrect,
+        label_unlabelled: v.label_unlabelled,
     };
     let workers = (v.concurrency as usize / 8).clamp(2, 32);
     Ok(StageSpec::new(StageId::Verify, params, |p, ctx| {
@@ -322,13 +408,12 @@ impl StageRun for VerifyStage {
             };
             let crop = artifacts::verify_crop(m.mask, ext);
             out.write(crop.rel(), &bytes)?;
-            let key = hash_json(&(
-                hash_bytes(&bytes),
-                &label,
-                self.question(&label),
-                &self.p.model,
-                &self.p.sampling,
-            ))
+            let parts =
+                (hash_bytes(&bytes), &label, self.question(&label), &self.p.model, &self.p.sampling);
+            let key = match self.p.answer {
+                AnswerMode::Free => hash_json(&parts),
+                AnswerMode::Schema => hash_json(&(parts, "schema")),
+            }
             .map_err(|e| StageError::fatal_from("hashing a verdict cache key", e))?;
             jobs.push((Job { index: k, label, label_id, key, crop_rel: crop.item_rel() }, bytes));
         }
@@ -367,6 +452,99 @@ impl StageRun for VerifyStage {
         if let Some(e) = fatal {
             return Err(e);
         }
+        let verdict_of = |job: &Job| match asked.get(&job.index) {
+            Some(o) => o.verdict,
+            None => cache[&job.key].answer.verdict,
+        };
+        // The class questions: masks judged Incorrect (relabel) and unlabelled masks with
+        // candidates (label_unlabelled).
+        let relabel = self.p.on_incorrect == OnIncorrect::Relabel;
+        let mut class_jobs: Vec<ClassJob> = Vec::new();
+        if relabel || self.p.label_unlabelled {
+            let raw = artifacts::SEMANTIC_RAW.read(item, w, h)?;
+            let names = class_names(&matches);
+            if relabel {
+                for (job, bytes) in &jobs {
+                    if verdict_of(job) != Verdict::Incorrect {
+                        continue;
+                    }
+                    let m = &matches.masks[job.index];
+                    let options = candidates(m, &masks[job.index], &raw, &names);
+                    if options.len() > 1 {
+                        class_jobs.push(ClassJob {
+                            index: job.index,
+                            options,
+                            bytes: bytes.clone(),
+                            crop_rel: None,
+                        });
+                    }
+                }
+            }
+            if self.p.label_unlabelled {
+                for (k, m) in matches.masks.iter().enumerate() {
+                    if m.label.is_some() {
+                        continue;
+                    }
+                    let options = candidates(m, &masks[k], &raw, &names);
+                    if options.len() < 2 {
+                        continue;
+                    }
+                    let img = crop::render(erp, &masks[k], self.p.margin, self.p.max_side);
+                    let (bytes, ext) = if png {
+                        (png_rgb("crop", &img)?, "png")
+                    } else {
+                        (jpeg_rgb("crop", &img, 92)?, "jpg")
+                    };
+                    let crop = artifacts::verify_crop(m.mask, ext);
+                    out.write(crop.rel(), &bytes)?;
+                    class_jobs.push(ClassJob {
+                        index: k,
+                        options,
+                        bytes,
+                        crop_rel: Some(crop.item_rel()),
+                    });
+                }
+            }
+        }
+        let mut choices: BTreeMap<usize, (vlm::Choice, Option<u32>)> = BTreeMap::new();
+        let mut handles = Vec::new();
+        for cj in &class_jobs {
+            let client = verifier.client.clone();
+            let question = vlm::class_question(&cj.options);
+            let (bytes, options) = (cj.bytes.clone(), cj.options.clone());
+            handles.push((
+                cj.index,
+                verifier.runtime.spawn(async move {
+                    client.choose(&bytes, mime, &question, &options).await
+                }),
+            ));
+        }
+        let ids = class_names(&matches);
+        for (index, h) in handles {
+            match verifier.runtime.block_on(h) {
+                Ok(Ok(c)) => {
+                    let id = c
+                        .chosen
+                        .as_deref()
+                        .filter(|n| *n != NONE_OF_THESE)
+                        .and_then(|n| ids.iter().find(|(_, name)| name.as_str() == n))
+                        .map(|(id, _)| *id);
+                    choices.insert(index, (c, id));
+                }
+                Ok(Err(e)) => return Err(StageError::fatal_from("the verifier stopped", e)),
+                Err(e) => return Err(StageError::fatal_from("a verifier task failed", e)),
+            }
+        }
+        let class_answer = |cj: &ClassJob| {
+            let (c, id) = &choices[&cj.index];
+            ClassAnswer {
+                candidates: cj.options.clone(),
+                chosen: c.chosen.clone(),
+                label_id: *id,
+                reply: c.reply.clone(),
+                error: c.error.clone(),
+            }
+        };
         let mut lines = String::new();
         let mut keep: Vec<Option<u32>> = vec![None; masks.len()];
         let mut counts = VerifyRecord {
@@ -379,7 +557,11 @@ impl StageRun for VerifyStage {
             asked: 0,
             prompt_tokens: 0,
             completion_tokens: 0,
+            class_questions: class_jobs.len() as u64,
+            relabelled: 0,
+            newly_labelled: 0,
         };
+        counts.failed += choices.values().filter(|(c, _)| c.error.is_some()).count() as u64;
         for o in asked.values() {
             counts.prompt_tokens += o.usage.prompt_tokens;
             counts.completion_tokens += o.usage.completion_tokens;
@@ -389,8 +571,13 @@ impl StageRun for VerifyStage {
                 Some(o) => (Answer::from(o), o.error.clone(), false, Some(o.usage), Some(o.server)),
                 None => (cache[&job.key].answer.clone(), None, true, None, None),
             };
+            let relabelled = class_jobs
+                .iter()
+                .find(|cj| cj.index == job.index && cj.crop_rel.is_none())
+                .map(class_answer);
+            let new_label = relabelled.as_ref().and_then(|r| r.label_id);
             let drop = match answer.verdict {
-                Verdict::Incorrect => true,
+                Verdict::Incorrect => new_label.is_none(),
                 Verdict::Unparsed => self.p.unparsed == Unparsed::Remove,
                 Verdict::Correct | Verdict::Failed => false,
             };
@@ -406,7 +593,8 @@ impl StageRun for VerifyStage {
                 counts.removed += 1;
             } else {
                 counts.kept += 1;
-                keep[job.index] = Some(job.label_id);
+                counts.relabelled += u64::from(new_label.is_some());
+                keep[job.index] = Some(new_label.unwrap_or(job.label_id));
             }
             let rec = VerdictRecord {
                 mask: records[job.index].id,
@@ -426,6 +614,7 @@ impl StageRun for VerifyStage {
                 error,
                 usage,
                 server,
+                relabel: relabelled,
             };
             let line = serde_json::to_string(&rec)
                 .map_err(|e| StageError::fatal_from("serialising a verdict", e))?;
@@ -433,6 +622,26 @@ impl StageRun for VerifyStage {
             lines.push('\n');
         }
         out.write(artifacts::VERDICTS.rel(), lines.as_bytes())?;
+        if self.p.label_unlabelled {
+            let mut text = String::new();
+            for cj in class_jobs.iter().filter(|cj| cj.crop_rel.is_some()) {
+                let answer = class_answer(cj);
+                if let Some(id) = answer.label_id {
+                    keep[cj.index] = Some(id);
+                    counts.newly_labelled += 1;
+                }
+                let rec = LabelledRecord {
+                    mask: records[cj.index].id,
+                    answer,
+                    crop: cj.crop_rel.clone().unwrap_or_default(),
+                };
+                let line = serde_json::to_string(&rec)
+                    .map_err(|e| StageError::fatal_from("serialising a class answer", e))?;
+                text.push_str(&line);
+                text.push('\n');
+            }
+            out.write(artifacts::LABELLED.rel(), text.as_bytes())?;
+        }
         // A curator's decisions win over the verifier (`curate review`).
         if let Some(ov) = crate::overrides::ItemOverrides::read(&item.dir)
             .map_err(|e| StageError::item_from("reading the item's overrides", e))?
@@ -454,6 +663,8 @@ impl StageRun for VerifyStage {
             kept: counts.kept,
             removed: counts.removed,
             unparsed: counts.unparsed,
+            relabelled: counts.relabelled,
+            newly_labelled: counts.newly_labelled,
         };
         out.write(artifacts::VERIFY_SUMMARY.rel(), &to_json(&summary)?)?;
         let (failed, labelled) = (counts.failed, counts.labelled);
@@ -503,6 +714,74 @@ impl VerifyStage {
         }
         Ok(())
     }
+}
+
+/// One class question to ask.
+struct ClassJob {
+    index: usize,
+    options: Vec<String>,
+    bytes: Vec<u8>,
+    /// The crop written for an unlabelled mask (`None`: a relabel of a verified mask).
+    crop_rel: Option<String>,
+}
+
+/// Class id → name, from the regions and second-best matches of `matches.json`.
+fn class_names(m: &crate::stages::matching::Matches) -> BTreeMap<u32, String> {
+    let mut names: BTreeMap<u32, String> =
+        m.regions.iter().map(|r| (r.class_id, r.class.clone())).collect();
+    for s in m.masks.iter().filter_map(|k| k.second.as_ref()) {
+        names.entry(s.class_id).or_insert_with(|| s.class.clone());
+    }
+    names
+}
+
+/// Share of a mask's pixels a crop class must cover inside it to be a candidate.
+const CANDIDATE_SHARE: f64 = 0.05;
+
+/// Most classes offered besides "none of these".
+const MAX_CANDIDATES: usize = 5;
+
+/// The classes a mask could be, besides its label: its second-best match, then the classes
+/// the crops gave inside it (the raw map, each covering at least [`CANDIDATE_SHARE`] of it,
+/// largest first), then "none of these". Only "none of these" when there is none.
+fn candidates(
+    m: &crate::stages::matching::MaskInfo,
+    mask: &BitMask,
+    raw: &projection::Gray8,
+    names: &BTreeMap<u32, String>,
+) -> Vec<String> {
+    let mut out: Vec<String> = Vec::new();
+    let mut push = |name: &str, out: &mut Vec<String>| {
+        if Some(name) != m.class.as_deref() && !out.iter().any(|o| o == name) {
+            out.push(name.to_string());
+        }
+    };
+    if let Some(s) = &m.second {
+        push(&s.class, &mut out);
+    }
+    let w = raw.width() as usize;
+    let mut hist: BTreeMap<u8, u64> = BTreeMap::new();
+    let mut area = 0u64;
+    for (x, y) in mask.pixels() {
+        area += 1;
+        let c = raw.as_raw()[y as usize * w + x as usize];
+        if c != 255 {
+            *hist.entry(c).or_default() += 1;
+        }
+    }
+    let mut by_size: Vec<(u8, u64)> = hist.into_iter().collect();
+    by_size.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+    for (c, n) in by_size {
+        if (n as f64) < CANDIDATE_SHARE * area as f64 {
+            break;
+        }
+        if let Some(name) = names.get(&u32::from(c)) {
+            push(name, &mut out);
+        }
+    }
+    out.truncate(MAX_CANDIDATES);
+    out.push(NONE_OF_THESE.to_string());
+    out
 }
 
 /// One labelled mask to verify.
