@@ -307,9 +307,11 @@ pub fn markdown(a: &Ablation) -> String {
         md.push_str(&format!("\nPaper: {src}.\n"));
     }
     // Relabelling settings (`verify.on_incorrect = "relabel"`) add what the class question did.
-    let relabels = a.scores.iter().filter_map(|x| x.verifier.as_ref()).any(|v| {
-        v.relabelled_right + v.relabelled_wrong > 0
-    });
+    let relabels = a
+        .scores
+        .iter()
+        .filter_map(|x| x.verifier.as_ref())
+        .any(|v| v.relabelled_right + v.relabelled_wrong > 0);
     md.push_str("\n### Curation steps (mIoU in %; verifier removals)\n\n| setting | PanSt3R raw | + SAM3 | + VLM | wrong removed | correct removed |");
     md.push_str(if relabels { " relabelled right | relabelled wrong | recovered |\n|---|---|---|---|---|---|---|---|---|\n" } else { "\n|---|---|---|---|---|---|\n" });
     let frac = |a: u64, b: u64| {

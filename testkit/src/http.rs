@@ -371,13 +371,18 @@ fn class_constraint(p: Profile, v: &Value) -> Option<(Vec<String>, bool)> {
     let strings = |a: &Value| -> Option<Vec<String>> {
         a.as_array().map(|a| a.iter().filter_map(Value::as_str).map(str::to_string).collect())
     };
-    let rf_enum = (v.pointer("/response_format/type").and_then(Value::as_str) == Some("json_schema"))
-        .then(|| v.pointer("/response_format/json_schema/schema/properties/class/enum"))
-        .flatten()
-        .and_then(strings)
-        .map(|o| (o, true));
+    let rf_enum = (v.pointer("/response_format/type").and_then(Value::as_str)
+        == Some("json_schema"))
+    .then(|| v.pointer("/response_format/json_schema/schema/properties/class/enum"))
+    .flatten()
+    .and_then(strings)
+    .map(|o| (o, true));
     match p {
-        Profile::Vllm => v.pointer("/structured_outputs/choice").and_then(strings).map(|o| (o, false)).or(rf_enum),
+        Profile::Vllm => v
+            .pointer("/structured_outputs/choice")
+            .and_then(strings)
+            .map(|o| (o, false))
+            .or(rf_enum),
         Profile::Sglang => {
             let re = v.get("regex").and_then(Value::as_str)?;
             let inner = re.strip_prefix('(')?.strip_suffix(')')?;
@@ -400,7 +405,6 @@ fn listed_options(question: &str) -> Option<Vec<String>> {
 fn errs(state: &State, image: &[u8], question: &str, salt: &str) -> bool {
     crate::errs(state.options.error_rate, state.options.error_seed, image, question, salt)
 }
-
 
 /// Whether the request turns thinking off the way this server takes it.
 fn thinking_off(p: Profile, v: &Value) -> bool {
@@ -637,10 +641,8 @@ fn class_answer(
     let rgb = img.to_rgb8();
     let j = judge(rgb.as_raw(), rgb.width() as usize, rgb.height() as usize);
     let none = listed.last().cloned().unwrap_or_default();
-    let right = j
-        .class
-        .and_then(|c| listed.iter().find(|o| o.as_str() == c).cloned())
-        .unwrap_or(none);
+    let right =
+        j.class.and_then(|c| listed.iter().find(|o| o.as_str() == c).cloned()).unwrap_or(none);
     let chosen = if errs(state, bytes, question, "class") && listed.len() > 1 {
         let k = listed.iter().position(|o| *o == right).unwrap_or(0);
         listed[(k + 1) % listed.len()].clone()

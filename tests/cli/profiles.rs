@@ -319,7 +319,10 @@ fn schema_answers_reach_every_profile_through_its_own_mechanism() {
             for r in &recs {
                 let reply: serde_json::Value =
                     serde_json::from_str(r["reply"].as_str().unwrap()).unwrap();
-                assert!(reply["reasoning"].is_string() && reply["answer"].is_string(), "{what}: {r}");
+                assert!(
+                    reply["reasoning"].is_string() && reply["answer"].is_string(),
+                    "{what}: {r}"
+                );
             }
         }
     }

@@ -421,7 +421,8 @@ fn relabel_asks_the_candidate_classes_and_takes_the_answer_and_eval_counts_it() 
     let srv = server();
     let t = tmp();
     let w = t.path().join("W");
-    let sets = ["--set", "verify.on_incorrect=\"relabel\"", "--set", "verify.label_unlabelled=true"];
+    let sets =
+        ["--set", "verify.on_incorrect=\"relabel\"", "--set", "verify.label_unlabelled=true"];
     let o = pipeline(&w, "synth/scene_0000/*", &srv, &sets);
     assert_eq!(code(&o), 0, "{}", text(&o.stderr));
     let (asked, constrained) = srv.class_questions();
@@ -431,13 +432,17 @@ fn relabel_asks_the_candidate_classes_and_takes_the_answer_and_eval_counts_it() 
     let mut relabelled = 0u64;
     let mut class_records = Vec::new();
     for (k, v) in tree(&w.join("work")) {
-        let Some(item) = k.strip_suffix("verify/verdicts.jsonl").or(k.strip_suffix("verify/labelled.jsonl")) else {
+        let Some(item) =
+            k.strip_suffix("verify/verdicts.jsonl").or(k.strip_suffix("verify/labelled.jsonl"))
+        else {
             continue;
         };
         let item = w.join("work").join(item);
         for line in String::from_utf8(v).unwrap().lines() {
             let r: serde_json::Value = serde_json::from_str(line).unwrap();
-            let answer = if k.ends_with("labelled.jsonl") { r.clone() } else {
+            let answer = if k.ends_with("labelled.jsonl") {
+                r.clone()
+            } else {
                 let Some(a) = r.get("relabel") else {
                     // Only an Incorrect verdict is asked again.
                     continue;
@@ -450,7 +455,8 @@ fn relabel_asks_the_candidate_classes_and_takes_the_answer_and_eval_counts_it() 
     }
     assert!(!class_records.is_empty());
     for (item, r, a) in &class_records {
-        let cands: Vec<&str> = a["candidates"].as_array().unwrap().iter().map(|c| c.as_str().unwrap()).collect();
+        let cands: Vec<&str> =
+            a["candidates"].as_array().unwrap().iter().map(|c| c.as_str().unwrap()).collect();
         assert_eq!(cands.last(), Some(&none), "{a}");
         if let Some(l) = r["label"].as_str() {
             assert!(!cands.contains(&l), "the label itself is no candidate: {r}");
@@ -467,10 +473,20 @@ fn relabel_asks_the_candidate_classes_and_takes_the_answer_and_eval_counts_it() 
         relabelled += u64::from(took);
     }
     assert!(relabelled > 0, "some masks took another class");
-    let o = curate_out(&["eval", "--out", s(&w), "--gt", s(&fixture("synth")), "--dataset", "synth", "--json"]);
+    let o = curate_out(&[
+        "eval",
+        "--out",
+        s(&w),
+        "--gt",
+        s(&fixture("synth")),
+        "--dataset",
+        "synth",
+        "--json",
+    ]);
     let e: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let ver = &e["verifier"];
-    let counted = ver["relabelled_right"].as_u64().unwrap() + ver["relabelled_wrong"].as_u64().unwrap();
+    let counted =
+        ver["relabelled_right"].as_u64().unwrap() + ver["relabelled_wrong"].as_u64().unwrap();
     assert_eq!(counted, relabelled, "{ver}");
     assert!(ver["recovered"].as_u64().unwrap() <= ver["relabelled_right"].as_u64().unwrap());
 }

@@ -911,7 +911,8 @@ impl Client {
             server.apply_answer_schema(&mut b);
             b
         };
-        let first = if self.cfg.schema_answer { Body::PerServer(&with_schema) } else { Body::Fixed(&body) };
+        let first =
+            if self.cfg.schema_answer { Body::PerServer(&with_schema) } else { Body::Fixed(&body) };
         let v = match self.send(first, &mut attempts, &mut endpoint).await? {
             Ok(v) => v,
             Err(why) => {

@@ -24,8 +24,8 @@ pub use profile::{
     class_schema,
 };
 pub use request::{
-    FOLLOWUP_MAX_TOKENS, PROBE_PNG, Preset, Sampling, THINKING_MAX_TOKENS, chat_body, followup_body,
-    probe_body,
+    FOLLOWUP_MAX_TOKENS, PROBE_PNG, Preset, Sampling, THINKING_MAX_TOKENS, chat_body,
+    followup_body, probe_body,
 };
 pub use text::bound_text;
 

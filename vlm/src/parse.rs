@@ -814,7 +814,8 @@ impl<'a> Reader<'a> {
             match self.tok(j) {
                 Tok::Word(w) if hypothetical(w) => return true,
                 Tok::Word("had" | "were") => {
-                    return self.prev_sig(j) == Some(i) || j > i + 1 && j == self.next_sig(i).unwrap_or(0);
+                    return self.prev_sig(j) == Some(i)
+                        || j > i + 1 && j == self.next_sig(i).unwrap_or(0);
                 }
                 t if clause_end(t) => return false,
                 _ => {}
@@ -910,7 +911,8 @@ fn json_verdict(map: &serde_json::Map<String, serde_json::Value>) -> Option<bool
             continue;
         }
         // `incorrect` holds `correct`: the negative names first.
-        let negative_key = ["incorrect", "wrong", "mismatch", "invalid"].iter().any(|n| k.contains(n));
+        let negative_key =
+            ["incorrect", "wrong", "mismatch", "invalid"].iter().any(|n| k.contains(n));
         let fitness_key = negative_key
             || ["correct", "reasonable", "valid", "match", "fits", "accurate", "appropriate", "ok"]
                 .iter()
@@ -923,14 +925,13 @@ fn json_verdict(map: &serde_json::Map<String, serde_json::Value>) -> Option<bool
                 match toks.as_slice() {
                     [t] if verdict_word(t.tok).is_some() => verdict_word(t.tok),
                     [n, t] if n.tok == Tok::Word("not") => verdict_word(t.tok).map(|c| !c),
-                    [t] if fitness_key => {
-                        yes_no(t.tok).or(match t.tok {
+                    [t] if fitness_key => yes_no(t.tok)
+                        .or(match t.tok {
                             Tok::Word("true") => Some(true),
                             Tok::Word("false") => Some(false),
                             _ => None,
                         })
-                        .map(|y| y != negative_key)
-                    }
+                        .map(|y| y != negative_key),
                     _ => None,
                 }
             }

@@ -141,14 +141,21 @@ pub fn class_schema(options: &[String]) -> Value {
 
 /// A regex that matches exactly one of `options` (SGLang's `regex`).
 pub fn alternatives_regex(options: &[String]) -> String {
-    let escaped: Vec<String> = options
-        .iter()
-        .map(|o| {
-            o.chars()
-                .map(|c| if c.is_alphanumeric() || c == ' ' { c.to_string() } else { format!("\\{c}") })
-                .collect()
-        })
-        .collect();
+    let escaped: Vec<String> =
+        options
+            .iter()
+            .map(|o| {
+                o.chars()
+                    .map(|c| {
+                        if c.is_alphanumeric() || c == ' ' {
+                            c.to_string()
+                        } else {
+                            format!("\\{c}")
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
     format!("({})", escaped.join("|"))
 }
 
@@ -337,7 +344,10 @@ mod tests {
             let mut b = json!({});
             k.apply_answer_schema(&mut b);
             assert_eq!(b["response_format"]["json_schema"]["name"], "verdict_answer");
-            assert_eq!(enum_of(&b["response_format"]["json_schema"]["schema"]), json!(["Correct", "Incorrect"]));
+            assert_eq!(
+                enum_of(&b["response_format"]["json_schema"]["schema"]),
+                json!(["Correct", "Incorrect"])
+            );
         }
         let opts = vec!["chair".to_string(), "tv (screen)".into(), "none of these".into()];
         let mut b = json!({});
@@ -348,7 +358,10 @@ mod tests {
         assert_eq!(b["regex"], json!("(chair|tv \\(screen\\)|none of these)"));
         let mut b = json!({});
         ServerKind::Ollama.apply_choice(&opts, &mut b);
-        assert_eq!(b["response_format"]["json_schema"]["schema"]["properties"]["class"]["enum"], json!(opts));
+        assert_eq!(
+            b["response_format"]["json_schema"]["schema"]["properties"]["class"]["enum"],
+            json!(opts)
+        );
     }
 
     #[test]

@@ -195,7 +195,8 @@ mod tests {
 
     #[test]
     fn presets_send_the_model_cards_values_and_greedy_sends_none_of_them() {
-        let greedy = chat_body("m", b"x", "image/png", "q", &Preset::Greedy.sampling(0.0, 1.0, 512, 0));
+        let greedy =
+            chat_body("m", b"x", "image/png", "q", &Preset::Greedy.sampling(0.0, 1.0, 512, 0));
         assert!(greedy.get("top_k").is_none() && greedy.get("presence_penalty").is_none());
         let s = Preset::Qwen3VlInstruct.sampling(0.0, 1.0, 512, 0);
         let b = chat_body("m", b"x", "image/png", "q", &s);
@@ -205,7 +206,10 @@ mod tests {
         );
         let t = Preset::Qwen3VlThinking.sampling(0.0, 1.0, 512, 0);
         let b = chat_body("m", b"x", "image/png", "q", &t);
-        assert_eq!((&b["temperature"], &b["top_p"], &b["top_k"]), (&json!(0.6), &json!(0.95), &json!(20)));
+        assert_eq!(
+            (&b["temperature"], &b["top_p"], &b["top_k"]),
+            (&json!(0.6), &json!(0.95), &json!(20))
+        );
         assert_eq!(b["max_tokens"], THINKING_MAX_TOKENS, "a thinking trace gets room");
         assert!(b.get("presence_penalty").is_none());
         let f = followup_body(&b, "…", &t, ServerKind::Vllm, true);

@@ -10,8 +10,8 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 
 pub use modes::{
-    Affinity, AnswerMode, ExportFormat, ImageFormat, OnIncorrect, Provider, Regions, SamplingPreset,
-    Seam, Server, Unparsed,
+    Affinity, AnswerMode, ExportFormat, ImageFormat, OnIncorrect, Provider, Regions,
+    SamplingPreset, Seam, Server, Unparsed,
 };
 
 /// A configuration problem, always naming the key or file involved.

@@ -231,7 +231,8 @@ pub fn evaluate(opts: &EvalOptions, config: &Config) -> Result<EvalReport, EvalE
                         hist[g as usize] += 1;
                     }
                 }
-                let best = hist.iter().enumerate().max_by_key(|(i, c)| (**c, std::cmp::Reverse(*i)));
+                let best =
+                    hist.iter().enumerate().max_by_key(|(i, c)| (**c, std::cmp::Reverse(*i)));
                 Ok(best.filter(|(_, c)| **c > 0).map(|(g, _)| g as u8))
             };
             let maps_to = |label: u32| space.from_vocab.get(label as usize).copied().flatten();

@@ -252,7 +252,11 @@ const CORPUS: &[(&str, &str, Parsed)] = &[
     ("attributive-emphasis", "Correct. An *incorrect* label would have been \"table\".", C),
     // a note after the answer that uses the other word hypothetically
     ("hypothetical-note", "Incorrect. It would be correct if the label were \"cabinet\".", I),
-    ("hypothetical-note", "Answer: Correct.\nIt would only be Incorrect if the outline covered the wall.", C),
+    (
+        "hypothetical-note",
+        "Answer: Correct.\nIt would only be Incorrect if the outline covered the wall.",
+        C,
+    ),
     ("hypothetical-note", "Incorrect\n\n(\"armchair\" would have been correct.)", I),
     ("hypothetical-note", "Correct — a label such as \"bed\" would be incorrect.", C),
     // `key: yes/no`
@@ -281,10 +285,26 @@ const CORPUS: &[(&str, &str, Parsed)] = &[
     ("not-only", "Not only does the outline fit, the label is also correct.", C),
     ("not-only", "\"Chair\" is not only incorrect but misleading.", I),
     // a negation several words before the verdict word
-    ("distant-negation", "I do not think the label \"chair\" for this outlined region is correct.", I),
-    ("distant-negation", "I don't believe the label \"wall\" given to this red region is correct.", I),
-    ("distant-negation", "I cannot say that the label assigned to the highlighted object is correct.", I),
-    ("distant-negation", "I do not see how the label for the outlined region could be incorrect.", U),
+    (
+        "distant-negation",
+        "I do not think the label \"chair\" for this outlined region is correct.",
+        I,
+    ),
+    (
+        "distant-negation",
+        "I don't believe the label \"wall\" given to this red region is correct.",
+        I,
+    ),
+    (
+        "distant-negation",
+        "I cannot say that the label assigned to the highlighted object is correct.",
+        I,
+    ),
+    (
+        "distant-negation",
+        "I do not see how the label for the outlined region could be incorrect.",
+        U,
+    ),
     // bare yes or no
     ("bare", "Yes", C),
     ("bare", "No.", I),

@@ -408,8 +408,13 @@ impl StageRun for VerifyStage {
             };
             let crop = artifacts::verify_crop(m.mask, ext);
             out.write(crop.rel(), &bytes)?;
-            let parts =
-                (hash_bytes(&bytes), &label, self.question(&label), &self.p.model, &self.p.sampling);
+            let parts = (
+                hash_bytes(&bytes),
+                &label,
+                self.question(&label),
+                &self.p.model,
+                &self.p.sampling,
+            );
             let key = match self.p.answer {
                 AnswerMode::Free => hash_json(&parts),
                 AnswerMode::Schema => hash_json(&(parts, "schema")),
@@ -514,9 +519,9 @@ impl StageRun for VerifyStage {
             let (bytes, options) = (cj.bytes.clone(), cj.options.clone());
             handles.push((
                 cj.index,
-                verifier.runtime.spawn(async move {
-                    client.choose(&bytes, mime, &question, &options).await
-                }),
+                verifier
+                    .runtime
+                    .spawn(async move { client.choose(&bytes, mime, &question, &options).await }),
             ));
         }
         let ids = class_names(&matches);
@@ -751,7 +756,7 @@ fn candidates(
     names: &BTreeMap<u32, String>,
 ) -> Vec<String> {
     let mut out: Vec<String> = Vec::new();
-    let mut push = |name: &str, out: &mut Vec<String>| {
+    let push = |name: &str, out: &mut Vec<String>| {
         if Some(name) != m.class.as_deref() && !out.iter().any(|o| o == name) {
             out.push(name.to_string());
         }

@@ -18,10 +18,18 @@ pub(super) const HELD_OUT: &[(&str, &str, Parsed)] = &[
     ("attributive-emphasis", "Correct — calling it *incorrect* labelling would be unfair.", C),
     ("attributive-emphasis", "**Incorrect**. The **correct** one is \"wardrobe\".", I),
     // a note after the answer using the other word hypothetically
-    ("hypothetical-note", "Answer: Correct\n\nNote: a label like \"table\" would have been incorrect.", C),
+    (
+        "hypothetical-note",
+        "Answer: Correct\n\nNote: a label like \"table\" would have been incorrect.",
+        C,
+    ),
     ("hypothetical-note", "Incorrect.\nHad it said \"lamp\", it would be correct.", I),
     ("hypothetical-note", "3. Incorrect — with the label \"rug\" this would be Correct.", I),
-    ("hypothetical-note", "Correct. (Were the outline on the wall, \"ceiling\" would be incorrect.)", C),
+    (
+        "hypothetical-note",
+        "Correct. (Were the outline on the wall, \"ceiling\" would be incorrect.)",
+        C,
+    ),
     // key: yes/no
     ("key-yes-no", "Label correct: Yes", C),
     ("key-yes-no", "- Correct: no\n- Reason: the outline covers a radiator.", I),
@@ -43,9 +51,21 @@ pub(super) const HELD_OUT: &[(&str, &str, Parsed)] = &[
     ("not-only", "\"Desk\" is not only correct but also the most specific label.", C),
     ("not-only", "Not only is the outline tight, the label \"door\" is also correct.", C),
     // negation several words before the verdict word
-    ("distant-negation", "I do not believe that the label \"pillow\" for the outlined cushion on the sofa is correct.", I),
-    ("distant-negation", "I don't consider the name given to this outlined piece of furniture correct.", I),
-    ("distant-negation", "It is not true that the proposed label for the object under the window is correct.", I),
+    (
+        "distant-negation",
+        "I do not believe that the label \"pillow\" for the outlined cushion on the sofa is correct.",
+        I,
+    ),
+    (
+        "distant-negation",
+        "I don't consider the name given to this outlined piece of furniture correct.",
+        I,
+    ),
+    (
+        "distant-negation",
+        "It is not true that the proposed label for the object under the window is correct.",
+        I,
+    ),
     // bare yes or no
     ("bare", "Yes.", C),
     ("bare", "no", I),
