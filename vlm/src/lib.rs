@@ -15,13 +15,17 @@ mod profile;
 mod request;
 mod text;
 
+pub use client::choose::{Choice, class_question, read_choice};
 pub use client::{Client, ClientConfig, EndpointHealth, Health, Outcome, Usage, Verdict};
 pub use error::VlmError;
 pub use parse::{Parsed, answer_text, parse_verdict, strip_think};
-pub use profile::{Constraint, Listing, ServerKind};
+pub use profile::{
+    Constraint, Listing, REASONING_MAX_CHARS, ServerKind, alternatives_regex, answer_schema,
+    class_schema,
+};
 pub use request::{
-    FOLLOWUP_MAX_TOKENS, FOLLOWUP_TEMPLATE_TOKENS, PROBE_PNG, Sampling, chat_body, followup_body,
-    followup_room, probe_body,
+    FOLLOWUP_MAX_TOKENS, FOLLOWUP_TEMPLATE_TOKENS, PROBE_PNG, Preset, Sampling,
+    THINKING_MAX_TOKENS, chat_body, followup_body, followup_room, probe_body,
 };
 pub use text::{bound_text, tail_text};
 

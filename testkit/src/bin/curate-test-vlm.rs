@@ -4,7 +4,8 @@
 //! usage: curate-test-vlm [--port 18080] [--model curate-test-vlm] [--latency-ms 0]
 //!   [--profile generic|vllm|sglang|llamacpp|ollama] [--style instruct|thinking]
 //!   [--inline-think] [--ignores-thinking-off] [--no-vision] [--loading-ms N]
-//!   [--alias NAME]... [--max-queue N] [--max-model-len N] [--fault SPEC]...
+//!   [--alias NAME]... [--max-queue N] [--max-model-len N]
+//!   [--error-rate P] [--error-seed S] [--fault SPEC]...
 //! SPEC: see `testkit::Rule::parse`, e.g. `429:every=3:retry_after=1`, `hang:label=door`.
 
 use testkit::{Profile, ServerOptions, Style};
@@ -41,6 +42,14 @@ fn main() -> std::process::ExitCode {
             "--max-model-len" => match v.parse() {
                 Ok(n) => o.max_model_len = n,
                 Err(_) => return fail(format!("bad --max-model-len `{v}`")),
+            },
+            "--error-rate" => match v.parse::<f64>() {
+                Ok(p) if (0.0..=1.0).contains(&p) => o.error_rate = p,
+                _ => return fail(format!("--error-rate {v}: a share between 0 and 1")),
+            },
+            "--error-seed" => match v.parse() {
+                Ok(s) => o.error_seed = s,
+                Err(_) => return fail(format!("--error-seed {v}: an integer")),
             },
             "--inline-think" => (o.inline_think, takes_value) = (true, false),
             "--ignores-thinking-off" => (o.ignores_thinking_off, takes_value) = (true, false),
