@@ -38,7 +38,7 @@ fn a_failed_forced_rerun_keeps_the_previous_labels_stage_results_and_manifest() 
         // Without its verdict cache (removed, or the work directory moved) the rerun asks.
         for item in ["pano_00", "pano_01"] {
             let cache = w.join("work/synth/scene_0000").join(item).join("verify-cache.jsonl");
-            std::fs::remove_file(cache).unwrap();
+            let _ = std::fs::remove_file(cache); // a failed run may have answered none
         }
         let o = full_run(&w, &srv).args(how).output();
         assert_ne!(o.code(), 0, "{how:?}: a failing server is a failed run: {}", o.stderr());
