@@ -329,7 +329,12 @@ fn execute(
     let mut writer = StageWriter::begin(&stage_dir).map_err(|e| lost(e.into()))?;
     writer.sweep_outputs(ctx.work.root());
     match run.run(&item, &mut writer) {
-        Err(err) if writer.previous_is_fresh(&inputs.fingerprint) => {
+        // An unreadable upstream artifact is not kept over: the previous result was made
+        // from it, so it is marked and rebuilt as before.
+        Err(err)
+            if !matches!(err, StageError::Upstream { .. })
+                && writer.previous_is_fresh(&inputs.fingerprint) =>
+        {
             // Dropping the writer discards the new, incomplete result.
             drop(writer);
             Err(Failed { err, kept: true })
