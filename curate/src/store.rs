@@ -428,7 +428,7 @@ impl StageWriter {
     }
 
     /// Where this run's artifacts are written until commit.
-    pub fn dir(&self) -> &Path {
+    pub fn staging_dir(&self) -> &Path {
         &self.staging
     }
 
@@ -563,9 +563,8 @@ pub fn sanitize_component(name: &str) -> String {
     let mut s: String = name
         .chars()
         .map(|c| {
-            if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') {
-                c
-            } else if !c.is_ascii() && keeps_non_ascii(c) {
+            let safe_ascii = c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-');
+            if safe_ascii || (!c.is_ascii() && keeps_non_ascii(c)) {
                 c
             } else {
                 lossy_non_ascii |= !c.is_ascii();
