@@ -70,7 +70,7 @@ fn names_from_the_input_never_escape_the_work_directory() {
     );
     let files = tree(&w);
     assert!(
-        files.keys().any(|k| k.starts_with("work/folder/Sc_ne__1__copy_/a_b_c/project/")),
+        files.keys().any(|k| k.starts_with("work/folder/Scène__1__copy_/a_b_c/project/")),
         "{:?}",
         files.keys().take(5).collect::<Vec<_>>()
     );

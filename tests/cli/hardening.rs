@@ -346,11 +346,14 @@ fn sigterm_finishes_the_items_in_flight_and_a_second_signal_stops_at_once() {
     assert!(!tree(&w).keys().any(|k| k.ends_with(".tmp")), "no temporary file is left");
     assert!(tree(&w.join("locks")).is_empty(), "the lock is released");
     assert!(w.join("runs").is_dir(), "the run record is written");
-    // Twice: at once, lock released too.
-    let child = Curate::fixtures_run(&input, &w).only("project").arg("--jobs").arg("1").spawn();
-    std::thread::sleep(Duration::from_millis(300));
+    // Twice: at once, lock released too. The whole pipeline, so that the second signal
+    // lands while a model stage is still working on an item (a stop after the first signal
+    // only waits for the stage steps in flight, which `project` alone finishes in a few
+    // milliseconds).
+    let child = Curate::fixtures_run(&input, &w).arg("--jobs").arg("1").spawn();
+    wait_for(&w, "sam3/stage.json", 1);
     signal(&child, 2);
-    std::thread::sleep(Duration::from_millis(50));
+    std::thread::sleep(Duration::from_millis(20));
     signal(&child, 2);
     let o = child.wait_with_output().unwrap();
     assert_eq!(code(&o), 130, "128 + SIGINT: {}", text(&o.stderr));

@@ -90,8 +90,10 @@ pub fn href(from: &Path, to: &Path) -> String {
     parts.join("/")
 }
 
-/// A `file://` URL for an absolute path.
+/// A `file://` URL for a path (a relative one, from a relative `--input` or `--out`, is
+/// taken from the working directory first).
 pub fn file_url(p: &Path) -> String {
+    let p = std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
     let segs: Vec<String> = p
         .components()
         .filter_map(|c| match c {
