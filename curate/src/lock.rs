@@ -24,6 +24,21 @@ pub struct LockInfo {
     pub since: String,
 }
 
+impl LockInfo {
+    /// The lock record of this process, taken now.
+    fn this_process(index: u32, count: u32) -> Self {
+        let pid = std::process::id();
+        Self {
+            index,
+            count,
+            pid,
+            start_ticks: start_ticks(pid).unwrap_or(0),
+            host: hostname(),
+            since: crate::timefmt::iso_utc(crate::timefmt::now_unix_ms()),
+        }
+    }
+}
+
 /// A held lock; removed when dropped.
 #[derive(Debug)]
 pub struct ShardLock {
@@ -183,15 +198,7 @@ pub fn acquire_review(out: &Path) -> Result<ShardLock, String> {
     std::fs::create_dir_all(&dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
     check_no_review(out)?;
     let path = dir.join(REVIEW_LOCK);
-    let pid = std::process::id();
-    let info = LockInfo {
-        index: 0,
-        count: 0,
-        pid,
-        start_ticks: start_ticks(pid).unwrap_or(0),
-        host: hostname(),
-        since: crate::timefmt::iso_utc(crate::timefmt::now_unix_ms()),
-    };
+    let info = LockInfo::this_process(0, 0);
     let bytes = serde_json::to_vec_pretty(&info)
         .map_err(|e| format!("serialising {}: {e}", path.display()))?;
     if !create_complete(&path, &bytes).map_err(|e| format!("creating {}: {e}", path.display()))? {
@@ -273,15 +280,7 @@ pub fn acquire(out: &Path, index: u32, count: u32) -> Result<ShardLock, String> 
         }
     }
     let path = dir.join(format!("shard-{index}-of-{count}.lock"));
-    let pid = std::process::id();
-    let info = LockInfo {
-        index,
-        count,
-        pid,
-        start_ticks: start_ticks(pid).unwrap_or(0),
-        host: hostname(),
-        since: crate::timefmt::iso_utc(crate::timefmt::now_unix_ms()),
-    };
+    let info = LockInfo::this_process(index, count);
     let bytes = serde_json::to_vec_pretty(&info)
         .map_err(|e| format!("serialising {}: {e}", path.display()))?;
     for _ in 0..2 {

@@ -308,15 +308,6 @@ fn a_decode_failure_counts_once_and_jobs_0_is_refused() {
     assert!(o.stderr().contains("--jobs"), "{}", o.stderr());
 }
 
-fn signal(child: &std::process::Child, sig: i32) {
-    let ok = std::process::Command::new("kill")
-        .arg(format!("-{sig}"))
-        .arg(child.id().to_string())
-        .status()
-        .unwrap();
-    assert!(ok.success());
-}
-
 fn wait_for(w: &Path, suffix: &str, n: usize) {
     let started = std::time::Instant::now();
     while started.elapsed() < Duration::from_secs(120) {

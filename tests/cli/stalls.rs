@@ -27,15 +27,6 @@ fn a_dead_endpoint_in_the_list_does_not_stall_the_start() {
     assert!(o.stderr().contains(&format!("{dead}/v1 is not ready")), "{}", o.stderr());
 }
 
-fn signal(child: &std::process::Child, sig: i32) {
-    let ok = std::process::Command::new("kill")
-        .arg(format!("-{sig}"))
-        .arg(child.id().to_string())
-        .status()
-        .unwrap();
-    assert!(ok.success());
-}
-
 /// Waits up to `limit` for `path` to exist.
 fn wait_file(path: &std::path::Path, limit: Duration) {
     let started = Instant::now();

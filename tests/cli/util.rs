@@ -274,3 +274,13 @@ pub fn copy_dir(from: &Path, to: &Path) {
 pub fn rgb(path: &Path) -> image::RgbImage {
     image::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())).to_rgb8()
 }
+
+/// Sends signal `sig` to a spawned `curate` (`kill -SIG PID`).
+pub fn signal(child: &std::process::Child, sig: i32) {
+    let ok = std::process::Command::new("kill")
+        .arg(format!("-{sig}"))
+        .arg(child.id().to_string())
+        .status()
+        .unwrap();
+    assert!(ok.success());
+}

@@ -413,11 +413,7 @@ impl StageRun for VerifyStage {
         for (k, m) in matches.masks.iter().enumerate() {
             let (Some(label_id), Some(label)) = (m.label, m.class.clone()) else { continue };
             let img = crop::render(erp, &masks[k], self.p.margin, self.p.max_side);
-            let (bytes, ext) = if png {
-                (png_rgb("crop", &img)?, "png")
-            } else {
-                (jpeg_rgb("crop", &img, 92)?, "jpg")
-            };
+            let (bytes, ext) = encode_crop(&img, png)?;
             let crop = artifacts::verify_crop(m.mask, ext);
             out.write(crop.rel(), &bytes)?;
             let parts = (
@@ -529,11 +525,7 @@ impl StageRun for VerifyStage {
                         continue;
                     }
                     let img = crop::render(erp, &masks[k], self.p.margin, self.p.max_side);
-                    let (bytes, ext) = if png {
-                        (png_rgb("crop", &img)?, "png")
-                    } else {
-                        (jpeg_rgb("crop", &img, 92)?, "jpg")
-                    };
+                    let (bytes, ext) = encode_crop(&img, png)?;
                     let crop = artifacts::verify_crop(m.mask, ext);
                     out.write(crop.rel(), &bytes)?;
                     class_jobs.push(ClassJob {
@@ -776,6 +768,11 @@ fn class_names(m: &crate::stages::matching::Matches) -> BTreeMap<u32, String> {
 
 /// Share of a mask's pixels a crop class must cover inside it to be a candidate.
 const CANDIDATE_SHARE: f64 = 0.05;
+
+/// A crop as the verifier sends it: PNG, or JPEG at quality 92; with its file extension.
+fn encode_crop(img: &projection::Rgb8, png: bool) -> Result<(Vec<u8>, &'static str), StageError> {
+    Ok(if png { (png_rgb("crop", img)?, "png") } else { (jpeg_rgb("crop", img, 92)?, "jpg") })
+}
 
 /// Most classes offered besides "none of these".
 const MAX_CANDIDATES: usize = 5;
