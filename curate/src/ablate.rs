@@ -311,9 +311,9 @@ pub fn markdown(a: &Ablation) -> String {
         .scores
         .iter()
         .filter_map(|x| x.verifier.as_ref())
-        .any(|v| v.relabelled_right + v.relabelled_wrong > 0);
+        .any(|v| v.relabelled_right + v.relabelled_wrong + v.reconfirmed > 0);
     md.push_str("\n### Curation steps (mIoU in %; verifier removals)\n\n| setting | PanSt3R raw | + SAM3 | + VLM | wrong removed | correct removed |");
-    md.push_str(if relabels { " relabelled right | relabelled wrong | recovered |\n|---|---|---|---|---|---|---|---|---|\n" } else { "\n|---|---|---|---|---|---|\n" });
+    md.push_str(if relabels {  " relabelled right | relabelled wrong | recovered | kept by class question |\n|---|---|---|---|---|---|---|---|---|---|\n" } else { "\n|---|---|---|---|---|---|\n" });
     let frac = |a: u64, b: u64| {
         if b == 0 {
             "-".to_string()
@@ -338,10 +338,10 @@ pub fn markdown(a: &Ablation) -> String {
         if relabels {
             match &v {
                 Some(v) => md.push_str(&format!(
-                    " {} | {} | {} |",
-                    v.relabelled_right, v.relabelled_wrong, v.recovered
+                    " {} | {} | {} | {} |",
+                    v.relabelled_right, v.relabelled_wrong, v.recovered, v.reconfirmed
                 )),
-                None => md.push_str(" - | - | - |"),
+                None => md.push_str(" - | - | - | - |"),
             }
         }
         md.push('\n');

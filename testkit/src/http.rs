@@ -589,7 +589,11 @@ async fn chat(state: &State, body: &[u8]) -> Option<Reply> {
     let rgb = img.to_rgb8();
     let (w, h) = (rgb.width() as usize, rgb.height() as usize);
     let j = judge(rgb.as_raw(), w, h);
-    let ok = (j.class == Some(label.as_str())) != errs(state, &bytes, &question, "verdict");
+    // The verdict errs at its own rate for right and for wrong labels where one is set.
+    let truth = j.class == Some(label.as_str());
+    let o = &state.options;
+    let rate = if truth { o.error_rate_right } else { o.error_rate_wrong }.unwrap_or(o.error_rate);
+    let ok = truth != crate::errs(rate, o.error_seed, &bytes, &question, "verdict");
     let word = if ok { "Correct" } else { "Incorrect" };
     let other = if ok { "Incorrect" } else { "Correct" };
     let thinking = state.options.style == Style::Thinking;

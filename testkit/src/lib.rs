@@ -250,6 +250,12 @@ pub struct ServerOptions {
     /// decided per question by a hash of `error_seed`, the image and the question, so a
     /// rerun errs on the same ones.
     pub error_rate: f64,
+    /// The share of right labels judged Incorrect, when it differs from `error_rate` (the
+    /// paper's judge: 5.2%).
+    pub error_rate_right: Option<f64>,
+    /// The share of wrong labels judged Correct, when it differs from `error_rate` (the
+    /// paper's judge: 80.3%, it removes 19.7% of the wrong masks).
+    pub error_rate_wrong: Option<f64>,
     /// The error model's seed.
     pub error_seed: u64,
 }
@@ -267,6 +273,8 @@ impl Default for ServerOptions {
             max_queue: 512,
             max_model_len: 8192,
             error_rate: 0.0,
+            error_rate_right: None,
+            error_rate_wrong: None,
             error_seed: 0,
         }
     }

@@ -527,7 +527,7 @@ fn relabel_asks_the_candidate_classes_and_takes_the_answer_and_eval_counts_it() 
     assert!(asked > 0, "class questions asked");
     assert_eq!(asked, constrained, "every class question carries the constraint");
     let none = "none of these";
-    let mut relabelled = 0u64;
+    let (mut relabelled, mut reconfirmed) = (0u64, 0u64);
     let mut class_records = Vec::new();
     for (k, v) in tree(&w.join("work")) {
         let Some(item) =
@@ -556,8 +556,10 @@ fn relabel_asks_the_candidate_classes_and_takes_the_answer_and_eval_counts_it() 
         let cands: Vec<&str> =
             a["candidates"].as_array().unwrap().iter().map(|c| c.as_str().unwrap()).collect();
         assert_eq!(cands.last(), Some(&none), "{a}");
-        if let Some(l) = r["label"].as_str() {
-            assert!(!cands.contains(&l), "the label itself is no candidate: {r}");
+        // An Incorrect verdict's question offers the label itself first (a second check).
+        let own = r["label"].as_str();
+        if let Some(l) = own {
+            assert_eq!(cands.first(), Some(&l), "the own label is offered first: {r}");
         }
         let crop = rgb(&item.join(r["crop"].as_str().unwrap()));
         let j = testkit::judge(crop.as_raw(), crop.width() as usize, crop.height() as usize);
@@ -568,7 +570,12 @@ fn relabel_asks_the_candidate_classes_and_takes_the_answer_and_eval_counts_it() 
         if r.get("verdict").is_some() {
             assert_eq!(r["removed"], !took, "{r}");
         }
-        relabelled += u64::from(took);
+        if own == Some(want) {
+            assert_eq!(a["label_id"], r["label_id"], "kept under its own label: {r}");
+            reconfirmed += 1;
+        } else {
+            relabelled += u64::from(took);
+        }
     }
     assert!(relabelled > 0, "some masks took another class");
     let o = curate_out(&[
@@ -586,7 +593,62 @@ fn relabel_asks_the_candidate_classes_and_takes_the_answer_and_eval_counts_it() 
     let counted =
         ver["relabelled_right"].as_u64().unwrap() + ver["relabelled_wrong"].as_u64().unwrap();
     assert_eq!(counted, relabelled, "{ver}");
+    assert_eq!(ver["reconfirmed"].as_u64().unwrap(), reconfirmed, "{ver}");
     assert!(ver["recovered"].as_u64().unwrap() <= ver["relabelled_right"].as_u64().unwrap());
+    // A rerun of the stage takes every class answer from the cache.
+    let before = srv.class_questions().0;
+    let o = pipeline(&w, "synth/scene_0000/*", &srv, &[&sets[..], &["--from", "verify"]].concat());
+    assert_eq!(code(&o), 0, "{}", text(&o.stderr));
+    assert_eq!(srv.class_questions().0, before, "no class question asked again");
+}
+
+/// A judge that calls every right label Incorrect (and every wrong one Correct) loses every
+/// right mask under `remove`; under `relabel` the class question, which offers the own label,
+/// keeps them: the verified map is the matched one.
+#[test]
+fn relabel_undoes_a_judge_that_errs_on_right_labels() {
+    let opts = testkit::ServerOptions {
+        error_rate_right: Some(1.0),
+        error_rate_wrong: Some(1.0),
+        ..Default::default()
+    };
+    let srv = TestServer::start_with(0, "curate-test-vlm", opts).unwrap();
+    let t = tmp();
+    let item_rel = "work/synth/scene_0000/pano_00";
+    let mut maps = Vec::new();
+    for mode in ["remove", "relabel"] {
+        let w = t.path().join(mode);
+        let set = format!("verify.on_incorrect=\"{mode}\"");
+        let o = pipeline(&w, "synth/scene_0000/pano_00", &srv, &["--set", &set]);
+        assert_eq!(code(&o), 0, "{}", text(&o.stderr));
+        let item = w.join(item_rel);
+        let v = verdicts(&w);
+        let right: Vec<&serde_json::Value> = v
+            .iter()
+            .filter(|r| {
+                let crop = rgb(&item.join(r["crop"].as_str().unwrap()));
+                let j =
+                    testkit::judge(crop.as_raw(), crop.width() as usize, crop.height() as usize);
+                j.class == r["label"].as_str()
+            })
+            .collect();
+        assert!(!right.is_empty());
+        for r in &right {
+            assert_eq!(r["verdict"], "incorrect", "{r}");
+            assert_eq!(r["removed"], mode == "remove", "{r}");
+        }
+        let summary: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(item.join("verify/summary.json")).unwrap())
+                .unwrap();
+        if mode == "relabel" {
+            assert_eq!(summary["reconfirmed"].as_u64(), Some(right.len() as u64), "{summary}");
+            assert!(summary.get("relabelled").is_none(), "{summary}");
+        }
+        let read = |p: &str| std::fs::read(item.join(p)).unwrap();
+        maps.push((read("match/semantic_matched.png"), read("verify/semantic_verified.png")));
+    }
+    assert_ne!(maps[0].0, maps[0].1, "remove drops the right masks");
+    assert_eq!(maps[1].0, maps[1].1, "relabel keeps them: verified = matched");
 }
 
 #[test]

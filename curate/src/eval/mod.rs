@@ -71,6 +71,10 @@ pub struct VerifierStats {
     /// Masks without a right label after `match` (mislabelled or unlabelled) that carry the
     /// right one after `verify`.
     pub recovered: u64,
+    /// Masks judged Incorrect that the class question kept under their own label.
+    pub reconfirmed: u64,
+    /// Of those, the ones whose label is right (a judge's error undone).
+    pub reconfirmed_right: u64,
 }
 
 /// The result, as `--json` prints it.
@@ -184,6 +188,8 @@ pub fn evaluate(opts: &EvalOptions, config: &Config) -> Result<EvalReport, EvalE
         relabelled_right: 0,
         relabelled_wrong: 0,
         recovered: 0,
+        reconfirmed: 0,
+        reconfirmed_right: 0,
     };
     let mut verifier_seen = false;
     let is_selected: Vec<bool> = (0..n).map(|c| selected.contains(&c)).collect();
@@ -246,7 +252,11 @@ pub fn evaluate(opts: &EvalOptions, config: &Config) -> Result<EvalReport, EvalE
                     verifier.mislabeled += 1;
                     verifier.wrong_removed += u64::from(v.removed);
                 }
-                if let Some(new) = v.relabel.as_ref().and_then(|r| r.label_id) {
+                let new = v.relabel.as_ref().and_then(|r| r.label_id);
+                if new == Some(v.label_id) {
+                    verifier.reconfirmed += 1;
+                    verifier.reconfirmed_right += u64::from(right);
+                } else if let Some(new) = new {
                     let now_right = maps_to(new) == Some(majority);
                     verifier.relabelled_right += u64::from(now_right);
                     verifier.relabelled_wrong += u64::from(!now_right);
@@ -361,10 +371,10 @@ pub fn table(r: &EvalReport) -> String {
             v.correct,
             pct(v.correct_removed_fraction)
         ));
-        if v.relabelled_right + v.relabelled_wrong > 0 {
+        if v.relabelled_right + v.relabelled_wrong + v.reconfirmed > 0 {
             s.push_str(&format!(
-                "  relabelled: right {}, wrong {}; masks recovered {}\n",
-                v.relabelled_right, v.relabelled_wrong, v.recovered
+                "  relabelled: right {}, wrong {}; masks recovered {}; kept by the class question {} ({} right)\n",
+                v.relabelled_right, v.relabelled_wrong, v.recovered, v.reconfirmed, v.reconfirmed_right
             ));
         }
     }

@@ -5,7 +5,8 @@
 //!   [--profile generic|vllm|sglang|llamacpp|ollama] [--style instruct|thinking]
 //!   [--inline-think] [--ignores-thinking-off] [--no-vision] [--loading-ms N]
 //!   [--alias NAME]... [--max-queue N] [--max-model-len N]
-//!   [--error-rate P] [--error-seed S] [--fault SPEC]...
+//!   [--error-rate P] [--error-rate-right P] [--error-rate-wrong P] [--error-seed S]
+//!   [--fault SPEC]...
 //! SPEC: see `testkit::Rule::parse`, e.g. `429:every=3:retry_after=1`, `hang:label=door`.
 
 use testkit::{Profile, ServerOptions, Style};
@@ -46,6 +47,16 @@ fn main() -> std::process::ExitCode {
             "--error-rate" => match v.parse::<f64>() {
                 Ok(p) if (0.0..=1.0).contains(&p) => o.error_rate = p,
                 _ => return fail(format!("--error-rate {v}: a share between 0 and 1")),
+            },
+            "--error-rate-right" | "--error-rate-wrong" => match v.parse::<f64>() {
+                Ok(p) if (0.0..=1.0).contains(&p) => {
+                    if args[i] == "--error-rate-right" {
+                        o.error_rate_right = Some(p);
+                    } else {
+                        o.error_rate_wrong = Some(p);
+                    }
+                }
+                _ => return fail(format!("{} {v}: a share between 0 and 1", args[i])),
             },
             "--error-seed" => match v.parse() {
                 Ok(s) => o.error_seed = s,

@@ -1,6 +1,7 @@
 //! Stage `verify`: every labelled mask is shown to a VLM as a red-outlined crop with the
 //! paper's question; masks judged Incorrect are dropped (SPEC section 6), or, with
-//! `verify.on_incorrect = "relabel"`, asked which of their candidate classes they are.
+//! `verify.on_incorrect = "relabel"`, asked which of their candidate classes they are (their
+//! own label among them, so the class question is a second check of the verdict).
 
 pub mod crop;
 
@@ -150,6 +151,9 @@ pub struct VerifySummary {
     /// Masks judged Incorrect that took another class (`on_incorrect = "relabel"`).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub relabelled: u64,
+    /// Masks judged Incorrect whose class question chose their own label: kept as they were.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub reconfirmed: u64,
     /// Unlabelled masks that took a class (`label_unlabelled`).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub newly_labelled: u64,
@@ -186,12 +190,32 @@ pub struct VerifyRecord {
     /// Masks judged Incorrect that took another class.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub relabelled: u64,
+    /// Masks judged Incorrect whose class question chose their own label.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub reconfirmed: u64,
+    /// Class answers taken from the cache.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub class_cached: u64,
     /// Unlabelled masks that took a class.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub newly_labelled: u64,
 }
 
 const CACHE_FILE: &str = "verify-cache.jsonl";
+
+/// The item's cache of class answers (`on_incorrect = "relabel"`, `label_unlabelled`).
+const CLASS_CACHE_FILE: &str = "verify-class-cache.jsonl";
+
+/// What the class-answer cache keeps per question.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct ClassCacheEntry {
+    key: String,
+    chosen: Option<String>,
+    reply: String,
+}
+
+/// Which class question the stage asks: 2 offers an Incorrect mask its own label too.
+const CLASS_QUESTION_VERSION: u32 = 2;
 
 /// Verdict counts across the run, for the progress line.
 #[derive(Debug, Default)]
@@ -318,6 +342,9 @@ struct VerifyParams {
     on_incorrect: OnIncorrect,
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     label_unlabelled: bool,
+    /// Left out when no class question is asked (the paper's setting keeps its fingerprint).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    class_question: Option<u32>,
 }
 
 fn is_free(a: &AnswerMode) -> bool {
@@ -351,6 +378,8 @@ pub fn spec(config: &Config) -> Result<StageSpec, LoadError> {
         answer: v.answer,
         on_incorrect: v.on_incorrect,
         label_unlabelled: v.label_unlabelled,
+        class_question: (v.on_incorrect == OnIncorrect::Relabel || v.label_unlabelled)
+            .then_some(CLASS_QUESTION_VERSION),
     };
     let workers = (v.concurrency as usize / 8).clamp(2, 32);
     Ok(StageSpec::new(StageId::Verify, params, |p, ctx| {
@@ -504,7 +533,7 @@ impl StageRun for VerifyStage {
                         continue;
                     }
                     let m = &matches.masks[job.index];
-                    let options = candidates(m, &masks[job.index], &raw, &names);
+                    let options = candidates(m, &masks[job.index], &raw, &names, true);
                     if options.len() > 1 {
                         class_jobs.push(ClassJob {
                             index: job.index,
@@ -520,7 +549,7 @@ impl StageRun for VerifyStage {
                     if m.label.is_some() {
                         continue;
                     }
-                    let options = candidates(m, &masks[k], &raw, &names);
+                    let options = candidates(m, &masks[k], &raw, &names, false);
                     if options.len() < 2 {
                         continue;
                     }
@@ -537,11 +566,52 @@ impl StageRun for VerifyStage {
                 }
             }
         }
+        // Class answers survive reruns like verdicts do (their own cache file).
+        let class_cache_path = item.dir.join(CLASS_CACHE_FILE);
+        let mut class_cache: BTreeMap<String, ClassCacheEntry> =
+            std::fs::read_to_string(&class_cache_path)
+                .unwrap_or_default()
+                .lines()
+                .filter_map(|l| serde_json::from_str::<ClassCacheEntry>(l).ok())
+                .map(|e| (e.key.clone(), e))
+                .collect();
+        let ids = class_names(&matches);
+        let id_of = |c: &vlm::Choice| {
+            c.chosen
+                .as_deref()
+                .filter(|n| *n != NONE_OF_THESE)
+                .and_then(|n| ids.iter().find(|(_, name)| name.as_str() == n))
+                .map(|(id, _)| *id)
+        };
         let mut choices: BTreeMap<usize, (vlm::Choice, Option<u32>)> = BTreeMap::new();
+        let mut class_keys: BTreeMap<usize, String> = BTreeMap::new();
+        let mut class_cached = 0u64;
         let mut handles = Vec::new();
         for cj in &class_jobs {
-            let client = verifier.client.clone();
             let question = vlm::class_question(&cj.options);
+            let key = hash_json(&(
+                "class",
+                hash_bytes(&cj.bytes),
+                &question,
+                &self.p.model,
+                &self.p.sampling,
+            ))
+            .map_err(|e| StageError::fatal_from("hashing a class cache key", e))?;
+            if let Some(e) = class_cache.get(&key) {
+                let c = vlm::Choice {
+                    chosen: e.chosen.clone(),
+                    reply: e.reply.clone(),
+                    error: None,
+                    attempts: 0,
+                    latency_ms: 0,
+                };
+                let id = id_of(&c);
+                choices.insert(cj.index, (c, id));
+                class_cached += 1;
+                continue;
+            }
+            class_keys.insert(cj.index, key);
+            let client = verifier.client.clone();
             let (bytes, options) = (cj.bytes.clone(), cj.options.clone());
             handles.push((
                 cj.index,
@@ -550,21 +620,50 @@ impl StageRun for VerifyStage {
                     .spawn(async move { client.choose(&bytes, mime, &question, &options).await }),
             ));
         }
-        let ids = class_names(&matches);
+        let mut class_fatal = None;
         for (index, h) in handles {
             match verifier.runtime.block_on(h) {
                 Ok(Ok(c)) => {
-                    let id = c
-                        .chosen
-                        .as_deref()
-                        .filter(|n| *n != NONE_OF_THESE)
-                        .and_then(|n| ids.iter().find(|(_, name)| name.as_str() == n))
-                        .map(|(id, _)| *id);
+                    let id = id_of(&c);
                     choices.insert(index, (c, id));
                 }
-                Ok(Err(e)) => return Err(StageError::fatal_from("the verifier stopped", e)),
-                Err(e) => return Err(StageError::fatal_from("a verifier task failed", e)),
+                Ok(Err(e)) => {
+                    class_fatal.get_or_insert(StageError::fatal_from("the verifier stopped", e));
+                }
+                Err(e) => {
+                    class_fatal.get_or_insert(StageError::fatal_from("a verifier task failed", e));
+                }
             }
+        }
+        // What was answered is kept, also for the rerun after a fatal error; failures are not.
+        let mut class_changed = false;
+        for (index, key) in &class_keys {
+            if let Some((c, _)) = choices.get(index)
+                && c.error.is_none()
+            {
+                class_cache.insert(
+                    key.clone(),
+                    ClassCacheEntry {
+                        key: key.clone(),
+                        chosen: c.chosen.clone(),
+                        reply: c.reply.clone(),
+                    },
+                );
+                class_changed = true;
+            }
+        }
+        if class_changed {
+            let mut text = String::new();
+            for e in class_cache.values() {
+                let line = serde_json::to_string(e)
+                    .map_err(|e| StageError::fatal_from("serialising the class cache", e))?;
+                text.push_str(&line);
+                text.push('\n');
+            }
+            write_atomic(&class_cache_path, text.as_bytes())?;
+        }
+        if let Some(e) = class_fatal {
+            return Err(e);
         }
         let class_answer = |cj: &ClassJob| {
             let (c, id) = &choices[&cj.index];
@@ -590,6 +689,8 @@ impl StageRun for VerifyStage {
             completion_tokens: 0,
             class_questions: class_jobs.len() as u64,
             relabelled: 0,
+            reconfirmed: 0,
+            class_cached,
             newly_labelled: 0,
         };
         counts.failed += choices.values().filter(|(c, _)| c.error.is_some()).count() as u64;
@@ -624,7 +725,11 @@ impl StageRun for VerifyStage {
                 counts.removed += 1;
             } else {
                 counts.kept += 1;
-                counts.relabelled += u64::from(new_label.is_some());
+                match new_label {
+                    Some(id) if id == job.label_id => counts.reconfirmed += 1,
+                    Some(_) => counts.relabelled += 1,
+                    None => {}
+                }
                 keep[job.index] = Some(new_label.unwrap_or(job.label_id));
             }
             let rec = VerdictRecord {
@@ -695,6 +800,7 @@ impl StageRun for VerifyStage {
             removed: counts.removed,
             unparsed: counts.unparsed,
             relabelled: counts.relabelled,
+            reconfirmed: counts.reconfirmed,
             newly_labelled: counts.newly_labelled,
         };
         out.write(artifacts::VERIFY_SUMMARY.rel(), &to_json(&summary)?)?;
@@ -777,21 +883,28 @@ fn encode_crop(img: &projection::Rgb8, png: bool) -> Result<(Vec<u8>, &'static s
 /// Most classes offered besides "none of these".
 const MAX_CANDIDATES: usize = 5;
 
-/// The classes a mask could be, besides its label: its second-best match, then the classes
-/// the crops gave inside it (the raw map, each covering at least [`CANDIDATE_SHARE`] of it,
-/// largest first), then "none of these". Only "none of these" when there is none.
+/// The classes a mask could be: its own label first when `with_own` (an Incorrect verdict's
+/// class question, so a right label the judge erred on can stay), then its second-best
+/// match, then the classes the crops gave inside it (the raw map, each covering at least
+/// [`CANDIDATE_SHARE`] of it, largest first), then "none of these". Only "none of these"
+/// when there is no other.
 fn candidates(
     m: &crate::stages::matching::MaskInfo,
     mask: &BitMask,
     raw: &projection::Gray8,
     names: &BTreeMap<u32, String>,
+    with_own: bool,
 ) -> Vec<String> {
     let mut out: Vec<String> = Vec::new();
     let push = |name: &str, out: &mut Vec<String>| {
-        if Some(name) != m.class.as_deref() && !out.iter().any(|o| o == name) {
+        let own = Some(name) == m.class.as_deref();
+        if (with_own || !own) && !out.iter().any(|o| o == name) {
             out.push(name.to_string());
         }
     };
+    if with_own && let Some(own) = &m.class {
+        push(own, &mut out);
+    }
     if let Some(s) = &m.second {
         push(&s.class, &mut out);
     }
