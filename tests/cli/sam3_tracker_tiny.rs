@@ -142,7 +142,7 @@ fn sam3_tracker_tiny_masks_repeat_and_match_the_transformers_model() {
     let manifest = json(&dir.join("manifest.json"));
     let py = std::env::var_os("CURATE_MODELS_PYTHON")
         .map(PathBuf::from)
-        .unwrap_or_else(|| root().join(".venv-models/bin/python"));
+        .unwrap_or_else(|| root().join(".venv-torch/bin/python"));
     let o = run(std::process::Command::new(py)
         .arg(root().join("tools/export/sam3_tracker_reference.py"))
         .args(["--model", s(&dir.join("hf"))])

@@ -4,7 +4,7 @@ tools/export/sam3_tracker_tiny.py's exact export) per 64 prompts on CPU, under O
 settings: intra-op threads, the CPU memory arena, IO binding, prompt batch
 (docs/performance.md). Each setting runs in its own process, so its peak RSS is its own.
 
-    .venv-models/bin/python tools/bench/sam3_decoder.py --graphs .cache/models/sam3_tracker_tiny/exact
+    .venv-torch/bin/python tools/bench/sam3_decoder.py --graphs .cache/models/sam3_tracker_tiny/exact
 """
 
 import argparse
