@@ -149,12 +149,14 @@ pub enum ReviewCommand {
     },
     /// Turns masks corrected in an annotation tool back into overrides: a `curate pack
     /// --format voc` folder edited in CVAT (exported as "Segmentation mask 1.1") or by any
-    /// tool; each item's changed pixels become its pixel override.
+    /// tool, or the JSON export of a Label Studio project made from `curate pack --format
+    /// label-studio`; each item's changed pixels become its pixel override.
     Import {
-        /// The annotation format (voc).
-        #[arg(long, value_parser = ["voc"])]
+        /// The annotation format (voc, label-studio).
+        #[arg(long, value_parser = ["voc", "label-studio"])]
         format: String,
-        /// The folder with labelmap.txt and SegmentationClass/.
+        /// voc: the folder with labelmap.txt and SegmentationClass/; label-studio: the
+        /// project's JSON export.
         dir: PathBuf,
         #[command(flatten)]
         to: ReviewTarget,
@@ -276,8 +278,8 @@ pub enum Command {
         action: ReviewCommand,
     },
     /// Write a self-contained training dataset (Hugging Face imagefolder, MMSegmentation or
-    /// COCO panoptic), or a Pascal VOC folder for an annotation tool, from the fresh labels
-    /// of a work directory.
+    /// COCO panoptic), or a Pascal VOC folder (CVAT) or Label Studio tasks for an annotation
+    /// tool, from the fresh labels of a work directory.
     Pack {
         /// Work directory.
         #[arg(long, value_name = "DIR")]

@@ -15,6 +15,7 @@ mod ablate;
 mod audit;
 mod datasets;
 mod hardening;
+mod label_studio;
 mod matching;
 mod messages;
 mod models;

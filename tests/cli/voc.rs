@@ -52,6 +52,17 @@ fn a_mask_repainted_in_a_voc_export_changes_those_pixels_only() {
         serde_json::from_str(text(&o.stdout).lines().last().unwrap()).unwrap();
     assert_eq!(r["masks"], 6);
     assert_eq!(r["labels"], 101, "background + the 100 classes");
+    // The CVAT task archive beside it: the layout CVAT's "Segmentation mask 1.1" importer
+    // reads (Datumaro's `voc` rules, transcribed), one object per instance.
+    let o = run(python()
+        .arg(root().join("tools/reference/pack_readers.py"))
+        .arg("cvat-archive")
+        .arg(&voc));
+    let line = text(&o.stdout).lines().last().unwrap_or("").to_string();
+    assert_eq!(code(&o), 0, "the CVAT archive reader refused the pack: {line}");
+    let a: serde_json::Value = serde_json::from_str(&line).unwrap();
+    assert_eq!((a["items"].as_u64(), a["members"].as_u64()), (Some(6), Some(2 + 2 * 6)), "{a}");
+    assert!(a["instances"].as_u64().unwrap() > 6, "{a}");
 
     // Unchanged, the import records nothing.
     let o = import(&voc, &w).arg("--json").expect(0);

@@ -58,8 +58,22 @@ what a trainer relies on. Test equipment for tests/cli/pack.rs; prints one JSON 
               subsets train/val with the items of ImageSets/Segmentation, the label
               categories = labelmap.txt, and per item its class masks, painted back with
               their labels, equal SegmentationClass/<id>.png unpainted pixel for pixel.
+  cvat-archive DIR
+              DIR/cvat-annotations.zip as CVAT's "Segmentation mask 1.1" importer reads it
+              (cvat/apps/dataset_manager/formats/mask.py @ 0097fd1: the zip extracted, then
+              Datumaro's `voc` format of cvat-ai/datumaro @ 8970bb7, transcribed):
+              Python's zipfile opens it and every CRC matches; it holds exactly labelmap.txt,
+              ImageSets/Segmentation/default.txt (CVAT's one subset, every item) and per item
+              SegmentationClass/ and SegmentationObject/ PNGs; the VOC rules above on the class
+              masks; `VocSegmentationExtractor._load_annotations` with object masks: every
+              object colour is one of `VocInstColormap = generate_colormap(256)`
+              (util/mask_tools.py, the PASCAL colour map), `CompiledMask.get_instance_labels`
+              gives each nonzero instance the class of its pixels (one class per instance,
+              else Datumaro would keep an arbitrary one), instance 0 (black) is exactly the
+              background pixels, so no `background` mask is made; the union of each class's
+              instances = its pixels of the class mask.
 
-usage: pack_readers.py hf|mmseg|coco|detectron2|voc|datumaro DIR
+usage: pack_readers.py hf|mmseg|coco|detectron2|voc|datumaro|cvat-archive DIR
 """
 import contextlib
 import io
@@ -532,8 +546,83 @@ def datumaro(root):
     print(json.dumps(out))
 
 
+def voc_colormap(n=256):
+    """Datumaro's `generate_colormap` (util/mask_tools.py), the PASCAL VOC palette."""
+    out = {}
+    for i in range(n):
+        c, idx = [0, 0, 0], i
+        for j in range(7, -1, -1):
+            for ch in range(3):
+                c[ch] |= ((idx >> ch) & 1) << j
+            idx >>= 3
+        out[i] = tuple(c)
+    return out
+
+
+def cvat_archive(root):
+    import tempfile
+    import zipfile
+
+    path = os.path.join(root, "cvat-annotations.zip")
+    with zipfile.ZipFile(path) as z:
+        check(z.testzip() is None, "cvat-annotations.zip: a member's CRC does not match")
+        names = z.namelist()
+        with tempfile.TemporaryDirectory() as tmp:
+            z.extractall(tmp)
+            ids = [l.strip() for l in open(os.path.join(tmp, "ImageSets/Segmentation/default.txt")) if l.strip()]
+            listed = sorted(set(split_names(root, "train") + split_names(root, "val")))
+            check(sorted(ids) == listed, "default.txt does not list every item of the pack")
+            want = {"labelmap.txt", "ImageSets/Segmentation/default.txt"}
+            want |= {f"SegmentationClass/{i}.png" for i in ids} | {f"SegmentationObject/{i}.png" for i in ids}
+            check(set(names) == want and len(names) == len(want), f"archive members: {sorted(set(names) ^ want)}")
+            label_map = {}
+            for line in open(os.path.join(tmp, "labelmap.txt"), encoding="utf-8"):
+                line = line.strip()
+                if line and line[0] != "#":
+                    desc = line.split(":")
+                    check(len(desc) == 4, f"labelmap.txt: {line!r}")
+                    label_map[desc[0]] = tuple(int(c) for c in desc[1].split(","))
+            inverse = {c: i for i, c in enumerate(label_map.values())}
+            inst_inverse = {c: i for i, c in voc_colormap().items()}
+            instances = 0
+            for item in ids:
+                # The class mask must be the pack's own, byte for byte.
+                with open(os.path.join(root, "SegmentationClass", item + ".png"), "rb") as f:
+                    same = f.read() == z.read(f"SegmentationClass/{item}.png")
+                check(same, f"{item}: the archive's class mask is not the pack's")
+                def unpaint(p, inv, what):
+                    a = np.asarray(Image.open(p).convert("RGB")).astype(np.int64)
+                    packed = a[:, :, 0] << 16 | a[:, :, 1] << 8 | a[:, :, 2]
+                    out = np.zeros(packed.shape, dtype=np.int64)
+                    for v in np.unique(packed):
+                        c = (int(v >> 16) & 255, int(v >> 8) & 255, int(v) & 255)
+                        check(c in inv, f"{p}: Undeclared {what} color {c}")
+                        out[packed == v] = inv[c]
+                    return out
+                cls = unpaint(os.path.join(tmp, "SegmentationClass", item + ".png"), inverse, "class")
+                obj = unpaint(os.path.join(tmp, "SegmentationObject", item + ".png"), inst_inverse, "instance")
+                check(cls.shape == obj.shape, f"{item}: class and object masks differ in size")
+                # CompiledMask.get_instance_labels: {instance: class} over the nonzero instances.
+                pairs = np.unique((cls << 16) + obj)
+                labels = {}
+                for k in pairs:
+                    inst, c = int(k & 0xFFFF), int(k >> 16)
+                    if inst:
+                        check(inst not in labels, f"{item}: instance {inst} has pixels of two classes")
+                        labels[inst] = c
+                check(all(c != 0 for c in labels.values()), f"{item}: an instance of the background label")
+                check(np.array_equal(obj == 0, cls == 0), f"{item}: instance 0 is not exactly the background")
+                painted = np.zeros_like(cls)
+                for inst, c in labels.items():
+                    painted[obj == inst] = c
+                check(np.array_equal(painted, cls), f"{item}: the instances do not paint the class mask")
+                instances += len(labels)
+    print(json.dumps({"ok": True, "items": len(ids), "instances": instances, "members": len(names)}))
+
+
 if __name__ == "__main__":
-    readers = {"hf": hf, "mmseg": mmseg, "coco": coco, "detectron2": detectron2, "voc": voc, "datumaro": datumaro}
+    readers = {"hf": hf, "mmseg": mmseg, "coco": coco, "detectron2": detectron2, "voc": voc, "datumaro": datumaro,
+               "cvat-archive": cvat_archive}
     if len(sys.argv) != 3 or sys.argv[1] not in readers:
         sys.exit(__doc__)
     readers[sys.argv[1]](sys.argv[2])

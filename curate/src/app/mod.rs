@@ -176,21 +176,34 @@ pub fn main(cli: Cli) -> Result<u8, AppError> {
                 );
                 Ok(0)
             }
-            crate::cli::ReviewCommand::Import { format: _, dir, to, json } => {
+            crate::cli::ReviewCommand::Import { format, dir, to, json } => {
                 let crate::cli::ReviewTarget { out, who, why, config } = to;
                 let work = WorkDir::new(&out);
                 let cfg = work_config(&work, &config)?;
                 let note = std::path::absolute(&dir).unwrap_or_else(|_| dir.clone());
-                let r = crate::pack::voc::import(
-                    &work,
-                    &cfg,
-                    &dir,
-                    Some(&note.display().to_string()),
-                    who.as_deref(),
-                    why.as_deref(),
-                )?;
+                let note = note.display().to_string();
+                let by = crate::pack::import::ImportBy {
+                    source: Some(&note),
+                    who: who.as_deref(),
+                    why: why.as_deref(),
+                };
+                let label_studio = format == "label-studio";
+                let r = if label_studio {
+                    crate::pack::labelstudio::import(&work, &cfg, &dir, &by)?
+                } else {
+                    crate::pack::voc::import(&work, &cfg, &dir, &by)?
+                };
                 if json {
                     print_json(&r)?;
+                } else if label_studio {
+                    crate::say!(
+                        "read {} annotated task(s) from {} ({} without annotation left alone): {} pixel(s) differ from curate's labels; {} panorama(s) changed: `curate run` re-exports them",
+                        r.files,
+                        dir.display(),
+                        r.unannotated.unwrap_or(0),
+                        r.pixels,
+                        r.items_changed
+                    );
                 } else {
                     crate::say!(
                         "read {} mask(s) from {}: {} pixel(s) differ from curate's labels; {} panorama(s) changed: `curate run` re-exports them",

@@ -68,7 +68,7 @@ pub(super) fn card(
             PackFormat::Hf =>
                 " and in each `metadata.jsonl` (`pose`, JSON text, empty without one)",
             PackFormat::CocoPanoptic => " and in each image entry of the panoptic JSON",
-            PackFormat::Mmseg | PackFormat::Voc => "",
+            PackFormat::Mmseg | PackFormat::Voc | PackFormat::LabelStudio => "",
         }
     );
 
@@ -188,6 +188,7 @@ pub(super) fn card(
                 PackFormat::CocoPanoptic =>
                     " `panoptic_val.json` has no images: do not register it (detectron2's loader asserts at least one).",
                 PackFormat::Voc => " `ImageSets/Segmentation/val.txt` is empty.",
+                PackFormat::LabelStudio => " No task has `split` = `val`.",
             }
         );
     }
@@ -215,6 +216,9 @@ pub(super) fn card(
 
     let _ = writeln!(s, "\n## Loading\n");
     s.push_str(&loading(fmt, ctx.vocab.len()));
+    if fmt == PackFormat::LabelStudio {
+        s.push_str(&label_studio_setup(ctx));
+    }
     s
 }
 
@@ -328,11 +332,54 @@ plain `"voc"` finds no source there), CVAT's bundled Datumaro through its "Segme
 In CVAT: create a task (or a project) and paste `cvat-labels.json` into the label
 constructor's "Raw" tab (the {classes} classes as mask labels with their colours; CVAT adds
 `background` itself), upload `JPEGImages/`, then
-Actions → Upload annotations → "Segmentation mask 1.1" with a zip of `labelmap.txt`,
-`SegmentationClass/` and `ImageSets/`. Correct the masks, export them in the same format,
-unzip, and bring the corrections back with
+Actions → Upload annotations → "Segmentation mask 1.1" with `cvat-annotations.zip` as it is
+(`labelmap.txt`, `ImageSets/Segmentation/default.txt`, `SegmentationClass/`, and
+`SegmentationObject/`: one object per instance, so the unlabelled pixels are no annotation);
+untick "Convert masks to polygons" to keep the masks pixel-exact. Correct the masks, export
+them in the same format, unzip, and bring the corrections back with
 `curate review import --format voc UNZIPPED --out WORK`, then `curate run`.
 "#
         ),
+        PackFormat::LabelStudio => format!(
+            r#"Label Studio: `tasks.json` holds one task per panorama (`data.image`, served from
+`images/` by Label Studio's local-files storage) with the labels as a prediction — one brush
+region (`brushlabels`, RLE) per instance, labelled with its class — and
+`labeling-config.xml` is the project's labelling interface: `<Image name="image">` and
+`<BrushLabels name="tag">` with the {classes} classes in their `classes.json` colours.
+`labels/` holds the same maps as class-id PNGs (255 = unlabelled).
+"#
+        ),
     }
+}
+
+/// The Label Studio setup steps, with this pack's document-root layout.
+fn label_studio_setup(ctx: &IndexCtx<'_>) -> String {
+    let prefix = super::labelstudio::url_prefix(ctx.opts).unwrap_or_default();
+    let (root, images) = if prefix.is_empty() {
+        ("PACK (this folder, absolute)".to_string(), "PACK/images".to_string())
+    } else {
+        (
+            format!("ROOT (this folder is ROOT/{})", prefix.trim_end_matches('/')),
+            format!("ROOT/{prefix}images"),
+        )
+    };
+    format!(
+        r#"
+Setup (Label Studio 1.x, local files):
+
+1. Start Label Studio with local-file serving on and the document root {root}:
+   `LABEL_STUDIO_LOCAL_FILES_SERVING_ENABLED=true LABEL_STUDIO_LOCAL_FILES_DOCUMENT_ROOT=<root> label-studio start`.
+   Each task's `data.image` is `/data/local-files/?d={prefix}images/<name>.<ext>`, a path
+   below that root.
+2. Create a project; Settings → Labeling Interface → Code: paste `labeling-config.xml`.
+3. Settings → Cloud Storage → Add Source Storage → Local files, absolute local path
+   {images}. Do not sync it (that would add a second task per image): it grants access
+   to the folder, which Label Studio checks for every file it serves.
+4. Import `tasks.json` (Data Import). The predictions show as pre-annotations.
+5. Correct the regions (a region later in the list paints over an earlier one), submit,
+   then Export → JSON, and bring the corrections back with
+   `curate review import --format label-studio EXPORT.json --out WORK`, then `curate run`.
+   Only tasks with an annotation are read, one annotation per task.
+"#
+    )
 }

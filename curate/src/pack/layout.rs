@@ -1,6 +1,7 @@
 //! The three layouts: where each file of a pack goes, and the index files each framework's
 //! own loader reads (`metadata.jsonl` and `id2label.json` for Hugging Face `imagefolder`;
-//! `panoptic_{train,val}.json` for COCO panoptic; MMSegmentation needs none).
+//! `panoptic_{train,val}.json` for COCO panoptic; MMSegmentation needs none; VOC's lists and
+//! label map; Label Studio's tasks and labelling config).
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -28,6 +29,9 @@ pub enum PackFormat {
     /// Pascal VOC segmentation (CVAT's "Segmentation mask 1.1"): `JPEGImages/`,
     /// `SegmentationClass/` painted with `labelmap.txt`'s colours, `ImageSets/Segmentation/`.
     Voc,
+    /// Label Studio: `images/`, `tasks.json` (predictions as brush regions),
+    /// `labeling-config.xml`.
+    LabelStudio,
 }
 
 impl std::str::FromStr for PackFormat {
@@ -39,7 +43,8 @@ impl std::str::FromStr for PackFormat {
             "mmseg" => Ok(PackFormat::Mmseg),
             "coco-panoptic" => Ok(PackFormat::CocoPanoptic),
             "voc" => Ok(PackFormat::Voc),
-            _ => Err(format!("`{s}`: expected hf, mmseg, coco-panoptic or voc")),
+            "label-studio" => Ok(PackFormat::LabelStudio),
+            _ => Err(format!("`{s}`: expected hf, mmseg, coco-panoptic, voc or label-studio")),
         }
     }
 }
@@ -52,6 +57,7 @@ impl PackFormat {
             PackFormat::Mmseg => "mmseg",
             PackFormat::CocoPanoptic => "coco-panoptic",
             PackFormat::Voc => "voc",
+            PackFormat::LabelStudio => "label-studio",
         }
     }
 
@@ -73,6 +79,8 @@ impl PackFormat {
             PackFormat::CocoPanoptic => format!("{s}/{name}.{ext}"),
             // VOC keeps one image folder; the split is in `ImageSets/Segmentation/`.
             PackFormat::Voc => format!("JPEGImages/{name}.{ext}"),
+            // Label Studio serves the folder `images/` (its local-files storage).
+            PackFormat::LabelStudio => format!("images/{name}.{ext}"),
         }
     }
 
@@ -86,6 +94,7 @@ impl PackFormat {
             PackFormat::CocoPanoptic => format!("annotations/panoptic_semseg_{s}/{name}.png"),
             // RGB, painted with the colours of `labelmap.txt` (see `voc`).
             PackFormat::Voc => format!("SegmentationClass/{name}.png"),
+            PackFormat::LabelStudio => format!("labels/{name}.png"),
         }
     }
 
@@ -269,7 +278,8 @@ pub(super) fn write_format_index(dir: &Path, ctx: &IndexCtx<'_>) -> Result<(), P
             let text = super::mmseg::config(ctx.items, ctx.vocab);
             write_atomic(&dir.join("mmseg_config.py"), text.as_bytes())?;
         }
-        PackFormat::Voc => super::voc::write_index(dir, ctx.items, ctx.vocab)?,
+        PackFormat::Voc => super::voc::write_index(dir, ctx.items, ctx.written, ctx.vocab)?,
+        PackFormat::LabelStudio => super::labelstudio::write_index(dir, ctx.written, ctx.vocab)?,
         PackFormat::CocoPanoptic => {
             let categories = panoptic::categories(ctx.vocab, ctx.stuff);
             for split in Split::ALL {

@@ -1,10 +1,13 @@
 //! `curate pack`: a self-contained, training-ready dataset from a work directory — images at
 //! the label size, labels, splits by scene, class statistics and a dataset card, in a layout
 //! that a trainer's own loader reads (Hugging Face `imagefolder`, MMSegmentation, COCO
-//! panoptic) with relative paths only. Only maps that are fresh under the work directory's
+//! panoptic), or that an annotation tool imports (Pascal VOC for CVAT, Label Studio tasks),
+//! with relative paths only. Only maps that are fresh under the work directory's
 //! configuration are packed; the others are counted and named.
 
 mod card;
+pub mod import;
+pub mod labelstudio;
 mod layout;
 mod mmseg;
 pub mod panoptic;
@@ -12,6 +15,7 @@ pub mod split;
 pub mod stats;
 pub mod voc;
 mod write;
+mod zip;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -89,7 +93,7 @@ pub struct PackOptions {
     /// The pack's folder (new, empty, or an earlier pack, which is replaced).
     #[arg(long, value_name = "DIR")]
     pub to: PathBuf,
-    /// Layout: hf, mmseg, coco-panoptic, or voc (for an annotation tool).
+    /// Layout: hf, mmseg, coco-panoptic, or voc / label-studio (for an annotation tool).
     #[arg(long, value_name = "FORMAT")]
     pub format: PackFormat,
     /// Fraction of scenes (not panoramas) in the validation split, in [0, 1].
@@ -109,6 +113,10 @@ pub struct PackOptions {
     /// Stuff classes for coco-panoptic (one name per line; default: the built-in list).
     #[arg(long, value_name = "FILE")]
     pub stuff: Option<PathBuf>,
+    /// label-studio: the LOCAL_FILES_DOCUMENT_ROOT Label Studio runs with, when the pack is
+    /// a folder below it (default: the document root is the pack itself).
+    #[arg(long, value_name = "DIR")]
+    pub label_studio_root: Option<PathBuf>,
 }
 
 /// Why a pack could not be written. Nothing is left half-written under `--to`: the pack is
@@ -287,6 +295,10 @@ struct Written {
     /// The RLE of each thing segment, by segment id (coco-panoptic).
     rles: Vec<(u32, panoptic::Rle)>,
     verify: Option<VerifyRecord>,
+    /// The item's task, one line of `tasks.json` (label-studio).
+    ls_task: Option<String>,
+    /// The item's `SegmentationObject/` PNG for the CVAT archive (voc).
+    cvat_object: Option<Vec<u8>>,
 }
 
 /// The stored extension of a source file that a reader can take as it is.
@@ -384,6 +396,10 @@ pub fn pack(work: &WorkDir, config: &Config, opts: &PackOptions) -> Result<PackR
         )));
     }
     check_target(&opts.to, work)?;
+    if opts.label_studio_root.is_some() && opts.format != PackFormat::LabelStudio {
+        return Err(PackError::Usage("--label-studio-root is for --format label-studio".into()));
+    }
+    labelstudio::url_prefix(opts)?;
     let vocab = Vocabulary::load(&config.vocabulary.classes).map_err(PackError::Usage)?;
     let stuff = match &opts.stuff {
         Some(p) => {

@@ -15,17 +15,13 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use rayon::prelude::*;
-
+use super::import::ImportBy;
 use super::split::Split;
-use super::{Item, PackError};
+use super::{Item, PackError, Written};
 use crate::config::Config;
 use crate::freshness::ItemStates;
-use crate::overrides::{ItemOverrides, KEEP, PixelPatch, Provenance};
-use crate::pipeline::{Mode, plan};
-use crate::stages::StageId;
-use crate::stages::export::{LabelSource, class_color, label_source};
-use crate::store::{hash_bytes, write_atomic};
+use crate::stages::export::class_color;
+use crate::store::write_atomic;
 use crate::vocab::Vocabulary;
 use crate::workdir::WorkDir;
 
@@ -33,8 +29,6 @@ use crate::workdir::WorkDir;
 pub const BACKGROUND: &str = "background";
 /// Its colour.
 pub const BACKGROUND_RGB: [u8; 3] = [0, 0, 0];
-/// Where the patches of `review import` go, relative to the item directory.
-pub const PATCH_FILE: &str = "overrides/pixels.png";
 
 /// A label map painted for `SegmentationClass/`: class k in `class_color(k)`, 255 black.
 pub fn paint(sem: &[u8]) -> Vec<u8> {
@@ -69,9 +63,16 @@ pub fn labelmap(vocab: &Vocabulary) -> Result<String, PackError> {
     Ok(text)
 }
 
-/// `labelmap.txt` and `ImageSets/Segmentation/{train,val}.txt` (one image id per line).
-pub(super) fn write_index(dir: &Path, items: &[Item], vocab: &Vocabulary) -> Result<(), PackError> {
-    write_atomic(&dir.join("labelmap.txt"), labelmap(vocab)?.as_bytes())?;
+/// `labelmap.txt`, `ImageSets/Segmentation/{train,val}.txt` (one image id per line),
+/// `cvat-labels.json` and the CVAT task archive.
+pub(super) fn write_index(
+    dir: &Path,
+    items: &[Item],
+    written: &[Written],
+    vocab: &Vocabulary,
+) -> Result<(), PackError> {
+    let labelmap = labelmap(vocab)?;
+    write_atomic(&dir.join("labelmap.txt"), labelmap.as_bytes())?;
     write_atomic(&dir.join("cvat-labels.json"), &cvat_labels(vocab)?)?;
     for split in Split::ALL {
         let mut text = String::new();
@@ -84,7 +85,100 @@ pub(super) fn write_index(dir: &Path, items: &[Item], vocab: &Vocabulary) -> Res
             text.as_bytes(),
         )?;
     }
+    write_atomic(&dir.join(CVAT_ARCHIVE), &cvat_archive(dir, items, written, &labelmap)?)?;
     Ok(())
+}
+
+/// The annotation archive for a CVAT task made from `JPEGImages/`.
+pub const CVAT_ARCHIVE: &str = "cvat-annotations.zip";
+
+/// The CVAT task archive: what CVAT's "Segmentation mask 1.1" importer reads
+/// (`cvat/apps/dataset_manager/formats/mask.py` @ 0097fd1: the zip extracted, then
+/// Datumaro's `voc` format): `labelmap.txt`, `ImageSets/Segmentation/default.txt` (every
+/// item, in CVAT's one `default` subset), `SegmentationClass/<name>.png` and
+/// `SegmentationObject/<name>.png`. With the object masks, Datumaro's VOC extractor
+/// (cvat-ai/datumaro @ 8970bb7, `VocSegmentationExtractor._load_annotations`) makes one
+/// mask per instance (object colour ≠ black) with the class of its pixels and skips
+/// instance 0, so the unlabelled pixels become no annotation rather than a `background`
+/// mask. CVAT matches each item to the task's frame of the same name without extension
+/// (`bindings.py`, `match_dm_item`).
+fn cvat_archive(
+    dir: &Path,
+    items: &[Item],
+    written: &[Written],
+    labelmap: &str,
+) -> Result<Vec<u8>, PackError> {
+    let mut entries = vec![("labelmap.txt".to_string(), labelmap.as_bytes().to_vec())];
+    let list: String = items.iter().map(|i| format!("{}\n", i.name)).collect();
+    entries.push(("ImageSets/Segmentation/default.txt".into(), list.into_bytes()));
+    for item in items {
+        let rel = format!("SegmentationClass/{}.png", item.name);
+        let path = dir.join(&rel);
+        let bytes = std::fs::read(&path).map_err(super::io_err("reading", &path))?;
+        entries.push((rel, bytes));
+    }
+    for (item, w) in items.iter().zip(written) {
+        let Some(png) = &w.cvat_object else { continue };
+        entries.push((format!("SegmentationObject/{}.png", item.name), png.clone()));
+    }
+    super::zip::stored_zip(&entries).map_err(|e| PackError::Usage(format!("{CVAT_ARCHIVE}: {e}")))
+}
+
+/// Colour `i` of the PASCAL VOC colour map (index 0 black), which Datumaro's VOC format
+/// uses for `SegmentationObject/` (`VocInstColormap = generate_colormap(256)`): bit `c` of
+/// each 3-bit group of `i`, from the lowest group, fills channel `c` from the top bit down.
+pub fn voc_color(i: u8) -> [u8; 3] {
+    let mut c = [0u8; 3];
+    let mut idx = i;
+    for j in (0..8).rev() {
+        for (ch, v) in c.iter_mut().enumerate() {
+            *v |= ((idx >> ch) & 1) << j;
+        }
+        idx >>= 3;
+    }
+    c
+}
+
+/// The object mask of `SegmentationObject/`: one instance per (instance, class) pair of
+/// the labelled pixels, numbered from 1 in the order they first appear (row-major), painted
+/// with [`voc_color`]; unlabelled pixels are instance 0 (black). The VOC colour map has 255
+/// instance colours: an item with more instances gets one per class instead. Returns the
+/// RGB pixels and whether it fell back to classes.
+pub fn object_map(sem: &[u8], inst: &[u16]) -> (Vec<u8>, bool) {
+    let number = |key: &dyn Fn(usize) -> (u16, u8)| -> Option<Vec<u8>> {
+        let mut ids: BTreeMap<(u16, u8), u8> = BTreeMap::new();
+        let mut out = Vec::with_capacity(sem.len());
+        for (i, &s) in sem.iter().enumerate() {
+            if s == 255 {
+                out.push(0);
+                continue;
+            }
+            let next = ids.len() + 1;
+            let id = match ids.get(&key(i)) {
+                Some(&id) => id,
+                None => {
+                    let id = u8::try_from(next).ok()?;
+                    ids.insert(key(i), id);
+                    id
+                }
+            };
+            out.push(id);
+        }
+        Some(out)
+    };
+    let (ids, by_class) = match number(&|i| (inst[i], sem[i])) {
+        Some(ids) => (ids, false),
+        None => match number(&|i| (0, sem[i])) {
+            Some(ids) => (ids, true),
+            // More than 254 classes in one panorama: no vocabulary curate ships has them.
+            None => (vec![0; sem.len()], true),
+        },
+    };
+    let mut lut = [[0u8; 3]; 256];
+    for (i, c) in lut.iter_mut().enumerate() {
+        *c = voc_color(i as u8);
+    }
+    (ids.iter().flat_map(|&v| lut[v as usize]).collect(), by_class)
 }
 
 /// `cvat-labels.json`: the classes in CVAT's raw label format (the "Raw" tab of a task's or
@@ -163,25 +257,7 @@ fn parse_labelmap(path: &Path, vocab: &Vocabulary) -> Result<BTreeMap<[u8; 3], u
     Ok(colors)
 }
 
-/// What `review import` found and recorded.
-#[derive(Debug, Clone, Default, serde::Serialize)]
-pub struct Imported {
-    /// Masks read from `SegmentationClass/`.
-    pub files: usize,
-    /// Items whose pixel overrides changed.
-    pub items_changed: usize,
-    /// Pixels that differ from the labels curate exported, over all items.
-    pub pixels: u64,
-    /// Files that name no item of the work directory.
-    pub unmatched: Vec<String>,
-}
-
-/// One item's imported mask, checked, before anything is written.
-struct Patch {
-    dir: PathBuf,
-    patch: Vec<u8>,
-    pixels: u64,
-}
+pub use super::import::{Imported, PATCH_FILE};
 
 /// Reads the corrected masks of a VOC folder `voc` (a `curate pack --format voc` edited in
 /// CVAT and exported again as "Segmentation mask 1.1", or the same files edited by any
@@ -191,9 +267,7 @@ pub fn import(
     work: &WorkDir,
     config: &Config,
     voc: &Path,
-    source_note: Option<&str>,
-    who: Option<&str>,
-    why: Option<&str>,
+    by: &ImportBy<'_>,
 ) -> Result<Imported, PackError> {
     let vocab = Vocabulary::load(&config.vocabulary.classes).map_err(PackError::Usage)?;
     let colors = parse_labelmap(&voc.join("labelmap.txt"), &vocab)?;
@@ -209,111 +283,23 @@ pub fn import(
             files.insert(stem.to_string(), path);
         }
     }
-    let stages = plan(config, &Mode::Evaluate, work)?;
-    let source = label_source(config);
-    let needed = if source == LabelSource::Verified { StageId::Verify } else { StageId::Match };
-    let (w, h) = (config.erp.width, config.erp.width / 2);
-    let states: Vec<ItemStates> = work
-        .known_items()
-        .into_par_iter()
-        .map(|r| ItemStates::evaluate(&stages, work, r))
-        .collect();
-    let mut by_name: BTreeMap<String, ItemStates> = BTreeMap::new();
-    for s in states {
-        by_name.insert(super::item_name(&s.record.key()), s);
-    }
-    let mut report = Imported { files: files.len(), ..Default::default() };
-    let mut work_items = Vec::new();
-    for (name, path) in &files {
-        match by_name.remove(name) {
-            Some(s) => work_items.push((s, path.clone())),
-            None => report.unmatched.push(name.clone()),
-        }
-    }
-    let checked: Vec<Result<Patch, PackError>> = work_items
-        .into_par_iter()
-        .map(|(states, path)| {
-            let key = states.record.key().as_path();
-            if !states.decision(needed).is_some_and(|d| d.is_fresh()) {
-                return Err(PackError::Usage(format!(
-                    "{key}: its {source} map is not fresh; run `curate run` first, then import"
-                )));
-            }
-            let edited = unpaint(&path, &colors, w, h, config, &states)?;
-            let base = super::working_map(&states, source, config, false)?;
-            let mut pixels = 0u64;
-            let patch: Vec<u8> = edited
-                .iter()
-                .zip(&base)
-                .map(|(&e, &b)| {
-                    if e == b {
-                        KEEP
-                    } else {
-                        pixels += 1;
-                        e
-                    }
-                })
-                .collect();
-            Ok(Patch { dir: states.dir.clone(), patch, pixels })
-        })
-        .collect();
-    let checked: Vec<Patch> = checked.into_iter().collect::<Result<_, _>>()?;
-    let when = crate::timefmt::iso_utc(crate::timefmt::now_unix_ms());
-    let write = || -> Result<usize, PackError> {
-        let mut changed = 0;
-        for p in &checked {
-            let mut ov = ItemOverrides::read(&p.dir)
-                .map_err(|e| PackError::Usage(e.to_string()))?
-                .unwrap_or_default();
-            let before = ov.clone();
-            if p.pixels == 0 {
-                ov.pixels = None;
-            } else {
-                let gray = projection::Gray8::from_raw(w, h, p.patch.clone())
-                    .map_err(|e| PackError::Usage(format!("the patch: {e}")))?;
-                let bytes = crate::imageio::png_gray(PATCH_FILE, &gray).map_err(|source| {
-                    PackError::Image { item: p.dir.display().to_string(), source }
-                })?;
-                let hash = hash_bytes(&bytes);
-                let same = ov.pixels.as_ref().is_some_and(|old| old.hash == hash);
-                if !same {
-                    write_atomic(&p.dir.join(PATCH_FILE), &bytes)?;
-                    ov.pixels = Some(PixelPatch {
-                        file: PATCH_FILE.into(),
-                        hash,
-                        pixels: p.pixels,
-                        by: Provenance {
-                            who: who.map(str::to_string),
-                            why: why.map(str::to_string),
-                            when: Some(when.clone()),
-                            source: source_note.map(str::to_string),
-                        },
-                    });
-                }
-            }
-            if ov != before {
-                ov.write(&p.dir).map_err(|e| PackError::Usage(e.to_string()))?;
-                changed += 1;
-            }
-        }
-        Ok(changed)
-    };
-    report.items_changed =
-        crate::lock::with_manifest_lock(work.root(), write).map_err(PackError::Usage)??;
-    report.pixels = checked.iter().map(|p| p.pixels).sum();
-    Ok(report)
+    super::import::import_maps(
+        work,
+        config,
+        files.into_iter().collect(),
+        |_, _| None,
+        |path, states| unpaint(path, &colors, config, states),
+        by,
+    )
 }
 
 /// Decodes an edited mask by its colours into curate's values at the working size.
 fn unpaint(
     path: &Path,
     colors: &BTreeMap<[u8; 3], u8>,
-    w: u32,
-    h: u32,
     config: &Config,
     states: &ItemStates,
 ) -> Result<Vec<u8>, PackError> {
-    let key = states.record.key().as_path();
     let img = image::open(path)
         .map_err(|e| PackError::Usage(format!("{}: {e}", path.display())))?
         .to_rgb8();
@@ -343,26 +329,7 @@ fn unpaint(
         };
         values.push(v);
     }
-    if (iw, ih) == (w, h) {
-        return Ok(values);
-    }
-    // `export.original_size`: the pack's masks have the source's size; the overrides live
-    // at the working size (nearest neighbour on centres, as the export resizes).
-    let (sw, sh) = crate::imageio::oriented_dimensions(&states.record.rgb)
-        .map_err(|source| PackError::Image { item: key.clone(), source })?;
-    if config.export.original_size && (iw, ih) == (sw, sh) {
-        return Ok(projection::resize_nearest(&values, iw, ih, w, h));
-    }
-    Err(PackError::Usage(format!(
-        "{}: {iw}×{ih}, but {key}'s labels are {w}×{h}{}; import the masks at the size curate \
-         packed them",
-        path.display(),
-        if config.export.original_size {
-            format!(" (or {sw}×{sh}, the source's)")
-        } else {
-            String::new()
-        }
-    )))
+    super::import::to_working(values, (iw, ih), config, states, &path.display().to_string())
 }
 
 #[cfg(test)]
@@ -384,6 +351,34 @@ mod tests {
         let rgb = paint(&sem);
         let back: Vec<u8> = rgb.chunks(3).map(|c| colors[&[c[0], c[1], c[2]]]).collect();
         assert_eq!(back, sem);
+    }
+
+    #[test]
+    fn the_voc_colour_map_is_pascals() {
+        // The first entries of the PASCAL VOC palette.
+        assert_eq!(voc_color(0), [0, 0, 0]);
+        assert_eq!(voc_color(1), [128, 0, 0]);
+        assert_eq!(voc_color(2), [0, 128, 0]);
+        assert_eq!(voc_color(3), [128, 128, 0]);
+        assert_eq!(voc_color(15), [192, 128, 128]);
+        let all: std::collections::BTreeSet<[u8; 3]> = (0..=255).map(voc_color).collect();
+        assert_eq!(all.len(), 256);
+    }
+
+    #[test]
+    fn objects_are_numbered_by_first_appearance_and_fall_back_to_classes() {
+        let sem = [255, 3, 3, 7, 3];
+        let inst = [0, 5, 5, 5, 9];
+        let (rgb, by_class) = object_map(&sem, &inst);
+        assert!(!by_class);
+        let ids: Vec<[u8; 3]> = rgb.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
+        assert_eq!(ids, [voc_color(0), voc_color(1), voc_color(1), voc_color(2), voc_color(3)]);
+        // 300 instances of two classes: one object per class.
+        let sem: Vec<u8> = (0..300).map(|i| (i % 2) as u8).collect();
+        let inst: Vec<u16> = (0..300).collect();
+        let (rgb, by_class) = object_map(&sem, &inst);
+        assert!(by_class);
+        assert_eq!(&rgb[..6], [voc_color(1), voc_color(2)].concat());
     }
 
     #[test]

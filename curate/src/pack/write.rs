@@ -51,13 +51,13 @@ fn read_maps(
     item: &Item,
     source: LabelSource,
     config: &Config,
-    panoptic: bool,
+    instances: bool,
 ) -> Result<(Vec<u8>, Option<Vec<u16>>), PackError> {
     let (w, h) = (config.erp.width, config.erp.width / 2);
     let (sem, composed) = composed_map(&item.states, source, config, true)?;
-    let inst = if let (true, Some(i)) = (panoptic, composed) {
+    let inst = if let (true, Some(i)) = (instances, composed) {
         Some(i)
-    } else if panoptic {
+    } else if instances {
         Some(match source {
             LabelSource::Raw => component_instances(&sem, w, h),
             LabelSource::Matched => artifacts::INSTANCES_MATCHED.read(&item.states, w, h)?,
@@ -91,7 +91,9 @@ pub(super) fn write_item(
     let image_err = |source| PackError::Image { item: key.clone(), source };
     let fmt = opts.format;
     let panoptic = fmt == PackFormat::CocoPanoptic;
-    let (sem, inst) = read_maps(item, source, config, panoptic)?;
+    // Label Studio's regions and CVAT's object masks are per instance too.
+    let instances = panoptic || matches!(fmt, PackFormat::LabelStudio | PackFormat::Voc);
+    let (sem, inst) = read_maps(item, source, config, instances)?;
     let counts = Counts::of(&sem);
     if let Some(value) = counts.foreign_value(vocab.len()) {
         return Err(PackError::ForeignLabel {
@@ -112,9 +114,35 @@ pub(super) fn write_item(
             .map_err(|e| PackError::Usage(format!("{key}: the label map: {e}")))?;
         write_atomic(&dir.join(&label_rel), &png_gray(&label_rel, &gray).map_err(image_err)?)?;
     }
+    let mut ls_task = None;
+    let mut cvat_object = None;
+    match (fmt, &inst) {
+        (PackFormat::LabelStudio, Some(inst)) => {
+            let base = super::import::base_map(&item.states, source, config)?;
+            ls_task = Some(super::labelstudio::task_line(
+                item,
+                &sem,
+                inst,
+                super::import::base_fingerprint(&base, config),
+                vocab,
+                &super::labelstudio::url_prefix(opts)?,
+                format!("curate {} {source}", crate::store::TOOL_VERSION),
+            )?);
+        }
+        (PackFormat::Voc, Some(inst)) => {
+            let rel = format!("SegmentationObject/{}.png", item.name);
+            let (rgb, _) = voc::object_map(&sem, inst);
+            let rgb = projection::Rgb8::from_raw(w, h, rgb)
+                .map_err(|e| PackError::Usage(format!("{key}: the object map: {e}")))?;
+            cvat_object = Some(png_rgb(&rel, &rgb).map_err(image_err)?);
+        }
+        _ => {}
+    }
     let mut segments = Vec::new();
     let mut rles = Vec::new();
-    if let (Some(inst), Some(rel)) = (inst, fmt.panoptic_rel(item.split, &item.name)) {
+    if let (true, Some(inst), Some(rel)) =
+        (panoptic, inst, fmt.panoptic_rel(item.split, &item.name))
+    {
         let p = panoptic::segments(&sem, &inst, w, stuff);
         // The thing segments as COCO instances (`instances_{split}.json`).
         let things: Vec<u32> = p
@@ -171,5 +199,5 @@ pub(super) fn write_item(
     } else {
         None
     };
-    Ok(Written { counts, segments, rles, verify })
+    Ok(Written { counts, segments, rles, verify, ls_task, cvat_object })
 }
