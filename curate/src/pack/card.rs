@@ -335,8 +335,8 @@ constructor's "Raw" tab (the {classes} classes as mask labels with their colours
 Actions → Upload annotations → "Segmentation mask 1.1" with `cvat-annotations.zip` as it is
 (`labelmap.txt`, `ImageSets/Segmentation/default.txt`, `SegmentationClass/`, and
 `SegmentationObject/`: one object per instance, so the unlabelled pixels are no annotation);
-untick "Convert masks to polygons" to keep the masks pixel-exact. Correct the masks, export
-them in the same format, unzip, and bring the corrections back with
+turn off "Convert masks to polygons" (on by default) to keep the masks pixel-exact. Correct
+the masks, export them in the same format, unzip, and bring the corrections back with
 `curate review import --format voc UNZIPPED --out WORK`, then `curate run`.
 "#
         ),

@@ -101,7 +101,7 @@ pub const CVAT_ARCHIVE: &str = "cvat-annotations.zip";
 /// mask per instance (object colour ≠ black) with the class of its pixels and skips
 /// instance 0, so the unlabelled pixels become no annotation rather than a `background`
 /// mask. CVAT matches each item to the task's frame of the same name without extension
-/// (`bindings.py`, `match_dm_item`).
+/// (`bindings.py` @ 000d8ff, `match_dm_item`).
 fn cvat_archive(
     dir: &Path,
     items: &[Item],
