@@ -17,11 +17,9 @@ fn main() -> ExitCode {
     match curate::app::main(cli) {
         Ok(code) => ExitCode::from(code),
         Err(err) => {
-            let err = anyhow::Error::from(err);
-            curate::say!("error: {err:#}");
-            let code =
-                err.downcast_ref::<curate::app::AppError>().map(|e| e.exit_code()).unwrap_or(2);
-            ExitCode::from(code)
+            // Each cause once: most messages already carry their source's text.
+            curate::say!("error: {}", curate::stages::error_chain(&err));
+            ExitCode::from(err.exit_code())
         }
     }
 }

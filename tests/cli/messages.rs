@@ -33,3 +33,20 @@ fn a_threshold_that_can_never_match_is_refused() {
     assert!(o.stderr().contains("match.iou_threshold"), "{}", o.stderr());
     assert!(o.stderr().contains("below 1"), "{}", o.stderr());
 }
+
+#[test]
+fn an_os_error_is_said_once() {
+    let t = tmp();
+    let missing = t.path().join("nowhere.toml");
+    let o = Curate::new("run")
+        .input(&fixture("synth"))
+        .out(&t.path().join("W"))
+        .config(&missing)
+        .expect(1);
+    let err = o.stderr();
+    assert!(err.contains(&missing.display().to_string()), "names the file: {err}");
+    assert_eq!(err.matches("No such file or directory").count(), 1, "once: {err}");
+    let o = Curate::new("datasets").input(&t.path().join("nothing-here")).output();
+    let err = o.stderr();
+    assert_eq!(err.matches("No such file or directory").count(), 1, "once: {err}");
+}

@@ -170,13 +170,15 @@ impl StageError {
     }
 }
 
-/// `err` and its sources joined by `: `, each source's text once.
+/// `err` and its sources joined by `: `, each source's text once (a message that already
+/// quotes its source, `reading config x.toml: No such file or directory (os error 2)`,
+/// gets nothing appended).
 pub fn error_chain(err: &dyn std::error::Error) -> String {
     let mut msg = err.to_string();
     let mut src = err.source();
     while let Some(s) = src {
         let t = s.to_string();
-        if !msg.ends_with(&t) {
+        if !msg.contains(&t) {
             msg.push_str(": ");
             msg.push_str(&t);
         }
