@@ -50,3 +50,32 @@ fn an_os_error_is_said_once() {
     let err = o.stderr();
     assert_eq!(err.matches("No such file or directory").count(), 1, "once: {err}");
 }
+
+#[test]
+fn config_errors_name_the_file_or_the_set_that_gave_the_value() {
+    let t = tmp();
+    let file = t.path().join("bad.toml");
+    let fails = |c: Curate| {
+        let o = c.input(&fixture("synth")).out(&t.path().join("W")).expect(1);
+        let err = o.stderr();
+        assert!(!err.contains("(config)"), "{err}");
+        err
+    };
+    // A wrong type and a value out of range, each from a `--set` and from a file.
+    let err = fails(Curate::new("run").set("sam3.points_per_side=many"));
+    assert!(
+        err.contains("sam3.points_per_side") && err.contains("--set sam3.points_per_side=many"),
+        "{err}"
+    );
+    let err = fails(Curate::new("run").set("erp.width=3"));
+    assert!(err.contains("(--set erp.width=3)"), "{err}");
+    std::fs::write(&file, "[sam3]\npoints_per_side = \"many\"\n").unwrap();
+    let err = fails(Curate::new("run").config(&file));
+    assert!(err.contains(&format!("({})", file.display())), "{err}");
+    std::fs::write(&file, "[erp]\nwidth = 3\n").unwrap();
+    let err = fails(Curate::new("run").config(&file));
+    assert!(err.contains(&format!("({})", file.display())), "{err}");
+    // The last one to set a key is the one named.
+    let err = fails(Curate::new("run").config(&file).set("erp.width=5"));
+    assert!(err.contains("(--set erp.width=5)"), "{err}");
+}

@@ -37,9 +37,11 @@ impl Config {
             ConfigError::Syntax { origin: "defaults".into(), message: e.to_string() }
         })?;
         let mut merged = defaults.clone();
+        // Which file or `--set` gave each key its value (the last one), for the errors.
+        let mut origins = Origins::new();
         if let Some((text, origin)) = saved {
             let cwd = std::env::current_dir().unwrap_or_default();
-            apply_text(&mut merged, &defaults, text, origin, &cwd)?;
+            apply_text(&mut merged, &mut origins, &defaults, text, origin, &cwd)?;
         }
         if let Some(path) = file {
             let text = std::fs::read_to_string(path)
@@ -49,20 +51,29 @@ impl Config {
             let base =
                 path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
             let base = std::fs::canonicalize(base).unwrap_or_else(|_| base.to_path_buf());
-            apply_text(&mut merged, &defaults, &text, &path.display().to_string(), &base)?;
+            let origin = path.display().to_string();
+            apply_text(&mut merged, &mut origins, &defaults, &text, &origin, &base)?;
         }
         for arg in sets {
             let (key, value) = parse_set(arg)?;
             let mut table = toml::Table::new();
             insert_dotted(&mut table, &key, value);
-            check_known(&table, &defaults, "", "--set")?;
+            let origin = format!("--set {}", arg.trim());
+            check_known(&table, &defaults, "", &origin)?;
             if let Ok(cwd) = std::env::current_dir() {
                 resolve_paths(&mut table, &cwd);
             }
+            record_origins(&mut origins, &table, "", &origin);
             merge(&mut merged, table);
         }
-        let config: Config = deserialize_named(merged)?;
-        config.validate()?;
+        let config: Config = deserialize_named(merged, &origins)?;
+        config.validate().map_err(|e| match e {
+            ConfigError::Range { key, value, message, .. } => {
+                let origin = origin_of(&origins, &key);
+                ConfigError::Range { key, value, origin, message }
+            }
+            e => e,
+        })?;
         Ok(config)
     }
 
@@ -81,9 +92,28 @@ impl Config {
     }
 }
 
+/// Dotted key (tables too) → the file or `--set` that gave it its value last.
+type Origins = std::collections::BTreeMap<String, String>;
+
+fn record_origins(origins: &mut Origins, table: &toml::Table, prefix: &str, origin: &str) {
+    for (k, v) in table {
+        let dotted = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+        if let toml::Value::Table(sub) = v {
+            record_origins(origins, sub, &dotted, origin);
+        }
+        origins.insert(dotted, origin.to_string());
+    }
+}
+
+/// Where `key`'s value came from: the file or `--set` that set it, else the defaults.
+fn origin_of(origins: &Origins, key: &str) -> String {
+    origins.get(key).cloned().unwrap_or_else(|| "the default".into())
+}
+
 /// Parses `text`, checks its keys, resolves its relative paths against `base` and merges it.
 fn apply_text(
     merged: &mut toml::Table,
+    origins: &mut Origins,
     defaults: &toml::Table,
     text: &str,
     origin: &str,
@@ -94,6 +124,7 @@ fn apply_text(
     })?;
     check_known(&table, defaults, "", origin)?;
     resolve_paths(&mut table, base);
+    record_origins(origins, &table, "", origin);
     merge(merged, table);
     Ok(())
 }
@@ -215,7 +246,7 @@ fn merge(into: &mut toml::Table, from: toml::Table) {
 }
 
 /// Deserializes section by section so that a type error names its key.
-fn deserialize_named(merged: toml::Table) -> Result<Config, ConfigError> {
+fn deserialize_named(merged: toml::Table, origins: &Origins) -> Result<Config, ConfigError> {
     for (section, value) in &merged {
         if let toml::Value::Table(t) = value {
             for (key, v) in t {
@@ -225,19 +256,25 @@ fn deserialize_named(merged: toml::Table) -> Result<Config, ConfigError> {
                 let mut one = toml::Table::new();
                 one.insert(section.clone(), toml::Value::Table(sub));
                 if let Err(e) = one.try_into::<Config>() {
+                    let dotted = format!("{section}.{key}");
                     return Err(ConfigError::Type {
-                        key: format!("{section}.{key}"),
-                        origin: "config".into(),
+                        origin: origin_of(origins, &dotted),
+                        key: dotted,
                         message: format!("{}: got {}", first_line(&e.to_string()), describe(v)),
                     });
                 }
             }
         }
     }
-    merged.try_into::<Config>().map_err(|e| ConfigError::Type {
-        key: "(config)".into(),
-        origin: "config".into(),
-        message: first_line(&e.to_string()).into(),
+    // Every key deserialized on its own above: what fails here is a combination of them.
+    merged.try_into::<Config>().map_err(|e| {
+        let sources: std::collections::BTreeSet<&str> =
+            origins.values().map(String::as_str).collect();
+        let sources: Vec<&str> = sources.into_iter().collect();
+        ConfigError::Combination {
+            origin: if sources.is_empty() { "the defaults".into() } else { sources.join(", ") },
+            message: first_line(&e.to_string()).into(),
+        }
     })
 }
 

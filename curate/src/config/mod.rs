@@ -56,13 +56,23 @@ pub enum ConfigError {
         message: String,
     },
     /// A value outside its range.
-    #[error("config key `{key}` = {value}: {message}")]
+    #[error("config key `{key}` = {value} ({origin}): {message}")]
     Range {
         /// Dotted key.
         key: String,
         /// The value given.
         value: String,
+        /// File or `--set` that gave it (filled in by [`Config::load`]).
+        origin: String,
         /// The valid range.
+        message: String,
+    },
+    /// Keys each valid on its own that do not go together.
+    #[error("config ({origin}): {message}")]
+    Combination {
+        /// The files and `--set`s that gave values.
+        origin: String,
+        /// What does not fit.
         message: String,
     },
     /// A `--set` argument without `=`.

@@ -9,6 +9,7 @@ impl Config {
         let range = |key: &str, value: String, message: &str| ConfigError::Range {
             key: key.into(),
             value,
+            origin: String::new(),
             message: message.into(),
         };
         let e = &self.erp;
@@ -42,6 +43,7 @@ impl Config {
                 "{}x{} views×rows, {}x{} px",
                 p.views, p.rows, p.crop_width, p.crop_height
             ),
+            origin: String::new(),
             message: err.to_string(),
         })?;
         let s = &self.sam3.generator;
@@ -270,6 +272,7 @@ fn unit(key: &str, value: f64) -> Result<(), ConfigError> {
         Err(ConfigError::Range {
             key: key.into(),
             value: value.to_string(),
+            origin: String::new(),
             message: "must be between 0 and 1".into(),
         })
     }
