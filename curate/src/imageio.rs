@@ -96,11 +96,25 @@ fn check_jpeg_complete(bytes: &[u8]) -> Result<(), String> {
     }
 }
 
+impl ImageError {
+    /// A decoding failure. The decoder's own closing full stop is dropped (inside closing
+    /// quotes too: `"… cannot be zero."`), since the message goes on after it.
+    fn decode(path: &Path, detail: String) -> Self {
+        let text = detail.trim_end();
+        let (body, quote) = match text.strip_suffix('"') {
+            Some(inner) => (inner, "\""),
+            None => (text, ""),
+        };
+        let detail = format!("{}{quote}", body.trim_end_matches('.'));
+        ImageError::Decode { path: path.to_path_buf(), detail }
+    }
+}
+
 /// Decodes any JPEG/PNG (8/16-bit, grey, RGB, RGBA) into 8-bit RGB, turned upright as its
 /// EXIF orientation says (cameras store rotated sensor data and a tag, and viewers apply it).
 pub fn decode_rgb(path: &Path) -> Result<Rgb8, ImageError> {
     use image::ImageDecoder;
-    let decode = |detail: String| ImageError::Decode { path: path.to_path_buf(), detail };
+    let decode = |detail: String| ImageError::decode(path, detail);
     let bytes = std::fs::read(path).map_err(|e| decode(e.to_string()))?;
     let reader = image::ImageReader::new(Cursor::new(&bytes))
         .with_guessed_format()
@@ -133,7 +147,7 @@ impl HeaderGeometry {
     /// Reads the header of `path`.
     pub fn read(path: &Path) -> Result<Self, ImageError> {
         use image::ImageDecoder;
-        let decode = |detail: String| ImageError::Decode { path: path.to_path_buf(), detail };
+        let decode = |detail: String| ImageError::decode(path, detail);
         let mut decoder = image::ImageReader::open(path)
             .map_err(|e| decode(e.to_string()))?
             .with_guessed_format()
@@ -198,7 +212,7 @@ pub fn load_erp(path: &Path, erp: Erp, min_width: u32) -> Result<LoadedErp, Imag
 
 /// Decodes a single-channel 8-bit PNG (label maps), requiring a size.
 pub fn decode_gray(path: &Path, width: u32, height: u32) -> Result<Gray8, ImageError> {
-    let decode = |detail: String| ImageError::Decode { path: path.to_path_buf(), detail };
+    let decode = |detail: String| ImageError::decode(path, detail);
     let img = image::ImageReader::open(path)
         .map_err(|e| decode(e.to_string()))?
         .with_guessed_format()

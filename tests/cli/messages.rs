@@ -79,3 +79,30 @@ fn config_errors_name_the_file_or_the_set_that_gave_the_value() {
     let err = fails(Curate::new("run").config(&file).set("erp.width=5"));
     assert!(err.contains("(--set erp.width=5)"), "{err}");
 }
+
+#[test]
+fn a_decoder_message_and_the_advice_after_it_are_two_sentences() {
+    let t = tmp();
+    let input = t.path().join("in");
+    std::fs::create_dir_all(&input).unwrap();
+    // A PNG whose last chunk checksum is gone, and a JPEG whose frame header is garbage:
+    // the decoders' own messages end with a full stop (the JPEG's inside quotes).
+    let mut png = Vec::new();
+    image::RgbImage::new(128, 64)
+        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .unwrap();
+    let n = png.len();
+    png[n - 20..].fill(0);
+    std::fs::write(input.join("crc.png"), &png).unwrap();
+    let mut jpeg = std::fs::read(fixture("synth/scene_0000/pano_00/rgb.jpg")).unwrap();
+    jpeg[20..400].fill(0x41);
+    std::fs::write(input.join("sof.jpg"), &jpeg).unwrap();
+    let o = Curate::fixtures_run(&input, &t.path().join("W"))
+        .only("project")
+        .set("input.min_width=64")
+        .expect(3);
+    let err = o.stderr();
+    assert_eq!(err.matches("Replace or remove the file").count(), 2, "{err}");
+    assert!(!err.contains(".."), "no doubled full stop: {err}");
+    assert!(!err.contains(".\"."), "no full stop before the closing quote and one after: {err}");
+}
