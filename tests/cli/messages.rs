@@ -106,3 +106,23 @@ fn a_decoder_message_and_the_advice_after_it_are_two_sentences() {
     assert!(!err.contains(".."), "no doubled full stop: {err}");
     assert!(!err.contains(".\"."), "no full stop before the closing quote and one after: {err}");
 }
+
+#[test]
+fn a_negative_val_fraction_is_read_as_a_value_and_refused_by_its_range() {
+    let t = tmp();
+    for v in ["-0.1", "-1", "1.5"] {
+        let o = Curate::new("pack")
+            .out(&t.path().join("W"))
+            .arg("--to")
+            .arg(t.path().join("ds"))
+            .arg("--format")
+            .arg("hf")
+            .arg("--val-fraction")
+            .arg(v)
+            .expect(1);
+        let err = o.stderr();
+        assert!(err.contains(&format!("'{v}'")) && err.contains("--val-fraction"), "{err}");
+        assert!(err.contains("[0, 1]"), "the range: {err}");
+        assert!(!err.contains("unexpected argument"), "not taken for a flag: {err}");
+    }
+}

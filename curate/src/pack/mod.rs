@@ -93,7 +93,14 @@ pub struct PackOptions {
     #[arg(long, value_name = "FORMAT")]
     pub format: PackFormat,
     /// Fraction of scenes (not panoramas) in the validation split, in [0, 1].
-    #[arg(long, value_name = "F", default_value_t = 0.1)]
+    // A negative value is a value (refused by its range), not a flag.
+    #[arg(
+        long,
+        value_name = "F",
+        default_value_t = 0.1,
+        allow_negative_numbers = true,
+        value_parser = fraction
+    )]
     pub val_fraction: f64,
     /// copy: the source bytes where no resize is needed, else a resized PNG; link: hard
     /// links (no resize allowed); jpeg: re-encoded JPEG.
@@ -368,19 +375,26 @@ fn check_target(to: &Path, work: &WorkDir) -> Result<(), PackError> {
     }
 }
 
+const FRACTION: &str = "expected a fraction of the scenes in [0, 1], e.g. 0.1";
+
+/// `--val-fraction`: a number in [0, 1] (a negative one is refused here, not read as a flag).
+fn fraction(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(f) if (0.0..=1.0).contains(&f) => Ok(f),
+        _ => Err(FRACTION.into()),
+    }
+}
+
 /// Packs the work directory `work` judged with `config` (its effective configuration).
 pub fn pack(work: &WorkDir, config: &Config, opts: &PackOptions) -> Result<PackReport, PackError> {
+    if !(0.0..=1.0).contains(&opts.val_fraction) {
+        return Err(PackError::Usage(format!("--val-fraction {}: {FRACTION}", opts.val_fraction)));
+    }
     if !work.items_root().is_dir() {
         return Err(PackError::Usage(format!(
             "{} has no work/ folder: run `curate run --out {}` first",
             work.root().display(),
             work.root().display()
-        )));
-    }
-    if !(0.0..=1.0).contains(&opts.val_fraction) {
-        return Err(PackError::Usage(format!(
-            "--val-fraction {}: expected a fraction in [0, 1]",
-            opts.val_fraction
         )));
     }
     check_target(&opts.to, work)?;
