@@ -126,3 +126,26 @@ fn a_negative_val_fraction_is_read_as_a_value_and_refused_by_its_range() {
         assert!(!err.contains("unexpected argument"), "not taken for a flag: {err}");
     }
 }
+
+#[test]
+fn models_inspect_and_datasets_exit_1_for_usage_and_2_for_io_errors() {
+    let t = tmp();
+    let graph = fixture("models/sam3/vision_encoder.onnx");
+    let bad_config = t.path().join("bad.toml");
+    std::fs::write(&bad_config, "[nope]\nx = 1\n").unwrap();
+    // Usage: a missing or unknown argument, a bad configuration, an unknown adapter.
+    Curate::new("models").arg("inspect").expect(1);
+    Curate::new("models").arg("inspect").arg(&graph).arg("--bogus").expect(1);
+    Curate::new("models").arg("inspect").arg(&graph).config(&bad_config).expect(1);
+    Curate::new("datasets").expect(1);
+    Curate::new("datasets").input(&fixture("synth")).arg("--bogus").expect(1);
+    Curate::new("datasets").input(&fixture("synth")).arg("--dataset").arg("nope").expect(1);
+    // I/O: a file or folder that cannot be read.
+    Curate::new("models").arg("inspect").arg(t.path().join("gone.onnx")).expect(2);
+    Curate::new("models").arg("inspect").arg(t.path()).expect(2);
+    Curate::new("datasets").input(&t.path().join("gone")).expect(2);
+    let looped = t.path().join("loop");
+    std::os::unix::fs::symlink(&looped, &looped).unwrap();
+    let o = Curate::new("datasets").input(&looped).expect(2);
+    assert!(o.stderr().contains(&looped.display().to_string()), "{}", o.stderr());
+}

@@ -18,7 +18,7 @@ pub enum AppError {
     /// Arguments or configuration: nothing ran (exit 1).
     #[error(transparent)]
     Args(#[from] ArgsError),
-    /// The input folder (exit 1).
+    /// The input folder (exit 1; 2 when it cannot be read).
     #[error(transparent)]
     Datasets(#[from] crate::datasets::DatasetError),
     /// A stage could not be loaded: a graph that does not fit is exit 1, a missing model or
@@ -56,6 +56,7 @@ impl AppError {
     pub fn exit_code(&self) -> u8 {
         match self {
             AppError::Load(e) => e.exit_code(),
+            AppError::Datasets(e) => e.exit_code(),
             AppError::Pack(e) => e.exit_code(),
             AppError::Fatal { .. } => 2,
             _ => 1,

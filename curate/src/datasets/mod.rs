@@ -159,7 +159,15 @@ pub struct Discovery {
 /// Why an input folder cannot be used.
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
-    /// The input does not exist or is not a directory.
+    /// The input could not be read: missing, not permitted, a link loop (exit 2).
+    #[error("input {path} cannot be read: {source}")]
+    Unreadable {
+        /// The input.
+        path: PathBuf,
+        /// The operating system's error.
+        source: std::io::Error,
+    },
+    /// The input is a file, not a directory.
     #[error("input {path} is not a readable directory: {detail}")]
     NotADirectory {
         /// The input.
@@ -200,6 +208,17 @@ pub enum DatasetError {
     },
 }
 
+impl DatasetError {
+    /// The exit code of a command that stops on it: 2 for an input that cannot be read (an
+    /// I/O error), 1 for the rest (usage: nothing ran).
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            DatasetError::Unreadable { .. } => 2,
+            _ => 1,
+        }
+    }
+}
+
 mod layouts;
 
 use layouts::{
@@ -238,10 +257,8 @@ pub fn is_work_dir(dir: &Path) -> bool {
 /// folders are followed once (a folder reached twice, a loop, is skipped and named);
 /// curate work directories, broken links and unreadable folders are skipped and named.
 fn walk(input: &Path, skipped: &mut Vec<Skipped>) -> Result<Vec<String>, DatasetError> {
-    let meta = std::fs::metadata(input).map_err(|e| DatasetError::NotADirectory {
-        path: input.to_path_buf(),
-        detail: e.to_string(),
-    })?;
+    let meta = std::fs::metadata(input)
+        .map_err(|source| DatasetError::Unreadable { path: input.to_path_buf(), source })?;
     if !meta.is_dir() {
         return Err(DatasetError::NotADirectory {
             path: input.to_path_buf(),
