@@ -16,7 +16,7 @@ use crate::pipeline::Planned;
 use crate::progress::{Progress, ProgressMode};
 use crate::stages::{ItemCtx, StageError, StageId, Stats};
 use crate::store::{StageRecord, StageStatus, StageWriter, Timings, write_atomic};
-use crate::summary::{Failure, Repair, RunSummary, StageOutcome};
+use crate::summary::{Failure, Repair, RunSummary, StageOutcome, Unlabelled, UnlabelledItem};
 use crate::timefmt::now_unix_ms;
 use crate::workdir::{ITEM_RECORD, SOURCE_RECORD, WorkDir, read_item, source_hash};
 
@@ -606,6 +606,10 @@ pub fn run(
     summary.interrupted = stop.signal().map(str::to_string);
     for flow in results {
         let complete = !flow.dead && !flow.steps.iter().any(|s| s.outcome == StageOutcome::Aborted);
+        if let Some(why) = unlabelled(&flow.steps) {
+            summary.unlabelled.push(UnlabelledItem { item: flow.key.as_path(), why });
+            *summary.unlabelled_counts.entry(why).or_default() += 1;
+        }
         if complete && let Some(slot) = fresh.get_mut(flow.index) {
             *slot = Some(flow.done.clone());
         }
@@ -637,6 +641,25 @@ pub fn run(
     (summary.process_cpu_ms, summary.peak_rss_kib) = crate::summary::process_usage();
     summary.model_thread_cpu_ms = crate::models::model_thread_cpu_ms();
     fresh
+}
+
+/// Whether the stages this item ran left it with no label at all: SAM3 found no mask, or
+/// the exported map has no class.
+fn unlabelled(steps: &[Step]) -> Option<Unlabelled> {
+    let stat = |stage: StageId, key: &str| {
+        steps
+            .iter()
+            .filter(|s| s.stage == stage)
+            .find(|s| matches!(s.outcome, StageOutcome::Ran | StageOutcome::Reused))
+            .and_then(|s| s.stats.numbers().find(|(k, _)| *k == key).map(|(_, v)| v))
+    };
+    if stat(StageId::Sam3, "masks") == Some(0.0) {
+        Some(Unlabelled::NoMask)
+    } else if stat(StageId::Export, "classes") == Some(0.0) {
+        Some(Unlabelled::NoLabel)
+    } else {
+        None
+    }
 }
 
 /// Stable shard of an item: a hash of (dataset, scene, image), never a listing position

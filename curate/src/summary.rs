@@ -50,6 +50,44 @@ pub struct Repair {
     pub what: String,
 }
 
+/// Why an item has no label at all.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Unlabelled {
+    /// SAM3 found no mask on the panorama: nothing can carry a label.
+    NoMask,
+    /// There are masks, but no pixel of the exported map has a class.
+    NoLabel,
+}
+
+/// An item this run left without a single labelled pixel.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct UnlabelledItem {
+    /// `dataset/scene/image`.
+    pub item: String,
+    /// Why.
+    pub why: Unlabelled,
+}
+
+impl UnlabelledItem {
+    /// The warning line: the item, what it means and what to do.
+    pub fn warning(&self) -> String {
+        let what = match self.why {
+            Unlabelled::NoMask => {
+                "SAM3 found no mask on this panorama, so it has no label at all (its label map \
+                 is all 255, unlabelled); check the image (blank, very dark, not a panorama?) \
+                 or lower sam3.pred_iou_thresh and sam3.stability_score_thresh"
+            }
+            Unlabelled::NoLabel => {
+                "no pixel got a label (no mask matched a PanSt3R region, or every match was \
+                 removed); its label map is all 255, unlabelled: look at it with `curate \
+                 audit`, or lower match.iou_threshold"
+            }
+        };
+        format!("warning: {}: {what}", self.item)
+    }
+}
+
 /// Per-stage totals of a run.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct StageTotals {
@@ -113,6 +151,12 @@ pub struct RunSummary {
     /// Damaged stage results this run found and rebuilt (or marked for rebuilding).
     #[serde(default)]
     pub repaired: Vec<Repair>,
+    /// Items this run left with no label at all, in input order.
+    #[serde(default)]
+    pub unlabelled: Vec<UnlabelledItem>,
+    /// How many of them had no mask and how many no labelled pixel.
+    #[serde(default)]
+    pub unlabelled_counts: BTreeMap<Unlabelled, usize>,
     /// The fatal error that stopped the run, if any.
     pub fatal: Option<String>,
     /// The signal that stopped the run early (`SIGINT`, `SIGTERM`), if one did.

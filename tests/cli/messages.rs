@@ -34,6 +34,56 @@ fn a_threshold_that_can_never_match_is_refused() {
     assert!(o.stderr().contains("below 1"), "{}", o.stderr());
 }
 
+/// The run record of the only run in `w`.
+fn record(w: &std::path::Path) -> serde_json::Value {
+    let runs = tree(&w.join("runs"));
+    assert_eq!(runs.len(), 1, "one run record");
+    serde_json::from_slice(runs.values().next().unwrap()).unwrap()
+}
+
+#[test]
+fn an_item_with_no_mask_or_no_label_at_all_is_named_and_counted() {
+    let t = tmp();
+    let one = |w: &std::path::Path| {
+        Curate::fixtures_run(&fixture("synth"), w)
+            .arg("--filter")
+            .arg("synth/scene_0000/pano_00")
+            .set("sam3.points_per_side=8")
+            .set("sam3.points_per_side_y=4")
+    };
+    // Masks, but a threshold no match reaches: nothing gets a class.
+    let w = t.path().join("nolabel");
+    let o = one(&w).set("match.iou_threshold=0.999").expect(0);
+    let err = o.stderr();
+    assert!(
+        err.contains("warning: synth/scene_0000/pano_00: no pixel got a label"),
+        "the item is named: {err}"
+    );
+    assert!(err.contains("lower match.iou_threshold"), "what to do: {err}");
+    assert!(err.contains("1 item(s) have no label at all: 0 with no SAM3 mask, 1 with"), "{err}");
+    let r = record(&w);
+    assert_eq!(r["unlabelled_counts"], serde_json::json!({"no_label": 1}), "{r}");
+    assert_eq!(r["unlabelled"][0]["item"], "synth/scene_0000/pano_00");
+    // No mask at all: thresholds no mask passes.
+    let w = t.path().join("nomask");
+    let o = one(&w)
+        .set("sam3.pred_iou_thresh=1")
+        .set("sam3.stability_score_thresh=1")
+        .arg("--quiet")
+        .expect(0);
+    let err = o.stderr();
+    assert!(
+        err.contains("warning: synth/scene_0000/pano_00: SAM3 found no mask on this panorama"),
+        "named even when quiet: {err}"
+    );
+    let r = record(&w);
+    assert_eq!(r["unlabelled_counts"], serde_json::json!({"no_mask": 1}), "{r}");
+    // A normal run warns about nothing.
+    let o = one(&t.path().join("fine")).expect(0);
+    assert!(!o.stderr().contains("warning:"), "{}", o.stderr());
+    assert_eq!(record(&t.path().join("fine"))["unlabelled"], serde_json::json!([]));
+}
+
 #[test]
 fn an_os_error_is_said_once() {
     let t = tmp();

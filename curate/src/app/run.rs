@@ -246,6 +246,17 @@ fn finalize_labels(
 
 fn print_summary(summary: &RunSummary, record: Option<&Path>, quiet: bool) {
     let mut err = std::io::stderr().lock();
+    // Not a failure, but never hidden either: an item with nothing to train on.
+    for u in summary.unlabelled.iter().take(10) {
+        let _ = writeln!(err, "{}", u.warning());
+    }
+    if summary.unlabelled.len() > 10 {
+        let _ = writeln!(
+            err,
+            "warning: … and {} more item(s) with no label (see the run record)",
+            summary.unlabelled.len() - 10
+        );
+    }
     let failed = !summary.failures.is_empty() || summary.fatal.is_some();
     if quiet && !failed {
         return;
@@ -260,6 +271,16 @@ fn print_summary(summary: &RunSummary, record: Option<&Path>, quiet: bool) {
             t.failed,
             t.blocked,
             if t.aborted > 0 { format!("  not reached {}", t.aborted) } else { String::new() }
+        );
+    }
+    if !summary.unlabelled.is_empty() && !quiet {
+        let n = |k| summary.unlabelled_counts.get(&k).copied().unwrap_or(0);
+        let _ = writeln!(
+            err,
+            "{} item(s) have no label at all: {} with no SAM3 mask, {} with masks but no labelled pixel",
+            summary.unlabelled.len(),
+            n(crate::summary::Unlabelled::NoMask),
+            n(crate::summary::Unlabelled::NoLabel)
         );
     }
     if !summary.repaired.is_empty() && !quiet {
