@@ -95,3 +95,34 @@ fn a_second_ctrl_c_during_model_inference_prints_no_raw_runtime_error() {
     assert!(!err.contains('\u{1b}'), "no colour codes: {err:?}");
     assert!(!err.to_lowercase().contains("onnxruntime"), "no runtime error text: {err}");
 }
+
+#[test]
+fn sigterm_after_every_item_finished_exits_by_what_happened() {
+    let t = tmp();
+    let w = t.path().join("W");
+    let one = || {
+        Curate::fixtures_run(&fixture("synth"), &w)
+            .arg("--filter")
+            .arg("synth/scene_0000/pano_00")
+            .set("sam3.points_per_side=8")
+            .set("sam3.points_per_side_y=4")
+    };
+    one().only("project").expect(0);
+    // Another process holds the manifest: the run finishes every item, then waits for it
+    // to write `labels/manifest.jsonl` — the signal lands in that final step.
+    let held = w.join("locks/manifest.lock");
+    std::fs::write(&held, "1 elsewhere").unwrap();
+    let child = one().spawn();
+    wait_file(&w.join("work/synth/scene_0000/pano_00/export/stage.json"), Duration::from_secs(120));
+    std::thread::sleep(Duration::from_millis(500));
+    signal(&child, 15);
+    std::thread::sleep(Duration::from_millis(300));
+    std::fs::remove_file(&held).unwrap();
+    let o = ends_within(child, Duration::from_secs(60));
+    let err = text(&o.stderr);
+    assert_eq!(code(&o), 0, "nothing was cut short: {err}");
+    assert!(err.contains("SIGTERM received after every item had finished"), "{err}");
+    let manifest = std::fs::read_to_string(w.join("labels/manifest.jsonl")).unwrap();
+    assert_eq!(manifest.lines().count(), 1, "the manifest is written: {manifest}");
+    assert!(tree(&w.join("locks")).is_empty(), "the locks are released");
+}
