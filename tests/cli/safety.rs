@@ -18,6 +18,18 @@ fn full_run(w: &Path, srv: &TestServer) -> Curate {
         .set("verify.breaker_wait_s=0.2")
 }
 
+/// `labels/` as a loader sees it: a killed writer's hidden temporary (`.name.pid.tmp`,
+/// removed by the next run) is not a label.
+fn visible_labels(w: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    tree(&w.join("labels"))
+        .into_iter()
+        .filter(|(k, _)| {
+            let name = Path::new(k).file_name().unwrap().to_string_lossy().into_owned();
+            !(name.starts_with('.') && name.ends_with(".tmp"))
+        })
+        .collect()
+}
+
 fn records(w: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
     tree(&w.join("work")).into_iter().filter(|(k, _)| k.ends_with("stage.json")).collect()
 }
@@ -62,6 +74,59 @@ fn a_failed_forced_rerun_keeps_the_previous_labels_stage_results_and_manifest() 
     srv.set_rules(vec![]);
     full_run(&w, &srv).arg("--from").arg("verify").expect(0);
     assert_eq!(tree(&w.join("labels")), labels);
+}
+
+/// kill -9 at random moments of forced reruns (`--from verify`, `--force`) against a server
+/// that answers 500 or never answers: after every kill, and after a last failing rerun to
+/// its end, `labels/` is byte for byte what the complete run wrote. `CURATE_CRASH_KILLS`
+/// sets how many kills (CI: 3).
+#[test]
+fn kill_9_during_forced_reruns_against_a_failing_server_never_loses_a_label() {
+    let kills: usize =
+        std::env::var("CURATE_CRASH_KILLS").ok().and_then(|v| v.parse().ok()).unwrap_or(3);
+    let srv = TestServer::start(0, "curate-test-vlm").unwrap();
+    let t = tmp();
+    let w = t.path().join("W");
+    let started = std::time::Instant::now();
+    full_run(&w, &srv).expect(0);
+    let full = started.elapsed();
+    let labels = tree(&w.join("labels"));
+    assert_eq!(labels.len(), 4, "two label maps, classes.json, manifest.jsonl");
+    let forget_answers = || {
+        for item in ["pano_00", "pano_01"] {
+            let cache = w.join("work/synth/scene_0000").join(item).join("verify-cache.jsonl");
+            let _ = std::fs::remove_file(cache); // a killed run may have answered none
+        }
+    };
+    // A fixed seed: the moments are random but the same on every machine.
+    let mut x: u64 = 0x2545_f491_4f6c_dd1d;
+    for i in 0..kills {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        let f = (x >> 11) as f64 / (1u64 << 53) as f64;
+        let at = full.mul_f64(0.05 + 0.9 * f);
+        let fault = if i % 2 == 0 { "500" } else { "hang" };
+        let how: &[&str] = if i % 3 == 2 { &["--force"] } else { &["--from", "verify"] };
+        srv.set_rules(vec![Rule::parse(fault).unwrap()]);
+        forget_answers();
+        let mut child = full_run(&w, &srv).args(how).arg("--quiet").spawn();
+        std::thread::sleep(at);
+        let _ = child.kill(); // SIGKILL, or it had already finished
+        let _ = child.wait();
+        assert_eq!(
+            visible_labels(&w),
+            labels,
+            "kill {i} ({fault}, {how:?}, at {at:?} of a {full:?} run): labels/ as the complete run wrote it"
+        );
+    }
+    srv.set_rules(vec![Rule::parse("500").unwrap()]);
+    forget_answers();
+    let o = full_run(&w, &srv).arg("--from").arg("verify").output();
+    // 3: the items failed; 2: the verifier's breaker stopped the run.
+    assert!([2, 3].contains(&o.code()), "a failing server is a failed run: {}", o.stderr());
+    assert!(o.stderr().contains("previous result is kept"), "{}", o.stderr());
+    assert_eq!(tree(&w.join("labels")), labels, "labels/ exactly, no temporary file left");
 }
 
 #[test]
