@@ -44,33 +44,40 @@ fn png_input(t: &Path) -> PathBuf {
 /// `--only sam3` on one fixture panorama with the pair in `variant`, a coarse grid and no
 /// hole filling (the reference does none).
 fn run_stage(input: &Path, w: &Path, variant: &str) -> std::process::Output {
+    run_stage_with(input, w, variant, &[])
+}
+
+/// [`run_stage`] with further `--set`s.
+fn run_stage_with(input: &Path, w: &Path, variant: &str, sets: &[&str]) -> std::process::Output {
     let dir = tiny().join(variant);
     let cfg = root().join("configs/fixtures.toml");
     let enc = format!("sam3.encoder={}", dir.join("vision_encoder.onnx").display());
     let dec = format!("sam3.decoder={}", dir.join("prompt_encoder_mask_decoder.onnx").display());
-    run(curate().args([
-        "run",
-        "--input",
-        s(input),
-        "--out",
-        s(w),
-        "--config",
-        s(&cfg),
-        "--filter",
-        "synth/scene_0000/pano_00",
-        "--only",
-        "sam3",
-        "--set",
-        &enc,
-        "--set",
-        &dec,
-        "--set",
-        "sam3.points_per_side=8",
-        "--set",
-        "sam3.points_per_side_y=4",
-        "--set",
-        "sam3.max_hole_area=0",
-    ]))
+    run(curate()
+        .args([
+            "run",
+            "--input",
+            s(input),
+            "--out",
+            s(w),
+            "--config",
+            s(&cfg),
+            "--filter",
+            "synth/scene_0000/pano_00",
+            "--only",
+            "sam3",
+            "--set",
+            &enc,
+            "--set",
+            &dec,
+            "--set",
+            "sam3.points_per_side=8",
+            "--set",
+            "sam3.points_per_side_y=4",
+            "--set",
+            "sam3.max_hole_area=0",
+        ])
+        .args(sets.iter().flat_map(|kv| ["--set", kv])))
 }
 
 #[test]
@@ -140,10 +147,7 @@ fn sam3_tracker_tiny_masks_repeat_and_match_the_transformers_model() {
     );
 
     let manifest = json(&dir.join("manifest.json"));
-    let py = std::env::var_os("CURATE_MODELS_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| root().join(".venv-torch/bin/python"));
-    let o = run(std::process::Command::new(py)
+    let o = run(std::process::Command::new(reference_python())
         .arg(root().join("tools/export/sam3_tracker_reference.py"))
         .args(["--model", s(&dir.join("hf"))])
         .args(["--image", s(&input.join("scene_0000/pano_00/rgb.png"))])
@@ -166,4 +170,47 @@ fn sam3_tracker_tiny_masks_repeat_and_match_the_transformers_model() {
         );
         assert_eq!(m["area"], r["area"]);
     }
+
+    // Box NMS leaves one mask of random ones; without it (box_nms_thresh = 1: no IoU is
+    // above it) every prompt's mask is kept, and several are compared.
+    let w3 = t.path().join("C");
+    let o = run_stage_with(&input, &w3, "gain", &["sam3.box_nms_thresh=1.0"]);
+    assert_eq!(code(&o), 0, "{}", text(&o.stderr));
+    let masks: Vec<serde_json::Value> =
+        serde_json::from_slice(&std::fs::read(w3.join(rel)).unwrap()).unwrap();
+    let o = run(std::process::Command::new(reference_python())
+        .arg(root().join("tools/export/sam3_tracker_reference.py"))
+        .args(["--model", s(&dir.join("hf"))])
+        .args(["--image", s(&input.join("scene_0000/pano_00/rgb.png"))])
+        .args(["--masks", s(&w3.join(rel))])
+        .args(["--mask-gain", &manifest["mask_gain"].to_string()])
+        .args(["--iou-power", &manifest["iou_power"].to_string()])
+        .args(["--limit", "8"]));
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let reference: Vec<serde_json::Value> = serde_json::from_slice(&o.stdout).unwrap();
+    // A mask with pixels at the threshold is left out (float noise decides them), not passed.
+    let solid: Vec<&serde_json::Value> = reference.iter().filter(|r| r["fragile"] == 0).collect();
+    assert!(
+        solid.len() >= 3,
+        "{} of {} masks comparable: {reference:?}",
+        solid.len(),
+        reference.len()
+    );
+    for r in solid {
+        let m = masks.iter().find(|m| m["id"] == r["id"]).unwrap();
+        let iou = m["predicted_iou"].as_f64().unwrap();
+        assert!((r["predicted_iou"].as_f64().unwrap() - iou).abs() < 1e-5, "{r} vs {iou}");
+        assert_eq!(
+            m["segmentation"]["counts"], r["counts"],
+            "mask {} differs from transformers'",
+            r["id"]
+        );
+        assert_eq!(m["area"], r["area"]);
+    }
+}
+
+fn reference_python() -> PathBuf {
+    std::env::var_os("CURATE_MODELS_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join(".venv-torch/bin/python"))
 }
