@@ -141,6 +141,8 @@ fn pack_formats_load_in_their_own_readers_even_after_the_pack_moves() {
             let (c, v) = reader("detectron2", &to, &cache);
             assert_eq!(c, 0, "the card's detectron2 snippet: {v}");
             assert_eq!(v["registered"].as_object().map(|m| m.len()), Some(2), "{v}");
+            // Panoptic FPN's stuff maps, one per panorama, as prepare_panoptic_fpn.py writes them.
+            assert_eq!(v["separated"], 6, "{v}");
         }
         // No scene on both sides; both sides hold something at this fraction.
         let s = scenes(&to);
@@ -190,6 +192,18 @@ fn pack_formats_load_in_their_own_readers_even_after_the_pack_moves() {
     let (c, v) = reader("detectron2", &moved.join("coco-panoptic"), &cache);
     assert!(c != 0 && v["error"].as_str().unwrap_or_default().contains("thing contiguous"), "{v}");
     std::fs::write(&card_path, &card).unwrap();
+    // A stuff map with a thing pixel turned into the first stuff class is caught.
+    let stuff_dir = moved.join("coco-panoptic/annotations/panoptic_stuff_val");
+    let first = std::fs::read_dir(&stuff_dir).unwrap().map(|e| e.unwrap().path()).min().unwrap();
+    let saved = std::fs::read(&first).unwrap();
+    let mut img = image::open(&first).unwrap().to_luma8();
+    let at = img.pixels().position(|p| p.0[0] == 0).expect("a thing pixel");
+    let (x, y) = (at as u32 % img.width(), at as u32 / img.width());
+    img.put_pixel(x, y, image::Luma([1]));
+    img.save(&first).unwrap();
+    let (c, v) = reader("detectron2", &moved.join("coco-panoptic"), &cache);
+    assert!(c != 0 && v["error"].as_str().unwrap_or_default().contains("stuff map differs"), "{v}");
+    std::fs::write(&first, saved).unwrap();
     // Each reader fails on a broken pack: the checks can fail.
     let hf = moved.join("hf/validation/metadata.jsonl");
     let meta = std::fs::read_to_string(&hf).unwrap();

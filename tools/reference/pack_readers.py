@@ -39,7 +39,16 @@ what a trainer relies on. Test equipment for tests/cli/pack.rs; prints one JSON 
               Checks: contiguous ids unique over thing + stuff, the thing map agrees with the
               stuff map, door != ceiling, colours per class; every registered record's
               segments, painted with their converted `category_id`, equal the semantic PNG
-              (`sem_seg_file_name`) pixel for pixel.
+              (`sem_seg_file_name`) pixel for pixel. Then the card's "Panoptic FPN" snippet,
+              with a stand-in for detectron2's `register_coco_panoptic_separated`
+              (detectron2 @ 02b5c4e2, data/datasets/coco_panoptic.py: `load_coco_json` of the
+              instances JSON, which numbers its categories in sorted id order and sets that
+              map on the metadata, where `Metadata.set` refuses a different value already
+              there; `load_sem_seg` pairing `<stem>.png` with `<stem>.jpg`): the thing map
+              equals load_coco_json's, and every stuff PNG equals what
+              datasets/prepare_panoptic_fpn.py (`_process_panoptic_to_semantic`, things 0,
+              stuff 1.. in category order, id 0 -> 255) writes from the panoptic JSON and PNG,
+              and names each pixel's class as the semantic PNG does.
 
   voc DIR     Pascal VOC segmentation as CVAT's "Segmentation mask 1.1" importer reads it
               through Datumaro's `voc` format, transcribed (openvinotoolkit/datumaro @ 3d533b9,
@@ -456,7 +465,72 @@ def detectron2(root):
             check(np.array_equal(painted, sem), f"{r['pan_seg_file_name']}: the converted category ids differ from the semantic PNG at {int((painted != sem).sum())} pixels")
         out["registered"][name] = len(records)
     check(out["registered"], "the snippet registered no dataset")
+    out["separated"] = panoptic_fpn(root, names)
     print(json.dumps(out))
+
+
+def panoptic_fpn(root, names):
+    """The card's Panoptic FPN snippet against detectron2's separated registration."""
+    import types
+
+    registered = {}
+
+    def register_coco_panoptic_separated(name, metadata, image_root, panoptic_root, panoptic_json, sem_seg_root, instances_json):
+        with open(instances_json) as f:
+            inst = json.load(f)
+        # load_coco_json: id_map = {v: i for i, v in enumerate(sorted(cat ids))}, set on the
+        # metadata, which refuses a different value already set there.
+        cat_ids = sorted(c["id"] for c in inst["categories"])
+        id_map = {v: i for i, v in enumerate(cat_ids)}
+        check(metadata["thing_dataset_id_to_contiguous_id"] == id_map,
+              f"{name}: the thing map differs from load_coco_json's {id_map}: Metadata.set would refuse it")
+        by_id = {c["id"]: c["name"] for c in inst["categories"]}
+        check(metadata["thing_classes"] == [by_id[i] for i in cat_ids], f"{name}: thing_classes")
+        registered[name] = (metadata, image_root, panoptic_root, panoptic_json, sem_seg_root)
+
+    mods = {"detectron2.data.datasets": types.ModuleType("detectron2.data.datasets")}
+    mods["detectron2.data.datasets"].register_coco_panoptic_separated = register_coco_panoptic_separated
+    sys.modules.update(mods)
+    code = card_snippet(root, "### Panoptic FPN")
+    check('PACK = "PACK"' in code, "the Panoptic FPN snippet has no `PACK = \"PACK\"` line")
+    exec(compile(code.replace('PACK = "PACK"', f"PACK = {root!r}", 1), "README.md snippet", "exec"), {})
+    check(registered, "the Panoptic FPN snippet registered nothing")
+    maps = 0
+    for name, (meta, image_root, pan_root, pan_json, sem_root) in registered.items():
+        with open(pan_json) as f:
+            js = json.load(f)
+        cats = js["categories"]
+        # prepare_panoptic_fpn.separate_coco_semantic_from_panoptic's id map.
+        stuff_ids = [c["id"] for c in cats if c["isthing"] == 0]
+        id_map = {k: i + 1 for i, k in enumerate(stuff_ids)}
+        id_map.update({c["id"]: 0 for c in cats if c["isthing"] == 1})
+        id_map[0] = 255
+        # builtin_meta._get_coco_panoptic_separated_meta: stuff i + 1, and 0 ("things") -> 0.
+        want_meta = {k: i + 1 for i, k in enumerate(stuff_ids)}
+        want_meta[0] = 0
+        check(meta["stuff_dataset_id_to_contiguous_id"] == want_meta,
+              f"{name}: stuff_dataset_id_to_contiguous_id differs from detectron2's separated metadata")
+        check(len(meta["stuff_classes"]) == len(meta["stuff_colors"]) == len(stuff_ids) + 1, f"{name}: stuff classes/colours")
+        pngs = sorted(os.listdir(sem_root))
+        jpgs = sorted(os.listdir(image_root))
+        # load_sem_seg pairs by file stem.
+        check([os.path.splitext(x)[0] for x in pngs] == [os.path.splitext(x)[0] for x in jpgs],
+              f"{name}: {sem_root} and {image_root} do not pair by stem")
+        sem_dir = os.path.join(root, "annotations", os.path.basename(sem_root).replace("panoptic_stuff_", "panoptic_semseg_"))
+        for ann in js["annotations"]:
+            ids = rgb2id(np.asarray(Image.open(os.path.join(pan_root, ann["file_name"])).convert("RGB")))
+            want = np.full(ids.shape, 255, dtype=np.uint8)
+            for s in ann["segments_info"]:
+                want[ids == s["id"]] = id_map[s["category_id"]]
+            got = np.asarray(Image.open(os.path.join(sem_root, ann["file_name"])))
+            check(got.dtype == np.uint8 and np.array_equal(got, want),
+                  f"{ann['file_name']}: the stuff map differs from prepare_panoptic_fpn's at {int((got != want).sum())} pixels")
+            sem = np.asarray(Image.open(os.path.join(sem_dir, ann["file_name"])))
+            stuff_px = (got != 0) & (got != 255)
+            named = np.array(meta["stuff_classes"])[got[stuff_px]]
+            check(np.array_equal(named, np.array(names)[sem[stuff_px]]), f"{ann['file_name']}: stuff classes named differently")
+            maps += 1
+    return maps
 
 
 def voc(root):

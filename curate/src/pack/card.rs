@@ -314,6 +314,41 @@ PNGs (`rgb2id`); its `panoptic2semantic_segmentation` writes class id + 1 with 0
 `annotations/panoptic_semseg_{{train,val}}/` holds the class-id PNGs (255 = ignore,
 {classes} classes) that Mask2Former's semantic evaluator and its
 `prepare_coco_semantic_annos_from_panoptic_annos.py` numbering give.
+
+### Panoptic FPN
+
+`annotations/panoptic_stuff_{{train,val}}/` holds what detectron2's
+`datasets/prepare_panoptic_fpn.py` would write from the panoptic JSON: every thing 0, the
+stuff classes 1, 2, … in category order, void 255. detectron2's "separated" registration
+numbers things among themselves (its `load_coco_json` does, from `instances_*.json`) and
+stuff apart, with 0 for "things":
+
+```python
+import json, os
+from detectron2.data.datasets import register_coco_panoptic_separated
+PACK = "PACK"   # this folder
+p = lambda *a: os.path.join(PACK, *a)
+with open(p("annotations", "panoptic_train.json")) as f:
+    cats = json.load(f)["categories"]
+things = [c for c in cats if c["isthing"]]
+stuff = [c for c in cats if not c["isthing"]]
+separated_meta = dict(
+    thing_classes=[c["name"] for c in things],
+    thing_colors=[c["color"] for c in things],
+    thing_dataset_id_to_contiguous_id={{c["id"]: i for i, c in enumerate(things)}},
+    stuff_classes=["things"] + [c["name"] for c in stuff],
+    stuff_colors=[[82, 18, 128]] + [c["color"] for c in stuff],
+    stuff_dataset_id_to_contiguous_id={{0: 0, **{{c["id"]: i + 1 for i, c in enumerate(stuff)}}}},
+)
+for split in ("train", "val"):
+    with open(p("annotations", f"panoptic_{{split}}.json")) as f:
+        if not json.load(f)["images"]:
+            continue
+    register_coco_panoptic_separated(
+        f"curate_{{split}}_panoptic", separated_meta, p(split),
+        p("annotations", f"panoptic_{{split}}"), p("annotations", f"panoptic_{{split}}.json"),
+        p("annotations", f"panoptic_stuff_{{split}}"), p("annotations", f"instances_{{split}}.json"))
+```
 "#
         ),
         PackFormat::Voc => format!(

@@ -104,6 +104,12 @@ impl PackFormat {
             .then(|| format!("annotations/panoptic_{}/{name}.png", self.split_dir(split)))
     }
 
+    /// An item's panoptic-FPN stuff map (things 0, stuff 1.., void 255), for `coco-panoptic`:
+    /// `sem_seg_root` of detectron2's `register_coco_panoptic_separated`.
+    pub fn panoptic_stuff_rel(self, split: Split, name: &str) -> String {
+        format!("annotations/panoptic_stuff_{}/{name}.png", self.split_dir(split))
+    }
+
     /// Refuses image extensions the format's loader cannot take: MMSegmentation pairs by one
     /// `img_suffix`, detectron2's COCO panoptic loader opens `<stem>.jpg`.
     pub fn check_images(
@@ -351,6 +357,7 @@ pub(super) fn write_format_index(dir: &Path, ctx: &IndexCtx<'_>) -> Result<(), P
                 for d in [
                     format!("annotations/panoptic_{s}"),
                     format!("annotations/panoptic_semseg_{s}"),
+                    format!("annotations/panoptic_stuff_{s}"),
                     s.to_string(),
                 ] {
                     std::fs::create_dir_all(dir.join(&d)).map_err(|source| {

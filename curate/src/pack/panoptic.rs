@@ -53,6 +53,29 @@ impl StuffClasses {
     pub fn is_thing(&self, id: usize) -> bool {
         !self.stuff.get(id).copied().unwrap_or(false)
     }
+
+    /// Class id → panoptic-FPN "separated" semantic id, as detectron2's
+    /// `datasets/prepare_panoptic_fpn.py` (@ 02b5c4e2, `separate_coco_semantic_from_panoptic`)
+    /// writes it: every thing 0, the stuff classes 1, 2, … in category order, void 255.
+    /// `None` when there are more than 254 stuff classes (its own assertion).
+    pub fn separated_lut(&self, classes: usize) -> Option<[u8; 256]> {
+        let mut lut = [255u8; 256];
+        let mut next = 1usize;
+        for (c, slot) in lut.iter_mut().enumerate().take(classes.min(255)) {
+            if self.is_thing(c) {
+                *slot = 0;
+            } else {
+                *slot = u8::try_from(next).ok().filter(|&v| v != 255)?;
+                next += 1;
+            }
+        }
+        Some(lut)
+    }
+
+    /// The stuff class ids in category order (`stuff_classes[1..]` of the separated metadata).
+    pub fn stuff_ids(&self, classes: usize) -> Vec<usize> {
+        (0..classes).filter(|&c| !self.is_thing(c)).collect()
+    }
 }
 
 /// One entry of `segments_info`.
@@ -263,6 +286,17 @@ pub fn pack_classes(vocab: &Vocabulary, stuff: &StuffClasses) -> Vec<PackClass> 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_separated_map_puts_things_at_0_and_numbers_stuff_from_1() {
+        let v = Vocabulary::builtin();
+        // wall (0), ceiling (1), floor (2) stuff; door (4) a thing.
+        let stuff = StuffClasses::parse("wall\nceiling\nfloor\n", &v, true).unwrap();
+        let lut = stuff.separated_lut(v.len()).unwrap();
+        assert_eq!((lut[0], lut[1], lut[2], lut[3], lut[4], lut[255]), (1, 2, 3, 0, 0, 255));
+        assert_eq!(stuff.stuff_ids(v.len()), vec![0, 1, 2]);
+        assert!(lut[v.len()..].iter().all(|&x| x == 255));
+    }
 
     #[test]
     fn stuff_merges_things_stay_instances_and_ids_follow_raster_order() {

@@ -156,6 +156,18 @@ pub(super) fn write_item(
             .map_err(|e| PackError::Usage(format!("{key}: the panoptic map: {e}")))?;
         write_atomic(&dir.join(&rel), &png_rgb(&rel, &rgb).map_err(image_err)?)?;
         segments = p.segments;
+        // Panoptic FPN's separated semantic map (detectron2's `prepare_panoptic_fpn.py`):
+        // things 0, stuff 1.., void 255.
+        let lut = stuff.separated_lut(vocab.len()).ok_or_else(|| {
+            PackError::Usage(
+                "more than 254 stuff classes: detectron2's panoptic-FPN stuff maps cannot hold them; make fewer classes stuff (--stuff)".into(),
+            )
+        })?;
+        let rel = fmt.panoptic_stuff_rel(item.split, &item.name);
+        let gray =
+            projection::Gray8::from_raw(w, h, sem.iter().map(|&c| lut[c as usize]).collect())
+                .map_err(|e| PackError::Usage(format!("{key}: the stuff map: {e}")))?;
+        write_atomic(&dir.join(&rel), &png_gray(&rel, &gray).map_err(image_err)?)?;
     }
     let rgb_path = &item.states.record.rgb;
     let image_rel = fmt.image_rel(item.split, &item.name, item.image.ext());
