@@ -383,3 +383,125 @@ fn a_pack_inside_the_input_is_never_read_as_panoramas() {
         tree(&w.join("work")).keys().filter(|k| k.ends_with("item.json")).cloned().collect();
     assert_eq!(items, ["folder/root/room/item.json"], "the pack's images are no items");
 }
+
+/// The shards of a parquet pack: file name → size, from the folder.
+fn shard_files(dir: &Path) -> BTreeMap<String, u64> {
+    std::fs::read_dir(dir.join("data"))
+        .unwrap()
+        .map(|e| e.unwrap())
+        .map(|e| (e.file_name().to_string_lossy().into_owned(), e.metadata().unwrap().len()))
+        .collect()
+}
+
+#[test]
+fn hf_parquet_shards_load_in_datasets_stay_under_the_limit_and_repeat_byte_for_byte() {
+    let t = tmp();
+    let w = t.path().join("W");
+    let cache = t.path().join("hf-cache");
+    pipeline(&w, &fixture("synth"), &[]);
+    let parquet = ["--shards", "parquet", "--images", "copy", "--val-fraction", "0.2"];
+    let one = t.path().join("one");
+    let o = pack(&w, &one, "hf", &parquet).expect(0);
+    assert!(o.stderr().contains("train 2 panoramas / 1 scenes, val 4 / 2"), "{}", o.stderr());
+    assert!(o.stderr().contains("parquet shards: train 1, val 1"), "{}", o.stderr());
+    assert!(
+        o.stderr().contains("licence not confirmed") && o.stderr().contains("license: other"),
+        "the pack says the licence needs confirming: {}",
+        o.stderr()
+    );
+    let files = shard_files(&one);
+    let names: Vec<&str> = files.keys().map(String::as_str).collect();
+    assert_eq!(names, ["train-00000-of-00001.parquet", "validation-00000-of-00001.parquet"]);
+    assert!(!one.join("train").exists() && !one.join("validation").exists(), "no imagefolder");
+    let card = std::fs::read_to_string(one.join("README.md")).unwrap();
+    assert!(card.starts_with("---\n") && card.contains("path: data/validation-*"), "{card}");
+    assert!(card.contains("## Licence\n\n**Not confirmed.**"), "{card}");
+    check_stats_counts(&one);
+
+    // A small limit: several shards, numbered NNNNN-of-NNNNN, none over it.
+    let limit = files["validation-00000-of-00001.parquet"] / 2;
+    let small = t.path().join("small");
+    let size = limit.to_string();
+    pack(&w, &small, "hf", &[&parquet[..], &["--shard-size", &size]].concat()).expect(0);
+    let files = shard_files(&small);
+    let val: Vec<&String> = files.keys().filter(|n| n.starts_with("validation-")).collect();
+    assert!(val.len() >= 2, "{files:?}");
+    for (i, n) in val.iter().enumerate() {
+        assert_eq!(**n, format!("validation-{i:05}-of-{:05}.parquet", val.len()));
+    }
+    for (n, &len) in &files {
+        assert!(len <= limit, "{n}: {len} bytes over the limit {limit}");
+    }
+    // The same pack twice: byte-identical (the card alone says when).
+    let again = t.path().join("again");
+    pack(&w, &again, "hf", &[&parquet[..], &["--shard-size", &size]].concat()).expect(0);
+    let strip = |d: &Path| {
+        let mut m = tree(d);
+        m.remove("README.md");
+        m
+    };
+    assert_eq!(strip(&small), strip(&again));
+
+    // Moved elsewhere, the real `datasets` loads both packs (through the card and without it),
+    // and a label is the work directory's, pixel for pixel.
+    let moved = t.path().join("elsewhere/deeper");
+    std::fs::create_dir_all(&moved).unwrap();
+    for name in ["one", "small"] {
+        std::fs::rename(t.path().join(name), moved.join(name)).unwrap();
+        let o = run(python()
+            .arg(root().join("tools/reference/pack_readers.py"))
+            .args(["hf-parquet"])
+            .arg(moved.join(name))
+            .arg(&w)
+            .env("HF_DATASETS_CACHE", &cache)
+            .env("HF_HUB_OFFLINE", "1"));
+        let line = text(&o.stdout).lines().last().unwrap_or("").to_string();
+        let v: serde_json::Value = serde_json::from_str(&line).unwrap_or_default();
+        assert_eq!(code(&o), 0, "{name}: {v} {}", text(&o.stderr));
+        assert_eq!(v["splits"], serde_json::json!({"train": 2, "validation": 4}), "{v}");
+        assert_eq!(v["compared"].as_array().map(Vec::len), Some(4), "2 splits × 2 loads: {v}");
+        let rows: u64 =
+            v["shards"].as_object().unwrap().values().map(|s| s["rows"].as_u64().unwrap()).sum();
+        assert_eq!(rows, 6, "{v}");
+        // --images copy embeds the source bytes themselves.
+        let first = &v["first"]["validation"];
+        let parts: Vec<&str> = first["name"].as_str().unwrap().split("__").collect();
+        let src = fixture("synth").join(parts[1]).join(parts[2]).join("rgb.jpg");
+        let o = run(python().arg("-c").arg(format!(
+            "import hashlib; print(hashlib.sha256(open({:?}, 'rb').read()).hexdigest())",
+            src.to_string_lossy()
+        )));
+        assert_eq!(text(&o.stdout).trim(), first["image_sha256"], "{v}");
+        assert_eq!(first["path"], format!("images/{}.jpg", first["name"].as_str().unwrap()));
+    }
+    no_absolute_paths(&moved.join("small"), t.path());
+    // The reader can fail: a shard missing.
+    let last = moved.join("small/data").join(val.last().unwrap());
+    std::fs::remove_file(last).unwrap();
+    let (c, v) = reader("hf-parquet", &moved.join("small"), &cache);
+    assert!(c != 0 && v["error"].as_str().unwrap_or_default().contains("validation: shard"), "{v}");
+
+    // What cannot be served is refused, with nothing written.
+    for (format, extra, why) in [
+        ("mmseg", &["--shards", "parquet"][..], "is for --format hf"),
+        ("hf", &["--shards", "parquet", "--images", "link"][..], "embeds the image bytes"),
+        ("hf", &["--shards", "parquet", "--shard-size", "20KB"][..], "raise --shard-size"),
+        ("hf", &["--shard-size", "1MB"][..], "--shard-size is for --shards parquet"),
+    ] {
+        let to = t.path().join("refused");
+        let o = pack(&w, &to, format, extra).expect(1);
+        assert!(o.stderr().contains(why), "{extra:?}: {}", o.stderr());
+        assert!(!to.exists(), "{extra:?}: a refused pack leaves nothing");
+    }
+}
+
+/// `stats.json` counts the packed items (a parquet pack has no label files to decode here).
+fn check_stats_counts(dir: &Path) {
+    let stats = json(&dir.join("stats.json"));
+    let m = manifest(dir);
+    assert_eq!(stats["total"]["items"].as_u64(), Some(m.len() as u64));
+    for l in &m {
+        assert!(l["shard"].as_str().unwrap().starts_with("data/"), "{l}");
+        assert!(l["row"].is_u64() && l["label"].as_str().unwrap().starts_with("labels/"), "{l}");
+    }
+}

@@ -41,6 +41,19 @@ what a trainer relies on. Test equipment for tests/cli/pack.rs; prints one JSON 
               segments, painted with their converted `category_id`, equal the semantic PNG
               (`sem_seg_file_name`) pixel for pixel.
 
+  hf-parquet DIR [WORK]
+              An `hf --shards parquet` pack with the real `datasets`: `load_dataset(DIR)`
+              (the card's YAML `configs` name the shards) and, without the card,
+              `load_dataset("parquet", data_dir=DIR/data)` (the features then come from the
+              shards' `huggingface` schema metadata alone); both: splits and rows = splits/*.txt
+              in order (dataset, scene_id, image_id of the manifest), `image` and `label`
+              decoded as `Image` features (not raw structs), label mode L, image size = label
+              size, label values within the class ids and 255; shard names
+              `{split}-NNNNN-of-NNNNN.parquet` numbered 0..N-1 of N, the rows pyarrow counts;
+              the card's YAML read by huggingface_hub: license, task_categories, id2label =
+              id2label.json, id2color = classes.json. With WORK: each split's first label equals
+              WORK/labels/<dataset>/<scene>/<image>.png pixel for pixel.
+
   voc DIR     Pascal VOC segmentation as CVAT's "Segmentation mask 1.1" importer reads it
               through Datumaro's `voc` format, transcribed (openvinotoolkit/datumaro @ 3d533b9,
               plugins/data_formats/voc/format.py `parse_label_map`, base.py `_parse_masks`,
@@ -73,7 +86,7 @@ what a trainer relies on. Test equipment for tests/cli/pack.rs; prints one JSON 
               background pixels, so no `background` mask is made; the union of each class's
               instances = its pixels of the class mask.
 
-usage: pack_readers.py hf|mmseg|coco|detectron2|voc|datumaro|cvat-archive DIR
+usage: pack_readers.py hf|hf-parquet|mmseg|coco|detectron2|voc|datumaro|cvat-archive DIR
 """
 import contextlib
 import io
@@ -140,6 +153,86 @@ def hf(root):
         out["splits"][split] = len(d)
         out.setdefault("values", sorted(values))
         out.setdefault("columns", sorted(d.column_names))
+    print(json.dumps(out))
+
+
+def hf_parquet(root, work=None):
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
+    import hashlib
+    import re
+
+    import datasets
+    import pyarrow.parquet as pq
+    from huggingface_hub import DatasetCard
+
+    datasets.disable_progress_bars()
+    classes = n_classes(root)
+    with open(os.path.join(root, "manifest.jsonl")) as f:
+        manifest = [json.loads(l) for l in f]
+    out = {"ok": True, "splits": {}, "shards": {}}
+    # The shards: names, numbering, rows.
+    names = sorted(os.listdir(os.path.join(root, "data")))
+    by_split = {}
+    for n in names:
+        m = re.fullmatch(r"(train|validation)-(\d{5})-of-(\d{5})\.parquet", n)
+        check(m is not None, f"data/{n}: not a shard name")
+        by_split.setdefault(m.group(1), []).append((int(m.group(2)), int(m.group(3)), n))
+    for split, lst in by_split.items():
+        check([i for i, _, _ in lst] == list(range(len(lst))), f"{split}: shards {lst}")
+        check(all(c == len(lst) for _, c, _ in lst), f"{split}: shard counts {lst}")
+        for _, _, n in lst:
+            p = os.path.join(root, "data", n)
+            out["shards"][n] = {"rows": pq.read_metadata(p).num_rows, "bytes": os.path.getsize(p)}
+    card = DatasetCard.load(os.path.join(root, "README.md")).data
+    check(card.license == "other", f"card license {card.license}")
+    check(card.task_categories == ["image-segmentation"], f"task_categories {card.task_categories}")
+    with open(os.path.join(root, "id2label.json")) as f:
+        check(card.id2label == json.load(f), "the card's id2label is not id2label.json")
+    with open(os.path.join(root, "classes.json")) as f:
+        colors = {str(c["id"]): c["color"] for c in json.load(f)}
+    check(card.id2color == colors, "the card's id2color is not classes.json's colours")
+    loads = {
+        "card": lambda: datasets.load_dataset(root),
+        "parquet": lambda: datasets.load_dataset("parquet", data_dir=os.path.join(root, "data")),
+    }
+    for how, load in loads.items():
+        ds = load()
+        for split, names_file in (("train", "train"), ("validation", "val")):
+            items = [l for l in manifest if l["split"] == names_file]
+            check([l["name"] for l in items] == split_names(root, names_file), f"{split}: manifest order")
+            if not items:
+                check(split not in ds, f"{how}: {split} is empty in splits/ but loaded: {ds}")
+                out["splits"][split] = 0
+                continue
+            check(split in ds, f"{how}: no {split} split in {ds}")
+            d = ds[split]
+            check(len(d) == len(items), f"{how}: {split}: {len(d)} rows for {len(items)} items")
+            check(d.column_names == ["image", "label", "dataset", "scene_id", "image_id", "pose"],
+                  f"{how}: {split}: columns {d.column_names}")
+            for col in ("image", "label"):
+                check(isinstance(d.features[col], datasets.Image), f"{how}: {split}: {col} is {d.features[col]}")
+            for i, (row, item) in enumerate(zip(d, items)):
+                key = (row["dataset"], row["scene_id"], row["image_id"])
+                check(key == (item["dataset"], item["scene_id"], item["image_id"]),
+                      f"{how}: {split} row {i}: {key}, the manifest has {item['name']}")
+                img, lab = row["image"], row["label"]
+                check(img.size == lab.size, f"{how}: {split} row {i}: image {img.size}, label {lab.size}")
+                check(lab.mode == "L", f"{how}: {split} row {i}: label mode {lab.mode}")
+                v = np.unique(np.asarray(lab))
+                check(all(x < classes or x == IGNORE for x in v), f"{how}: {split} row {i}: values {v}")
+            out["splits"][split] = len(d)
+            raw = d.cast_column("image", datasets.Image(decode=False))[0]["image"]
+            out.setdefault("first", {})[split] = {
+                "name": items[0]["name"], "path": raw["path"],
+                "image_sha256": hashlib.sha256(raw["bytes"]).hexdigest()}
+            if work is not None:
+                r = d[0]
+                ref = os.path.join(work, "labels", r["dataset"], r["scene_id"], r["image_id"] + ".png")
+                with Image.open(ref) as im:
+                    want = np.asarray(im)
+                check(np.array_equal(np.asarray(r["label"]), want), f"{how}: {split} row 0: label != {ref}")
+                out.setdefault("compared", []).append(os.path.relpath(ref, work))
     print(json.dumps(out))
 
 
@@ -621,8 +714,11 @@ def cvat_archive(root):
 
 
 if __name__ == "__main__":
-    readers = {"hf": hf, "mmseg": mmseg, "coco": coco, "detectron2": detectron2, "voc": voc, "datumaro": datumaro,
+    readers = {"hf": hf, "hf-parquet": hf_parquet, "mmseg": mmseg, "coco": coco, "detectron2": detectron2, "voc": voc, "datumaro": datumaro,
                "cvat-archive": cvat_archive}
+    if sys.argv[1:2] == ["hf-parquet"] and len(sys.argv) == 4:
+        hf_parquet(sys.argv[2], sys.argv[3])
+        sys.exit(0)
     if len(sys.argv) != 3 or sys.argv[1] not in readers:
         sys.exit(__doc__)
     readers[sys.argv[1]](sys.argv[2])

@@ -252,6 +252,14 @@ pub fn main(cli: Cli) -> Result<u8, AppError> {
                         format!("; left out {left} (map not fresh: {})", why.join(", "))
                     }
                 );
+                if !report.shards.is_empty() {
+                    let list: Vec<String> =
+                        report.shards.iter().map(|(k, n)| format!("{k} {n}")).collect();
+                    crate::say!("parquet shards: {}", list.join(", "));
+                }
+                if let Some(note) = &report.confirm {
+                    crate::say!("{note}");
+                }
             }
             Ok(0)
         }

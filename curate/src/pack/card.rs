@@ -6,6 +6,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write;
 
 use super::layout::{IndexCtx, PackFormat};
+use super::shards::ShardLayout;
 use super::split::Split;
 use super::stats::SplitStats;
 use crate::stages::export::LabelSource;
@@ -28,7 +29,11 @@ pub(super) fn card(
     let same_size = ctx.items.iter().all(|i| (i.label_w, i.label_h) == (w, h));
     let size =
         if same_size { format!("{w}×{h}") } else { "the source size of each panorama".into() };
-    let _ = writeln!(s, "# curate pack ({})\n", fmt.name());
+    if let Some(shards) = ctx.shards {
+        s.push_str(&front_matter(ctx, shards, splits));
+    }
+    let title = if ctx.shards.is_some() { "hf, parquet shards" } else { fmt.name() };
+    let _ = writeln!(s, "# curate pack ({title})\n");
     let _ = writeln!(
         s,
         "Semantic pseudo-labels of indoor 360° equirectangular panoramas, made by `curate` {} \
@@ -71,6 +76,10 @@ pub(super) fn card(
             PackFormat::Mmseg | PackFormat::Voc | PackFormat::LabelStudio => "",
         }
     );
+
+    if ctx.shards.is_some() {
+        let _ = writeln!(s, "## Licence\n\n**Not confirmed.** {}\n", licence_text(ctx));
+    }
 
     let _ = writeln!(s, "## How it was made\n");
     let _ = writeln!(s, "- curate version: {}", crate::store::TOOL_VERSION);
@@ -215,7 +224,10 @@ pub(super) fn card(
     }
 
     let _ = writeln!(s, "\n## Loading\n");
-    s.push_str(&loading(fmt, ctx.vocab.len()));
+    match ctx.shards {
+        Some(shards) => s.push_str(&loading_parquet(ctx, shards)),
+        None => s.push_str(&loading(fmt, ctx.vocab.len())),
+    }
     if fmt == PackFormat::LabelStudio {
         s.push_str(&label_studio_setup(ctx));
     }
@@ -381,5 +393,118 @@ Setup (Label Studio 1.x, local files):
    `curate review import --format label-studio EXPORT.json --out WORK`, then `curate run`.
    Only tasks with an annotation are read, one annotation per task.
 "#
+    )
+}
+
+/// The source datasets of the pack, in name order.
+fn datasets<'a>(ctx: &IndexCtx<'a>) -> Vec<&'a str> {
+    let set: std::collections::BTreeSet<&str> =
+        ctx.items.iter().map(|i| i.states.record.dataset.as_str()).collect();
+    set.into_iter().collect()
+}
+
+/// Why the licence is `other`: curate records no dataset's terms.
+fn licence_text(ctx: &IndexCtx<'_>) -> String {
+    format!(
+        "The card's `license` is `other` because curate records no licence for its source \
+         datasets ({}): the labels are derived from their panoramas, which each dataset \
+         publishes under its own terms (several of them for research use only). Check those \
+         terms, then set `license` in the YAML block above (a Hub licence identifier, or \
+         `other` with `license_name` and `license_link`) before publishing this dataset.",
+        datasets(ctx).join(", ")
+    )
+}
+
+/// The line `curate pack` prints: what the user must confirm.
+pub(super) fn licence_note(ctx: &IndexCtx<'_>) -> String {
+    format!(
+        "licence not confirmed: README.md says `license: other`, as curate records no licence \
+         for {}; check the source datasets' terms and set it before publishing",
+        datasets(ctx).join(", ")
+    )
+}
+
+/// A YAML string (JSON's double-quoted strings are YAML's too).
+fn yaml_str(v: &str) -> String {
+    serde_json::to_string(v).unwrap_or_else(|_| format!("\"{}\"", v.escape_default()))
+}
+
+/// The YAML block the Hub and `datasets` read: licence, task, features, splits, the
+/// `default` config naming the shards of each split, and the classes.
+fn front_matter(
+    ctx: &IndexCtx<'_>,
+    shards: &ShardLayout,
+    splits: &BTreeMap<&'static str, SplitStats>,
+) -> String {
+    let mut s = String::from("---\n");
+    let _ = writeln!(s, "# Not confirmed: see Licence below. Set it before publishing.");
+    let _ = writeln!(s, "license: other");
+    let _ = writeln!(s, "task_categories:\n- image-segmentation");
+    let _ = writeln!(s, "tags:\n- panorama\n- equirectangular\n- indoor\n- pseudo-labels");
+    let _ = writeln!(s, "dataset_info:");
+    s.push_str(&super::shards::yaml_features());
+    let present: Vec<Split> =
+        Split::ALL.into_iter().filter(|sp| shards.splits.contains_key(sp)).collect();
+    let _ = writeln!(s, "  splits:");
+    for sp in &present {
+        let n = splits.get(sp.name()).map_or(0, |st| st.items);
+        let _ = writeln!(s, "  - name: {}\n    num_examples: {n}", super::shards::split_name(*sp));
+    }
+    let _ = writeln!(s, "  download_size: {}", shards.bytes());
+    let _ = writeln!(s, "configs:\n- config_name: default\n  data_files:");
+    for sp in &present {
+        let name = super::shards::split_name(*sp);
+        let _ = writeln!(s, "  - split: {name}\n    path: data/{name}-*");
+    }
+    // transformers' `id2label`, and each class's colour (`classes.json`'s), by id.
+    let _ = writeln!(s, "id2label:");
+    for (id, name) in ctx.vocab.names().iter().enumerate() {
+        let _ = writeln!(s, "  \"{id}\": {}", yaml_str(name));
+    }
+    let _ = writeln!(s, "id2color:");
+    for id in 0..ctx.vocab.len() {
+        let [r, g, b] = crate::stages::export::class_color(id);
+        let _ = writeln!(s, "  \"{id}\": [{r}, {g}, {b}]");
+    }
+    let _ = writeln!(s, "ignore_index: 255");
+    s.push_str("---\n\n");
+    s
+}
+
+fn loading_parquet(ctx: &IndexCtx<'_>, shards: &ShardLayout) -> String {
+    let classes = ctx.vocab.len();
+    let mut files = String::new();
+    for (split, list) in &shards.splits {
+        let total: u64 = list.iter().map(|sh| sh.bytes).sum();
+        let rows: usize = list.iter().map(|sh| sh.rows).sum();
+        let name = super::shards::split_name(*split);
+        let _ = writeln!(
+            files,
+            "- {name}: {rows} rows in {} shard(s), `data/{name}-NNNNN-of-{:05}.parquet`, {total} bytes",
+            list.len(),
+            list.len(),
+        );
+    }
+    format!(
+        r#"Hugging Face `datasets` reads the shards under `data/` through the `configs` of this
+card (the Hub's layout: what `push_to_hub` writes). Each row embeds its files as `datasets`'
+`Image` feature (`{{"bytes", "path"}}`): `image` (the panorama, as `--images` made it) and
+`label` (the semantic PNG), with `dataset`, `scene_id`, `image_id` and `pose` (JSON text,
+empty without one). No shard is over the size limit (`--shard-size`); a row is never split.
+
+{files}
+```python
+import json, datasets
+ds = datasets.load_dataset("PACK")            # this folder: splits train, validation
+# without the card: datasets.load_dataset("parquet", data_dir="PACK/data")
+id2label = {{int(k): v for k, v in json.load(open("PACK/id2label.json")).items()}}
+row = ds["train"][0]          # row["image"]: PIL RGB, row["label"]: PIL "L", values 0..{} and 255
+```
+
+On the Hub: upload the folder as a dataset repository (`hf upload USER/NAME PACK --repo-type
+dataset`, after setting `license`), then `datasets.load_dataset("USER/NAME")`. Train with
+`ignore_index=255`, `num_labels={classes}`, `reduce_labels=False`.
+"#,
+        classes - 1
     )
 }

@@ -9,6 +9,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use super::panoptic::{self, SegmentInfo, StuffClasses};
+use super::shards::ShardLayout;
 use super::split::Split;
 use super::{Item, PackError, PackOptions, Written, json_bytes};
 use crate::stages::export::LabelSource;
@@ -154,6 +155,27 @@ pub(super) struct IndexCtx<'a> {
     pub stuff: &'a StuffClasses,
     pub source: LabelSource,
     pub opts: &'a PackOptions,
+    /// The parquet shards (`--shards parquet`).
+    pub shards: Option<&'a ShardLayout>,
+}
+
+impl IndexCtx<'_> {
+    /// An item's image: its file in the pack, or in a parquet pack the `path` of the
+    /// embedded image (its name in the imagefolder layout, below a split).
+    pub fn image_rel(&self, item: &Item) -> String {
+        match self.shards {
+            Some(_) => format!("images/{}.{}", item.name, item.image.ext()),
+            None => self.opts.format.image_rel(item.split, &item.name, item.image.ext()),
+        }
+    }
+
+    /// An item's label: as [`Self::image_rel`].
+    pub fn label_rel(&self, item: &Item) -> String {
+        match self.shards {
+            Some(_) => format!("labels/{}.png", item.name),
+            None => self.opts.format.label_rel(item.split, &item.name),
+        }
+    }
 }
 
 /// One row of Hugging Face's `metadata.jsonl`: `file_name` becomes the `image` column and
@@ -233,7 +255,8 @@ pub(super) fn write_format_index(dir: &Path, ctx: &IndexCtx<'_>) -> Result<(), P
     let fmt = ctx.opts.format;
     match fmt {
         PackFormat::Hf => {
-            for split in Split::ALL {
+            // Parquet shards carry the metadata columns themselves.
+            for split in Split::ALL.into_iter().filter(|_| ctx.shards.is_none()) {
                 let s = fmt.split_dir(split);
                 let mut text = String::new();
                 for item in ctx.items.iter().filter(|i| i.split == split) {

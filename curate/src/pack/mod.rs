@@ -11,6 +11,7 @@ pub mod labelstudio;
 mod layout;
 mod mmseg;
 pub mod panoptic;
+pub mod shards;
 pub mod split;
 pub mod stats;
 pub mod voc;
@@ -117,6 +118,14 @@ pub struct PackOptions {
     /// a folder below it (default: the document root is the pack itself).
     #[arg(long, value_name = "DIR")]
     pub label_studio_root: Option<PathBuf>,
+    /// hf: store the rows as parquet shards (`data/{split}-NNNNN-of-NNNNN.parquet`, images
+    /// and labels embedded), as the Hugging Face Hub does, instead of an imagefolder.
+    #[arg(long, value_name = "KIND")]
+    pub shards: Option<shards::Shards>,
+    /// With --shards parquet: the largest shard file (500MB; B, KB, MB, GB, KiB, MiB, GiB).
+    /// Rows are never split across shards.
+    #[arg(long, value_name = "SIZE", value_parser = shards::parse_size)]
+    pub shard_size: Option<u64>,
 }
 
 /// Why a pack could not be written. Nothing is left half-written under `--to`: the pack is
@@ -197,6 +206,15 @@ pub enum PackError {
     /// Writing the pack failed.
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// Writing a parquet shard failed.
+    #[error("writing the parquet shard {path}: {source}")]
+    Parquet {
+        /// The shard (its temporary name).
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: parquet::errors::ParquetError,
+    },
     /// Serialising an index file failed.
     #[error("serialising {what}: {source}")]
     Json {
@@ -245,6 +263,12 @@ pub struct PackReport {
     pub left_out: BTreeMap<String, usize>,
     /// The packed map.
     pub label_source: LabelSource,
+    /// Parquet shards per split (`--shards parquet`).
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub shards: BTreeMap<&'static str, usize>,
+    /// What the user must confirm before publishing the pack (the licence), if anything.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub confirm: Option<String>,
 }
 
 /// How one item's image gets into the pack.
@@ -299,6 +323,8 @@ struct Written {
     ls_task: Option<String>,
     /// The item's `SegmentationObject/` PNG for the CVAT archive (voc).
     cvat_object: Option<Vec<u8>>,
+    /// The item's row, its files embedded, until it is written to a shard (hf parquet).
+    row: Option<shards::Row>,
 }
 
 /// The stored extension of a source file that a reader can take as it is.
@@ -400,6 +426,19 @@ pub fn pack(work: &WorkDir, config: &Config, opts: &PackOptions) -> Result<PackR
         return Err(PackError::Usage("--label-studio-root is for --format label-studio".into()));
     }
     labelstudio::url_prefix(opts)?;
+    if opts.shards.is_some() && opts.format != PackFormat::Hf {
+        return Err(PackError::Usage("--shards parquet is for --format hf".into()));
+    }
+    if opts.shard_size.is_some() && opts.shards.is_none() {
+        return Err(PackError::Usage("--shard-size is for --shards parquet".into()));
+    }
+    if opts.shards.is_some() && opts.images == ImageMode::Link {
+        return Err(PackError::Usage(
+            "--images link makes hard links, but --shards parquet embeds the image bytes in the \
+             shards; use --images copy (the same bytes) or --images jpeg"
+                .into(),
+        ));
+    }
     let vocab = Vocabulary::load(&config.vocabulary.classes).map_err(PackError::Usage)?;
     let stuff = match &opts.stuff {
         Some(p) => {
@@ -489,11 +528,15 @@ pub fn pack(work: &WorkDir, config: &Config, opts: &PackOptions) -> Result<PackR
     let _ = std::fs::remove_dir_all(&staging);
     std::fs::create_dir_all(&staging).map_err(io_err("creating directory", &staging))?;
     let result = (|| {
-        let written: Vec<Result<Written, PackError>> = items
-            .par_iter()
-            .map(|item| write_item(item, &staging, source, config, opts, &vocab, &stuff))
-            .collect();
-        let written: Vec<Written> = written.into_iter().collect::<Result<_, _>>()?;
+        let write = |item: &Item| write_item(item, &staging, source, config, opts, &vocab, &stuff);
+        let (written, shards) = if opts.shards.is_some() {
+            let limit = opts.shard_size.unwrap_or(shards::DEFAULT_SHARD_BYTES);
+            let (w, s) = shards::write_shards(&items, &staging, limit, write)?;
+            (w, Some(s))
+        } else {
+            let written: Vec<Result<Written, PackError>> = items.par_iter().map(write).collect();
+            (written.into_iter().collect::<Result<_, _>>()?, None)
+        };
         let ctx = layout::IndexCtx {
             items: &items,
             written: &written,
@@ -501,6 +544,7 @@ pub fn pack(work: &WorkDir, config: &Config, opts: &PackOptions) -> Result<PackR
             stuff: &stuff,
             source,
             opts,
+            shards: shards.as_ref(),
         };
         let report = write_index(&staging, &ctx, config, &left_out)?;
         Ok::<_, PackError>(report)
@@ -547,6 +591,12 @@ struct PackLine<'a> {
     label: String,
     #[serde(skip_serializing_if = "Option::is_none")]
     panoptic: Option<String>,
+    /// hf parquet: the shard holding the row (`image` and `label` are then the `path` of
+    /// its embedded files) and the row's index in it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    shard: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    row: Option<usize>,
     width: u32,
     height: u32,
     source_width: u32,
@@ -583,7 +633,7 @@ fn write_index(
     let mut names: BTreeMap<Split, String> =
         Split::ALL.iter().map(|&s| (s, String::new())).collect();
     let mut manifest = String::new();
-    for (item, w) in ctx.items.iter().zip(ctx.written) {
+    for (n, (item, w)) in ctx.items.iter().zip(ctx.written).enumerate() {
         let r = &item.states.record;
         total.add(&w.counts, &r.dataset, &r.scene_id);
         if let Some(t) = per_split.get_mut(&item.split) {
@@ -600,9 +650,11 @@ fn write_index(
             dataset: &r.dataset,
             scene_id: &r.scene_id,
             image_id: &r.image_id,
-            image: fmt.image_rel(item.split, &item.name, item.image.ext()),
-            label: fmt.label_rel(item.split, &item.name),
+            image: ctx.image_rel(item),
+            label: ctx.label_rel(item),
             panoptic: fmt.panoptic_rel(item.split, &item.name),
+            shard: ctx.shards.map(|s| s.item_shard(n, item.split)),
+            row: ctx.shards.map(|s| s.rows[n].1),
             width: item.label_w,
             height: item.label_h,
             source_width: item.source_w,
@@ -643,6 +695,7 @@ fn write_index(
     let fingerprint = hash_canonical(config)
         .map_err(|source| PackError::Json { what: "the configuration", source })?;
     let card = card::card(ctx, &stats.total, &stats.splits, left_out, &fingerprint);
+    let confirm = ctx.shards.map(|_| card::licence_note(ctx));
     write_atomic(&dir.join("README.md"), card.as_bytes())?;
     let marker = format!("curate {} pack\n", crate::store::TOOL_VERSION);
     write_atomic(&dir.join(PACK_MARKER), marker.as_bytes())?;
@@ -652,5 +705,10 @@ fn write_index(
         scenes: stats.splits.iter().map(|(k, s)| (*k, s.scenes)).collect(),
         left_out: left_out.clone(),
         label_source: ctx.source,
+        shards: ctx
+            .shards
+            .map(|s| s.splits.iter().map(|(k, v)| (k.name(), v.len())).collect())
+            .unwrap_or_default(),
+        confirm,
     })
 }

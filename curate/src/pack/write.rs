@@ -105,6 +105,9 @@ pub(super) fn write_item(
     }
     let (w, h) = (item.label_w, item.label_h);
     let label_rel = fmt.label_rel(item.split, &item.name);
+    if opts.shards.is_some() {
+        return embedded_row(item, sem, counts, source, opts);
+    }
     if fmt == PackFormat::Voc {
         let rgb = projection::Rgb8::from_raw(w, h, voc::paint(&sem))
             .map_err(|e| PackError::Usage(format!("{key}: the label map: {e}")))?;
@@ -177,27 +180,90 @@ pub(super) fn write_item(
             })?;
         }
         ImagePlan::Png | ImagePlan::Jpeg => {
+            write_atomic(&image_path, &image_bytes(item, &image_rel, opts.jpeg_quality)?)?;
+        }
+    }
+    let verify = verify_record(item, source);
+    Ok(Written { counts, segments, rles, verify, ls_task, cvat_object, row: None })
+}
+
+/// What the verifier recorded for the item, for the card.
+fn verify_record(item: &Item, source: LabelSource) -> Option<VerifyRecord> {
+    if source != LabelSource::Verified {
+        return None;
+    }
+    let dir = item.states.dir.join(StageId::Verify.name());
+    StageRecord::read(&dir).ok().flatten().and_then(|r| r.output::<VerifyRecord>().ok())
+}
+
+/// The image's bytes as the pack stores them: the source's, or re-encoded at the label size.
+fn image_bytes(item: &Item, rel: &str, quality: u8) -> Result<Vec<u8>, PackError> {
+    let key = item.key();
+    let image_err = |source| PackError::Image { item: key.clone(), source };
+    let rgb_path = &item.states.record.rgb;
+    match item.image {
+        ImagePlan::Copy(_) | ImagePlan::Link(_) => {
+            std::fs::read(rgb_path).map_err(|e| io_err("reading the source", rgb_path)(e).into())
+        }
+        ImagePlan::Png | ImagePlan::Jpeg => {
             // The image the labels were computed on: the pipeline's own area resize.
+            let (w, h) = (item.label_w, item.label_h);
             let rgb = decode_rgb(rgb_path).map_err(image_err)?;
             let rgb = if (rgb.width(), rgb.height()) == (w, h) {
                 rgb
             } else {
                 projection::resize_area(&rgb, w, h)
             };
-            let bytes = if item.image == ImagePlan::Png {
-                png_rgb(&image_rel, &rgb)
+            if item.image == ImagePlan::Png {
+                png_rgb(rel, &rgb)
             } else {
-                jpeg_rgb(&image_rel, &rgb, opts.jpeg_quality)
+                jpeg_rgb(rel, &rgb, quality)
             }
-            .map_err(image_err)?;
-            write_atomic(&image_path, &bytes)?;
+            .map_err(image_err)
         }
     }
-    let verify = if source == LabelSource::Verified {
-        let dir = item.states.dir.join(StageId::Verify.name());
-        StageRecord::read(&dir).ok().flatten().and_then(|r| r.output::<VerifyRecord>().ok())
-    } else {
-        None
+}
+
+/// An item of a parquet pack: its row, the image and label embedded, nothing written.
+fn embedded_row(
+    item: &Item,
+    sem: Vec<u8>,
+    counts: Counts,
+    source: LabelSource,
+    opts: &PackOptions,
+) -> Result<Written, PackError> {
+    let key = item.key();
+    let image_err = |source| PackError::Image { item: key.clone(), source };
+    let label_path = format!("labels/{}.png", item.name);
+    let image_path = format!("images/{}.{}", item.name, item.image.ext());
+    let gray = projection::Gray8::from_raw(item.label_w, item.label_h, sem)
+        .map_err(|e| PackError::Usage(format!("{key}: the label map: {e}")))?;
+    let label = png_gray(&label_path, &gray).map_err(image_err)?;
+    let image = image_bytes(item, &image_path, opts.jpeg_quality)?;
+    let r = &item.states.record;
+    let pose = match &r.pose {
+        Some(p) => {
+            serde_json::to_string(p).map_err(|source| PackError::Json { what: "a pose", source })?
+        }
+        None => String::new(),
     };
-    Ok(Written { counts, segments, rles, verify, ls_task, cvat_object })
+    let row = shards::Row {
+        image,
+        image_path,
+        label,
+        label_path,
+        dataset: r.dataset.clone(),
+        scene_id: r.scene_id.clone(),
+        image_id: r.image_id.clone(),
+        pose,
+    };
+    Ok(Written {
+        counts,
+        segments: Vec::new(),
+        rles: Vec::new(),
+        verify: verify_record(item, source),
+        ls_task: None,
+        cvat_object: None,
+        row: Some(row),
+    })
 }
