@@ -14,8 +14,10 @@ measured by this script on the machine it runs on.
   memory       peak RSS for 10 and for N (default 1,000) images, cheap settings
   noop         a no-op rerun over 10,000 finished items (fabricated by hard-linking the
                artifacts of a real finished run, see `fabricate`)
-  pack         `curate pack --format hf --images link` over the same 10,000 fabricated
-               finished items: wall time and peak RSS (GNU time's maximum resident set size)
+  pack         `curate pack --format hf --images link`, `--format coco-panoptic --images link`
+               and `--format hf --shards parquet --images copy` over the same 10,000 fabricated
+               finished items: wall time and peak RSS (GNU time's maximum resident set size),
+               each twice; the parquet shards' names and sizes
 
   audit        `curate audit` over the same 10,000 fabricated finished items: wall time,
                peak RSS, report and index size, load time of pages in headless chromium
@@ -255,24 +257,33 @@ def fabricated_work(tmp, a, name):
 def pack(tmp, a):
     out, n = fabricated_work(tmp, a, "pack")
     results = []
-    for fmt in ("hf", "coco-panoptic"):
-        to = tmp / f"pack-{fmt}"
+    # (label, --format and its options); parquet embeds the bytes, so it copies (link is refused).
+    variants = (("hf", ["--format", "hf", "--images", "link"]),
+                ("coco-panoptic", ["--format", "coco-panoptic", "--images", "link"]),
+                ("hf --shards parquet", ["--format", "hf", "--shards", "parquet", "--images", "copy"]))
+    for label, opts in variants:
+        to = tmp / f"pack-{label.replace(' ', '_')}"
         for _ in range(2):
             t = time.perf_counter()
             p = subprocess.run(["/usr/bin/time", "-f", "%M %e %U %S", str(BIN), "pack", "--out", str(out),
-                                "--to", str(to), "--format", fmt, "--images", "link"],
+                                "--to", str(to), *opts],
                                capture_output=True, text=True)
             wall = time.perf_counter() - t
             if p.returncode != 0:
                 sys.exit(f"curate pack failed ({p.returncode}):\n{p.stderr[-3000:]}")
             rss_kib, _, user, sys_s = p.stderr.strip().splitlines()[-1].split()
-            results.append((fmt, wall, int(rss_kib), float(user) + float(sys_s)))
+            results.append((label, wall, int(rss_kib), float(user) + float(sys_s)))
         lines = sum(1 for _ in open(to / "manifest.jsonl"))
         if lines != n:
-            sys.exit(f"the {fmt} pack holds {lines} items, expected {n}")
-    print(f"## curate pack --images link over {n} finished items (verified labels, 1024×512)")
-    for fmt, wall, rss, cpu in results:
-        print(f"{fmt}: wall {wall:.2f} s, CPU {cpu:.2f} s, peak RSS {rss / 1024:.0f} MiB")
+            sys.exit(f"the {label} pack holds {lines} items, expected {n}")
+        if "parquet" in label:
+            shards = sorted((to / "data").glob("*.parquet"))
+            sizes = [f.stat().st_size for f in shards]
+            print(f"{label}: {len(shards)} shards ({', '.join(f.name for f in shards)}), "
+                  f"largest {max(sizes) / 1e6:.1f} MB, total {sum(sizes) / 1e6:.1f} MB")
+    print(f"## curate pack over {n} finished items (verified labels, 1024×512; load {os.getloadavg()[0]:.1f})")
+    for label, wall, rss, cpu in results:
+        print(f"{label}: wall {wall:.2f} s, CPU {cpu:.2f} s, peak RSS {rss / 1024:.0f} MiB")
 
 
 def audit(tmp, a):
