@@ -18,7 +18,7 @@ TRAIN_VENV := .venv-train
 TORCH_VENV := .venv-torch
 SAM3_TINY := .cache/models/sam3_tracker_tiny
 
-.PHONY: setup chromium test demo lint fmt bench bench-pipeline slurm-test fixtures clean train-example test-vllm datumaro-test test-models
+.PHONY: setup chromium test demo lint fmt bench bench-pipeline slurm-test full-disk-test fixtures clean train-example test-vllm datumaro-test test-models
 
 $(VENV)/.installed: tools/requirements.txt tools/requirements-nodeps.txt
 	$(PY) -m venv $(VENV)
@@ -35,15 +35,23 @@ chromium:
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
 	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq chromium chromium-driver >/dev/null; }
 
-## Run every test (unit, end-to-end, golden against Python references), and the Slurm
-## test when running as root (it starts slurmctld/slurmd/munged; CURATE_SLURM_TEST=0 skips).
+## Run every test (unit, end-to-end, golden against Python references), and, when running
+## as root, the full-disk test and the Slurm test (it starts slurmctld/slurmd/munged;
+## CURATE_SLURM_TEST=0 skips it).
 test: setup chromium
 	$(CARGO) build --release -p curate -p testkit
 	$(CARGO) nextest run --workspace --no-fail-fast
 	$(CARGO) bench --workspace --no-run
+	@if [ "$$(id -u)" = 0 ]; then $(MAKE) --no-print-directory full-disk-test; \
+	else echo "full-disk test not run (reported skipped): it needs root; run 'sudo make full-disk-test'"; fi
 	@if [ "$${CURATE_SLURM_TEST:-1}" = 0 ]; then echo "slurm test skipped (CURATE_SLURM_TEST=0)"; \
 	elif [ "$$(id -u)" = 0 ]; then ./tools/slurm/test.sh; \
 	else echo "slurm test not run: it needs root; run 'sudo make slurm-test'"; fi
+
+## The #[ignore]d full-disk test (tests/cli/runner.rs): a run into a 2 MiB tmpfs stops at
+## the first failed write and keeps what was finished. Needs root to mount; fails if it cannot.
+full-disk-test: setup
+	$(CARGO) nextest run -p curate --test cli --run-ignored only -E 'test(/a_full_disk/)'
 
 ## A single-node Slurm (Debian's slurm-wlm + munge) running a 3-task job array over the
 ## fixtures; the labels must be byte-identical to one process's (docs/scale.md).

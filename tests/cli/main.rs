@@ -1,5 +1,9 @@
 //! End-to-end tests: the real `curate` binary on the committed fixtures, one temporary
 //! directory per test.
+//!
+//! A test that needs what `make test` cannot count on (root, torch, another venv) is
+//! `#[ignore = "needs …: make <target>"]`, so it reports skipped rather than passed; the
+//! make target runs it with `--run-ignored only`, and there a missing precondition fails it.
 
 // Test helpers panic on purpose: a failed setup step is a failed test.
 #![allow(clippy::unwrap_used, clippy::expect_used)]

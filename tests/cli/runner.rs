@@ -400,25 +400,31 @@ fn status_and_run_agree_on_failed_blocked_stale_missing_and_fresh_items() {
     assert_eq!(state("s0/p000", "panst3r"), "blocked");
 }
 
-/// Mounts a tmpfs of `size` at `dir`; false where this process may not (not root, or no
-/// mount namespace privileges), and the caller says it did not run.
-fn mount_tmpfs(dir: &Path, size: &str) -> bool {
+/// Mounts a tmpfs of `size` at `dir`, or fails the test: it only runs where mounting is
+/// expected to work.
+fn mount_tmpfs(dir: &Path, size: &str) {
     std::fs::create_dir_all(dir).unwrap();
-    std::process::Command::new("mount")
+    let o = std::process::Command::new("mount")
         .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs", s(dir)])
         .output()
-        .is_ok_and(|o| o.status.success())
+        .expect("running mount");
+    assert!(
+        o.status.success(),
+        "mounting a {size} tmpfs at {} failed (this test needs root; make full-disk-test): {}",
+        dir.display(),
+        text(&o.stderr)
+    );
 }
 
+// Ignored because it needs root to mount a small tmpfs; `make test` runs it (`make
+// full-disk-test`) when it runs as root, and there a failed mount fails the test.
 #[test]
+#[ignore = "needs root to mount a 2 MiB tmpfs: make full-disk-test"]
 fn a_full_disk_stops_the_run_and_keeps_what_was_finished() {
     let t = tmp();
     let input = fixture_copies(t.path(), 12);
     let w = t.path().join("W");
-    if !mount_tmpfs(&w, "2m") {
-        eprintln!("NOT RUN: needs root to mount a 2 MiB tmpfs (make test as root runs it)");
-        return;
-    }
+    mount_tmpfs(&w, "2m");
     let o = curate_out(&[
         "run",
         "--only",

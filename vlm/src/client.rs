@@ -1083,6 +1083,13 @@ impl Client {
     }
 }
 
+// `verify`'s future is `Send`, so callers can spawn it on a multi-threaded runtime: checked
+// when the crate compiles (the closure is type-checked, never called).
+const _: fn(&Client) = |c| {
+    fn is_send<T: Send>(_: &T) {}
+    is_send(&c.verify(b"", "image/png", "q"));
+};
+
 pub(crate) mod choose;
 #[cfg(test)]
 mod tests;

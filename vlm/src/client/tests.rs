@@ -561,11 +561,3 @@ async fn a_wrong_base_url_and_a_missing_model_are_told_apart() {
         (ServerKind::Ollama, Some(ServerKind::Ollama))
     );
 }
-
-#[test]
-fn verify_futures_can_be_spawned_on_a_multi_threaded_runtime() {
-    fn send<T: Send>(_: &T) {}
-    let c = Client::new(config("http://127.0.0.1:9/v1")).unwrap();
-    let f = c.verify(b"", "image/png", "q");
-    send(&f);
-}

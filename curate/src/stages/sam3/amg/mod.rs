@@ -596,8 +596,10 @@ mod tests {
         let patches = npy_gz("upsampled_patches.npy.gz");
         let lg = &case(0)[..SIDE * SIDE];
         let mut worst = 0.0f32;
-        for (pi, entry) in e["upsampled_patches"]["entries"].as_array().unwrap().iter().enumerate()
-        {
+        let entries = e["upsampled_patches"]["entries"].as_array().unwrap();
+        // Two sizes × two hole settings: an emptied fixture must not pass.
+        assert_eq!(entries.len(), 4, "upsampled patches in expected.json");
+        for (pi, entry) in entries.iter().enumerate() {
             let key = entry["key"].as_str().unwrap();
             let (size, hole) = key.trim_start_matches("case0_m0_").split_once("_hole").unwrap();
             let (h, w) = size.split_once('x').unwrap();
@@ -620,11 +622,13 @@ mod tests {
     #[test]
     fn stability_boxes_and_masks_at_crop_resolution_match_upstream() {
         let e = expected();
+        let mut checked = 0;
         for c in 0..2 {
             let logits = case(c);
             for k in 0..3 {
                 let lg = &logits[k * SIDE * SIDE..(k + 1) * SIDE * SIDE];
                 for full in e["cases"][c]["masks"][k]["full"].as_array().unwrap() {
+                    checked += 1;
                     let (h, w) = (
                         full["size"][0].as_u64().unwrap() as u32,
                         full["size"][1].as_u64().unwrap() as u32,
@@ -685,6 +689,8 @@ mod tests {
                 }
             }
         }
+        // Two cases × three masks × three size/hole settings: an emptied fixture must not pass.
+        assert_eq!(checked, 18, "masks at crop resolution in expected.json");
     }
 
     #[test]
@@ -800,7 +806,10 @@ mod tests {
         let mut stub =
             Cases { logits: [case(0), case(1)], iou: [[0.86, 0.93, 0.97], [0.83, 0.95, 0.78]] };
         let img = Rgb8::filled(1024, 512, [0; 3]);
-        for run in e["amg"].as_array().unwrap() {
+        let runs = e["amg"].as_array().unwrap();
+        // Crop layers × hole settings: an emptied fixture must not pass.
+        assert_eq!(runs.len(), 4, "generator runs in expected.json");
+        for run in runs {
             let p = AmgParams {
                 points_x: 2,
                 points_y: 1,
