@@ -3,48 +3,13 @@
 //! before any command does work. The commands in [`crate::app`] see only these.
 
 use std::path::PathBuf;
-use std::str::FromStr;
 
+pub use crate::cli::Shard;
 use crate::cli::{ConfigArgs, RunArgs};
 use crate::config::Config;
 use crate::progress::ProgressMode;
 use crate::runner::Selection;
 use crate::workdir::WorkDir;
-
-/// A shard `I/N` of the input: the items whose stable hash falls in bucket `I` of `N`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Shard {
-    /// Which bucket, `0 ≤ index < count`.
-    pub index: u32,
-    /// How many.
-    pub count: u32,
-}
-
-impl Shard {
-    /// The whole input.
-    pub const ALL: Shard = Shard { index: 0, count: 1 };
-}
-
-impl FromStr for Shard {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, String> {
-        let bad = || format!("expected I/N with 0 ≤ I < N, got `{s}`");
-        let (i, n) = s.split_once('/').ok_or_else(bad)?;
-        let index: u32 = i.trim().parse().map_err(|_| bad())?;
-        let count: u32 = n.trim().parse().map_err(|_| bad())?;
-        if count == 0 || index >= count {
-            return Err(bad());
-        }
-        Ok(Shard { index, count })
-    }
-}
-
-impl std::fmt::Display for Shard {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{}/{}", self.index, self.count)
-    }
-}
 
 /// Why arguments were refused (exit 1; nothing ran).
 #[derive(Debug, thiserror::Error)]

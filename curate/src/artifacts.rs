@@ -11,12 +11,10 @@ use std::path::{Path, PathBuf};
 use serde::de::DeserializeOwned;
 
 use crate::imageio::{decode_gray, decode_rgb_sized};
-use crate::stages::StageId;
-use crate::stages::matching::Matches;
-use crate::stages::panst3r::Regions;
-use crate::stages::project::Cameras;
-use crate::stages::sam3::MaskRecord;
-use crate::stages::verify::{VerdictRecord, VerifySummary};
+use crate::records::{
+    Cameras, LabelledRecord, MaskRecord, Matches, Regions, VerdictRecord, VerifySummary,
+};
+use crate::stage_id::StageId;
 use projection::{Gray8, Rgb8};
 
 /// An item as a reader of artifacts sees it: where it lives and which of its stages are
@@ -273,7 +271,7 @@ pub static VERDICTS: Artifact<Jsonl<VerdictRecord>> =
     Artifact::new(StageId::Verify, "verdicts.jsonl");
 /// `verify/labelled.jsonl`: unlabelled masks asked the class question
 /// (`verify.label_unlabelled`; absent otherwise).
-pub static LABELLED: Artifact<Jsonl<crate::stages::verify::LabelledRecord>> =
+pub static LABELLED: Artifact<Jsonl<LabelledRecord>> =
     Artifact::new(StageId::Verify, "labelled.jsonl");
 /// `verify/semantic_verified.png`.
 pub static SEMANTIC_VERIFIED: Artifact<GrayPng> =

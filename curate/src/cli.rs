@@ -1,10 +1,11 @@
 //! Command-line definitions (SPEC section 8).
 
 use std::path::PathBuf;
+use std::str::FromStr;
 
 use clap::{Args, Parser, Subcommand};
 
-use crate::args::Shard;
+use crate::pack::{ImageMode, PackFormat, PackOptions};
 use crate::stages::StageId;
 use crate::stages::export::LabelSource;
 
@@ -285,7 +286,7 @@ pub enum Command {
         #[arg(long, value_name = "DIR")]
         out: PathBuf,
         #[command(flatten)]
-        options: crate::pack::PackOptions,
+        options: PackArgs,
         #[command(flatten)]
         config: ConfigArgs,
         /// Print the report as JSON.
@@ -331,6 +332,88 @@ pub enum Command {
         #[arg(long, default_value = "jpg", value_parser = ["jpg", "png"])]
         format: String,
     },
+}
+
+/// The flags of `curate pack`, turned into the pack module's plain [`PackOptions`].
+#[derive(Debug, Clone, Args)]
+pub struct PackArgs {
+    /// The pack's folder (new, empty, or an earlier pack, which is replaced).
+    #[arg(long, value_name = "DIR")]
+    pub to: PathBuf,
+    /// Layout: hf, mmseg, coco-panoptic, or voc / label-studio (for an annotation tool).
+    #[arg(long, value_name = "FORMAT")]
+    pub format: PackFormat,
+    /// Fraction of scenes (not panoramas) in the validation split, in [0, 1].
+    #[arg(long, value_name = "F", default_value_t = 0.1)]
+    pub val_fraction: f64,
+    /// copy: the source bytes where no resize is needed, else a resized PNG; link: hard
+    /// links (no resize allowed); jpeg: re-encoded JPEG.
+    #[arg(long, value_name = "MODE", default_value = "copy")]
+    pub images: ImageMode,
+    /// Which map: matched or verified (default: the map the work directory exports).
+    #[arg(long, value_name = "STAGE", value_parser = parse_pack_stage)]
+    pub stage: Option<LabelSource>,
+    /// JPEG quality of `--images jpeg`.
+    #[arg(long, value_name = "Q", default_value_t = 95,
+          value_parser = clap::value_parser!(u8).range(1..=100))]
+    pub jpeg_quality: u8,
+    /// Stuff classes for coco-panoptic (one name per line; default: the built-in list).
+    #[arg(long, value_name = "FILE")]
+    pub stuff: Option<PathBuf>,
+    /// label-studio: the LOCAL_FILES_DOCUMENT_ROOT Label Studio runs with, when the pack is
+    /// a folder below it (default: the document root is the pack itself).
+    #[arg(long, value_name = "DIR")]
+    pub label_studio_root: Option<PathBuf>,
+}
+
+impl From<PackArgs> for PackOptions {
+    fn from(a: PackArgs) -> Self {
+        PackOptions {
+            to: a.to,
+            format: a.format,
+            val_fraction: a.val_fraction,
+            images: a.images,
+            stage: a.stage,
+            jpeg_quality: a.jpeg_quality,
+            stuff: a.stuff,
+            label_studio_root: a.label_studio_root,
+        }
+    }
+}
+
+/// A shard `I/N` of the input: the items whose stable hash falls in bucket `I` of `N`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    /// Which bucket, `0 ≤ index < count`.
+    pub index: u32,
+    /// How many.
+    pub count: u32,
+}
+
+impl Shard {
+    /// The whole input.
+    pub const ALL: Shard = Shard { index: 0, count: 1 };
+}
+
+impl FromStr for Shard {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("expected I/N with 0 ≤ I < N, got `{s}`");
+        let (i, n) = s.split_once('/').ok_or_else(bad)?;
+        let index: u32 = i.trim().parse().map_err(|_| bad())?;
+        let count: u32 = n.trim().parse().map_err(|_| bad())?;
+        if count == 0 || index >= count {
+            return Err(bad());
+        }
+        Ok(Shard { index, count })
+    }
+}
+
+impl std::fmt::Display for Shard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.index, self.count)
+    }
 }
 
 /// `--stage` of `pack`: matched or verified.

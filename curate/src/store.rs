@@ -258,9 +258,11 @@ impl StageRecord {
         }
     }
 
-    /// The stage's typed record (its `stats`), e.g. [`crate::stages::export::ExportRecord`].
+    /// The stage's typed record (its `stats`), e.g. `stages::export::ExportRecord`.
     pub fn output<T: serde::de::DeserializeOwned>(&self) -> Result<T, serde_json::Error> {
-        crate::stages::read_stats(&self.stats)
+        let map: serde_json::Map<String, serde_json::Value> =
+            self.stats.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+        serde_json::from_value(serde_json::Value::Object(map))
     }
 
     /// Checks that every artifact and output is there with its recorded size (and, with

@@ -20,6 +20,7 @@ mod audit;
 mod datasets;
 mod hardening;
 mod label_studio;
+mod layers;
 mod matching;
 mod messages;
 mod models;

@@ -224,7 +224,8 @@ pub fn main(cli: Cli) -> Result<u8, AppError> {
                 Ok(0)
             }
         },
-        Command::Pack { out: dir, options: opts, config, json } => {
+        Command::Pack { out: dir, options, config, json } => {
+            let opts = crate::pack::PackOptions::from(options);
             let work = WorkDir::new(&dir);
             let cfg = work_config(&work, &config)?;
             let report = crate::pack::pack(&work, &cfg, &opts)?;

@@ -87,35 +87,25 @@ pub fn item_name(key: &crate::datasets::ItemKey) -> String {
     format!("{}__{}__{}", key.dataset, key.scene, key.image)
 }
 
-/// What `curate pack` was asked for (its command-line options).
-#[derive(Debug, Clone, clap::Args)]
+/// What `curate pack` was asked for (`cli::PackArgs` holds the flags and their help).
+#[derive(Debug, Clone)]
 pub struct PackOptions {
     /// The pack's folder (new, empty, or an earlier pack, which is replaced).
-    #[arg(long, value_name = "DIR")]
     pub to: PathBuf,
-    /// Layout: hf, mmseg, coco-panoptic, or voc / label-studio (for an annotation tool).
-    #[arg(long, value_name = "FORMAT")]
+    /// The layout.
     pub format: PackFormat,
     /// Fraction of scenes (not panoramas) in the validation split, in [0, 1].
-    #[arg(long, value_name = "F", default_value_t = 0.1)]
     pub val_fraction: f64,
-    /// copy: the source bytes where no resize is needed, else a resized PNG; link: hard
-    /// links (no resize allowed); jpeg: re-encoded JPEG.
-    #[arg(long, value_name = "MODE", default_value = "copy")]
+    /// How images get into the pack.
     pub images: ImageMode,
-    /// Which map: matched or verified (default: the map the work directory exports).
-    #[arg(long, value_name = "STAGE", value_parser = crate::cli::parse_pack_stage)]
+    /// Which map (`None`: the map the work directory exports).
     pub stage: Option<LabelSource>,
-    /// JPEG quality of `--images jpeg`.
-    #[arg(long, value_name = "Q", default_value_t = 95,
-          value_parser = clap::value_parser!(u8).range(1..=100))]
+    /// JPEG quality of `ImageMode::Jpeg`, 1..=100.
     pub jpeg_quality: u8,
     /// Stuff classes for coco-panoptic (one name per line; default: the built-in list).
-    #[arg(long, value_name = "FILE")]
     pub stuff: Option<PathBuf>,
     /// label-studio: the LOCAL_FILES_DOCUMENT_ROOT Label Studio runs with, when the pack is
     /// a folder below it (default: the document root is the pack itself).
-    #[arg(long, value_name = "DIR")]
     pub label_studio_root: Option<PathBuf>,
 }
 

@@ -19,80 +19,14 @@ use crate::models::ModelError;
 use crate::store::{StageWriter, StoreError, hash_canonical};
 use crate::workdir::WorkDir;
 
+pub use crate::stage_id::StageId;
+
 pub mod export;
 pub mod matching;
 pub mod panst3r;
 pub mod project;
 pub mod sam3;
 pub mod verify;
-
-/// The stages, in pipeline order.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, serde::Deserialize,
-)]
-#[serde(rename_all = "lowercase")]
-pub enum StageId {
-    /// ERP → perspective crops.
-    Project,
-    /// Class-agnostic masks on the whole ERP.
-    Sam3,
-    /// Coarse labels on the crops.
-    Panst3r,
-    /// Shape–label matching.
-    Match,
-    /// VLM verification.
-    Verify,
-    /// Training labels.
-    Export,
-}
-
-impl StageId {
-    /// All stages in order.
-    pub const ALL: [StageId; 6] = [
-        StageId::Project,
-        StageId::Sam3,
-        StageId::Panst3r,
-        StageId::Match,
-        StageId::Verify,
-        StageId::Export,
-    ];
-
-    /// The stage's name on the command line and on disk.
-    pub fn name(self) -> &'static str {
-        match self {
-            StageId::Project => "project",
-            StageId::Sam3 => "sam3",
-            StageId::Panst3r => "panst3r",
-            StageId::Match => "match",
-            StageId::Verify => "verify",
-            StageId::Export => "export",
-        }
-    }
-
-    /// Parses a stage name.
-    pub fn parse(name: &str) -> Option<StageId> {
-        Self::ALL.into_iter().find(|s| s.name() == name)
-    }
-}
-
-impl std::fmt::Display for StageId {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for StageId {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, String> {
-        StageId::parse(s).ok_or_else(|| {
-            format!(
-                "unknown stage `{s}`; stages: {}",
-                StageId::ALL.iter().map(|s| s.name()).collect::<Vec<_>>().join(", ")
-            )
-        })
-    }
-}
 
 /// Why a stage did not produce its artifacts for an item.
 #[derive(Debug, thiserror::Error)]
@@ -309,15 +243,6 @@ impl Stats {
     pub fn extend(&mut self, map: BTreeMap<String, serde_json::Value>) {
         self.0.extend(map);
     }
-}
-
-/// Reads a stage record's `stats` back as the stage's typed record.
-pub fn read_stats<T: DeserializeOwned>(
-    stats: &BTreeMap<String, serde_json::Value>,
-) -> Result<T, serde_json::Error> {
-    let map: serde_json::Map<String, serde_json::Value> =
-        stats.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
-    serde_json::from_value(serde_json::Value::Object(map))
 }
 
 /// How many workers a stage gets in the pipelined runner.

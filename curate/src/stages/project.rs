@@ -6,55 +6,9 @@ use super::{ItemCtx, LoadError, StageError, StageId, StageRun, StageSpec, Stats,
 use crate::artifacts;
 use crate::config::{Config, ErpConfig, ProjectionConfig};
 use crate::imageio::png_rgb;
+pub use crate::records::{Cameras, CropCamera, ErpSize};
 use crate::store::StageWriter;
 use projection::{CropGrid, CropSampler, Erp, PinholeCrop};
-
-/// `cameras.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Cameras {
-    /// The working ERP size.
-    pub erp: ErpSize,
-    /// One entry per crop, in crop order.
-    pub crops: Vec<CropCamera>,
-}
-
-/// `{"width", "height"}`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct ErpSize {
-    /// Width.
-    pub width: u32,
-    /// Height.
-    pub height: u32,
-}
-
-/// One crop's camera, as in SPEC section 2.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct CropCamera {
-    /// `view · rows + row`.
-    pub index: u32,
-    /// Azimuth view.
-    pub view: u32,
-    /// Row (0 = high).
-    pub row: u32,
-    /// Width.
-    pub width: u32,
-    /// Height.
-    pub height: u32,
-    /// Focal x, px.
-    pub fx: f64,
-    /// Focal y, px.
-    pub fy: f64,
-    /// Principal point x in the crop frame (pixel centres at +0.5).
-    pub cx: f64,
-    /// Principal point y in the crop frame.
-    pub cy: f64,
-    /// Yaw, degrees.
-    pub yaw_deg: f64,
-    /// Pitch, degrees.
-    pub pitch_deg: f64,
-    /// Row-major rotation from camera-frame to world-frame rays.
-    pub world_from_camera: [[f64; 3]; 3],
-}
 
 impl From<&PinholeCrop> for CropCamera {
     fn from(c: &PinholeCrop) -> Self {

@@ -16,67 +16,10 @@ use crate::artifacts;
 use crate::config::{Affinity, Config, ErpConfig, MatchConfig, ProjectionConfig, Regions};
 use crate::imageio::{png_gray, png_gray16};
 use crate::masks::BitMask;
+pub use crate::records::{MaskInfo, Matches, RegionInfo, SecondBest};
 use crate::store::StageWriter;
 use crate::vocab::Vocabulary;
 use projection::{CropGrid, Erp, Gray8, SplatMap};
-
-/// `matches.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Matches {
-    /// `merged` or `per-crop`.
-    pub affinity: Affinity,
-    /// τ.
-    pub iou_threshold: f64,
-    /// The regions masks were matched against.
-    pub regions: Vec<RegionInfo>,
-    /// One entry per SAM3 mask, in `masks.json` order.
-    pub masks: Vec<MaskInfo>,
-}
-
-/// A region of `matches.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RegionInfo {
-    /// Region index.
-    pub id: u32,
-    /// Class id.
-    pub class_id: u32,
-    /// Class name.
-    pub class: String,
-    /// `[crop, region]` pairs it is made of.
-    pub members: Vec<[u32; 2]>,
-    /// ERP pixels.
-    pub pixels: u64,
-}
-
-/// A mask of `matches.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct MaskInfo {
-    /// Mask id in `masks.json`.
-    pub mask: u32,
-    /// Class id of the best valid match, or null.
-    pub label: Option<u32>,
-    /// Its name.
-    pub class: Option<String>,
-    /// Best IoU over all regions.
-    pub best_iou: f64,
-    /// Regions of the label's class with IoU > τ.
-    pub matched_regions: Vec<u32>,
-    /// Best IoU of another class.
-    pub second: Option<SecondBest>,
-    /// Pixels.
-    pub area: u64,
-}
-
-/// Second-best class of a mask.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct SecondBest {
-    /// Class id.
-    pub class_id: u32,
-    /// Class name.
-    pub class: String,
-    /// IoU.
-    pub iou: f64,
-}
 
 /// Component regions of every crop: the component-id maps, and each id's class.
 pub type Components<'a> = (&'a [Vec<u16>], &'a [BTreeMap<u32, u32>]);

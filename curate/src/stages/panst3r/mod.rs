@@ -19,6 +19,7 @@ use crate::imageio::{png_gray, png_gray16};
 use crate::masks::{BitMask, components};
 use crate::models::preprocess::resize_normalize_chw;
 use crate::models::{Contract, Expect, Input, Model, ModelError};
+pub use crate::records::{CropRegions, QueryRecord, RegionRecord, Regions};
 use crate::store::StageWriter;
 use crate::vocab::Vocabulary;
 use projection::Gray8;
@@ -153,63 +154,6 @@ pub fn input_scale(model: &Model, config: &Config) -> Result<u32, String> {
         ));
     }
     Ok(scale)
-}
-
-/// `regions.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Regions {
-    /// `class` or `components`.
-    pub mode: RegionMode,
-    /// Per crop, in crop order.
-    pub crops: Vec<CropRegions>,
-    /// Per query.
-    pub queries: Vec<QueryRecord>,
-}
-
-/// Regions of one crop.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct CropRegions {
-    /// Crop index.
-    pub index: u32,
-    /// Pixels with no label.
-    pub void_pixels: u64,
-    /// One region per class present (mode "class") or per 8-connected component.
-    pub regions: Vec<RegionRecord>,
-}
-
-/// One region `(r_i, c_i)`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RegionRecord {
-    /// Region id within the crop: class id + 1 in "class" mode, the component-id map value
-    /// in "components" mode.
-    pub region: u32,
-    /// Class id.
-    pub class_id: u32,
-    /// Class name.
-    pub class: String,
-    /// Pixels.
-    pub pixels: u64,
-    /// Best score of the queries that labelled it.
-    pub score: f64,
-}
-
-/// One query of the model.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct QueryRecord {
-    /// Query index.
-    pub query: u32,
-    /// Best class id.
-    pub class_id: u32,
-    /// Its name.
-    pub class: String,
-    /// Best class probability.
-    pub score: f64,
-    /// Above the score threshold.
-    pub kept: bool,
-    /// Survived the panoptic rounds.
-    pub selected: bool,
-    /// Pixels assigned over all crops.
-    pub area: u64,
 }
 
 /// What decides the crop labels: the post-processing parameters, the region mode and the

@@ -16,6 +16,7 @@ use crate::config::{Config, Sam3Generator, Seam};
 use crate::masks::{BitMask, rle};
 use crate::models::preprocess::resize_normalize_chw;
 use crate::models::{Contract, Expect, Input, Model, ModelError};
+pub use crate::records::{MaskRecord, Segmentation};
 use crate::store::StageWriter;
 use projection::Rgb8;
 
@@ -224,45 +225,6 @@ impl Predictor for OrtPredictor<'_> {
         }
         self.decoder_ms += t.elapsed().as_secs_f64() * 1e3;
         Ok(())
-    }
-}
-
-/// One entry of `masks.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct MaskRecord {
-    /// Index in the file.
-    pub id: u32,
-    /// COCO RLE.
-    pub segmentation: Segmentation,
-    /// Pixels.
-    pub area: u64,
-    /// `[x, y, w, h]` of the decoded mask (a mask that wraps the seam spans the full width).
-    pub bbox: [u32; 4],
-    /// Predicted IoU.
-    pub predicted_iou: f64,
-    /// Stability score.
-    pub stability_score: f64,
-    /// The prompt point, ERP pixels.
-    pub point: [f64; 2],
-    /// Crop window `[x, y, w, h]`.
-    pub crop_box: [u32; 4],
-    /// Whether the mask crosses the ERP seam (came whole from the rolled pass).
-    pub seam: bool,
-}
-
-/// `{"size": [h, w], "counts": "..."}`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Segmentation {
-    /// `[height, width]`.
-    pub size: [u32; 2],
-    /// COCO compressed RLE.
-    pub counts: String,
-}
-
-impl MaskRecord {
-    /// Decodes the mask.
-    pub fn decode(&self) -> Result<BitMask, String> {
-        rle::decode(&self.segmentation.counts, self.segmentation.size[0], self.segmentation.size[1])
     }
 }
 

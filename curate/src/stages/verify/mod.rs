@@ -21,84 +21,9 @@ use crate::config::{
 };
 use crate::imageio::{jpeg_rgb, png_gray, png_gray16, png_rgb};
 use crate::masks::BitMask;
+pub use crate::records::{ClassAnswer, LabelledRecord, VerdictRecord, VerifySummary};
 use crate::store::{StageWriter, hash_bytes, hash_json, write_atomic};
-use vlm::{Client, ClientConfig, Preset, Sampling, ServerKind, Usage, Verdict};
-
-/// One line of `verdicts.jsonl`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct VerdictRecord {
-    /// Mask id.
-    pub mask: u32,
-    /// Class name asked about.
-    pub label: String,
-    /// Class id.
-    pub label_id: u32,
-    /// correct, incorrect, unparsed or failed.
-    pub verdict: Verdict,
-    /// Whether the mask is dropped from the verified map.
-    pub removed: bool,
-    /// The model's full reply.
-    pub reply: String,
-    /// Reasoning the server returned separately.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub reasoning: Option<String>,
-    /// `finish_reason` of the last reply.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub finish_reason: Option<String>,
-    /// Model name.
-    pub model: String,
-    /// Milliseconds from the first attempt to the answer (when it was asked).
-    pub latency_ms: u64,
-    /// HTTP attempts (when it was asked).
-    pub attempts: u32,
-    /// Whether the constrained follow-up was needed.
-    pub followup: bool,
-    /// Taken from the verdict cache (not asked in this run).
-    pub cached: bool,
-    /// The crop, relative to the item directory.
-    pub crop: String,
-    /// Why it failed.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub error: Option<String>,
-    /// Tokens the server reported (when it was asked).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub usage: Option<Usage>,
-    /// The server profile that answered (when it was asked).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub server: Option<ServerKind>,
-    /// The class question asked after an Incorrect verdict (`on_incorrect = "relabel"`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub relabel: Option<ClassAnswer>,
-}
-
-/// The class question about one mask and its answer.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ClassAnswer {
-    /// The options offered, "none of these" last.
-    pub candidates: Vec<String>,
-    /// The option chosen (`None`: the request failed or named no option).
-    pub chosen: Option<String>,
-    /// The class id the mask now has (`None`: removed).
-    pub label_id: Option<u32>,
-    /// The model's reply.
-    pub reply: String,
-    /// Why it failed.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub error: Option<String>,
-}
-
-/// One line of `labelled.jsonl` (`verify.label_unlabelled`): an unlabelled mask asked the
-/// class question.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct LabelledRecord {
-    /// Mask id.
-    pub mask: u32,
-    /// The question and its answer.
-    #[serde(flatten)]
-    pub answer: ClassAnswer,
-    /// The crop, relative to the item directory.
-    pub crop: String,
-}
+use vlm::{Client, ClientConfig, Preset, Sampling, ServerKind, Verdict};
 
 /// The option that leaves a mask without a class.
 pub const NONE_OF_THESE: &str = "none of these";
@@ -135,28 +60,6 @@ struct CacheEntry {
     key: String,
     #[serde(flatten)]
     answer: Answer,
-}
-
-/// `summary.json`: the item's verdict counts.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct VerifySummary {
-    /// Requests that failed (the masks are kept; a rerun asks again).
-    pub failed: u64,
-    /// Masks kept.
-    pub kept: u64,
-    /// Masks removed.
-    pub removed: u64,
-    /// Replies without a verdict.
-    pub unparsed: u64,
-    /// Masks judged Incorrect that took another class (`on_incorrect = "relabel"`).
-    #[serde(default, skip_serializing_if = "is_zero")]
-    pub relabelled: u64,
-    /// Masks judged Incorrect whose class question chose their own label: kept as they were.
-    #[serde(default, skip_serializing_if = "is_zero")]
-    pub reconfirmed: u64,
-    /// Unlabelled masks that took a class (`label_unlabelled`).
-    #[serde(default, skip_serializing_if = "is_zero")]
-    pub newly_labelled: u64,
 }
 
 fn is_zero(n: &u64) -> bool {
