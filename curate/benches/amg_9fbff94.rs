@@ -5,7 +5,7 @@
 //! SAM's automatic mask generator on a point-prompt model: point grid → batched prompts →
 //! predicted-IoU and stability filters → boxes → box NMS → upsampling of survivors → crop
 //! layers with their own NMS → optional small-region cleanup. Ported from the SAM/SAM2
-//! `automatic_mask_generator.py` algorithm (`reference/sam3-onnx.md` §3.2); filters run on
+//! `automatic_mask_generator.py` algorithm (docs/models.md, "The mask generator, as upstream"); filters run on
 //! the model's low-resolution logits and only NMS survivors are upsampled, the usual speed
 //! trade-off (boxes are therefore known to within one low-resolution cell).
 

@@ -1,4 +1,4 @@
-//! Command-line definitions (SPEC section 8).
+//! Command-line definitions (README, "Using it").
 
 use std::path::PathBuf;
 use std::str::FromStr;

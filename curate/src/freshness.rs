@@ -1,4 +1,4 @@
-//! The one freshness rule (SPEC section 8): whether a stage of an item is fresh, must run,
+//! The one freshness rule (README, "The work directory"): whether a stage of an item is fresh, must run,
 //! is blocked by an upstream stage, or cannot even be judged. `status`, the triage of a run
 //! and the runner itself all ask [`decide`], so they never disagree.
 

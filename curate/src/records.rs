@@ -7,7 +7,7 @@
 use serde::{Deserialize, Serialize};
 use vlm::{ServerKind, Usage, Verdict};
 
-use crate::config::{Affinity, Regions as RegionMode};
+use crate::config::{Affinity, RegionMode};
 use crate::masks::{BitMask, rle};
 
 // `project`
@@ -30,7 +30,7 @@ pub struct ErpSize {
     pub height: u32,
 }
 
-/// One crop's camera, as in SPEC section 2.
+/// One crop's camera (docs/geometry.md, "Crop grid").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CropCamera {
     /// `view · rows + row`.

@@ -1,5 +1,5 @@
 //! The artifact store: work-directory layout, `stage.json` records, atomic writes and
-//! content fingerprints (SPEC section 8).
+//! content fingerprints (README, "The work directory").
 
 use std::collections::BTreeMap;
 use std::fs;

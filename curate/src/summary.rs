@@ -1,5 +1,5 @@
 //! The run record: what a run did, per stage and per failed item, with its resource use;
-//! written to `runs/<timestamp>-shard-I-of-N-<pid>.json` (SPEC section 8).
+//! written to `runs/<timestamp>-shard-I-of-N-<pid>.json` (README, "The work directory").
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;

@@ -1,5 +1,5 @@
 //! The work directory (`--out`): where every file lives, the items it holds, the cached
-//! source hashes, and the run records (SPEC section 8). Every other module asks here for a
+//! source hashes, and the run records (README, "The work directory"). Every other module asks here for a
 //! path instead of joining names by hand.
 
 use std::path::{Path, PathBuf};

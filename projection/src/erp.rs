@@ -122,7 +122,7 @@ mod tests {
 
     #[test]
     fn py360convert_golden_vectors() {
-        // reference/datasets.md §7: py360convert's centres sit at integers, ours at +0.5, so
+        // docs/geometry.md, "ERP convention": py360convert's centres sit at integers, ours at +0.5, so
         // its erp (x, y) is our continuous (x + 0.5, y + 0.5).
         let erp = Erp::new(1024).unwrap();
         let cases = [

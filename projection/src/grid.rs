@@ -1,5 +1,5 @@
 //! The crop grid: azimuth views × rows of pinhole crops, with the focal length derived
-//! from the horizontal overlap (SPEC section 2).
+//! from the horizontal overlap (docs/geometry.md, "Crop grid").
 
 use std::f64::consts::{FRAC_PI_2, TAU};
 

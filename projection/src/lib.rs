@@ -1,6 +1,6 @@
 //! Pure geometry and resampling for equirectangular (ERP) panoramas and their perspective crops.
 //!
-//! Conventions (SPEC section 2), radians everywhere inside this crate:
+//! Conventions (docs/geometry.md), radians everywhere inside this crate:
 //! - ERP pixel `(u, v)` has its centre at `(u + 0.5, v + 0.5)`; longitude
 //!   `λ = 2π((u + 0.5)/W − 0.5)` grows to the right and is 0 at the image centre; latitude
 //!   `φ = π(0.5 − (v + 0.5)/H)` is `+π/2` at the top row.

@@ -1,6 +1,6 @@
 //! Test equipment, never used by the product: a loopback OpenAI-compatible chat server that
 //! judges the red-outlined region of the synthetic world's images against the label it is
-//! asked about, with fault injection (SPEC section 11).
+//! asked about, with fault injection (docs/verify.md, "The test server").
 //!
 //! Each [`Profile`] behaves like one real server as far as the client can tell (see
 //! `docs/vlm-servers.md` for the sources): its `/models` listing and

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Export PanSt3R (naver/panst3r) to the ONNX graph curate's `panst3r` stage accepts (SPEC section 4).
+"""Export PanSt3R (naver/panst3r) to the ONNX graph curate's `panst3r` stage accepts (docs/models.md, "PanSt3R").
 
 NOT RUN BY CI. Checked by hand against the upstream code (naver/panst3r 0253909, naver/must3r 0c0d76b,
 naver/dust3r 4c24a6e, naver/croco d7de070) on randomly initialised, reduced-depth v1 and v2 models in

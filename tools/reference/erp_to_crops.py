@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Independent ERP -> perspective-crop reference, written from SPEC section 2 only.
+"""Independent ERP -> perspective-crop reference, written from the convention in docs/geometry.md only.
 
 Used by the golden test: the Rust `project` stage must agree with this to within
 bilinear rounding. Float64 bilinear sampling, longitude wraps, latitude clamps.

@@ -2,7 +2,7 @@
 //!
 //! Only the answer decides: whatever a server returns as reasoning (`reasoning`,
 //! `reasoning_content`, text before `</think>`) is never read here. The rules, in order of
-//! strength (SPEC section 6):
+//! strength (docs/verify.md, step 4 of "Stage `verify`"):
 //!
 //! 1. A final verdict: `Final answer: X`, `\boxed{X}`, or a JSON object `{"verdict": X}`.
 //! 2. An explicit verdict: `Answer: X` (also `Verdict`, `Conclusion`, …), a sentence or line

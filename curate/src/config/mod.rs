@@ -1,4 +1,4 @@
-//! The TOML configuration: canonical keys (SPEC section 12), `--set` overrides, validation
+//! The TOML configuration: canonical keys (each set and explained in `configs/paper.toml`), `--set` overrides, validation
 //! with errors that name the offending key.
 
 mod load;
@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 
 pub use modes::{
-    Affinity, AnswerMode, ExportFormat, ImageFormat, OnIncorrect, Provider, Regions,
+    Affinity, AnswerMode, ExportFormat, ImageFormat, OnIncorrect, Provider, RegionMode,
     SamplingPreset, Seam, Server, Unparsed,
 };
 
@@ -258,7 +258,7 @@ pub struct Panst3rConfig {
     /// Keep queries whose best class probability is above this.
     pub score_thresh: f64,
     /// `class` (one region per class per crop, the paper) or `components`.
-    pub regions: Regions,
+    pub regions: RegionMode,
     /// Pixel assignment threshold of the panoptic inference.
     pub mask_threshold: f64,
     /// A query survives if its assigned area is at least this fraction of its area.
@@ -277,7 +277,7 @@ impl Default for Panst3rConfig {
             model: PathBuf::from("models/panst3r/panst3r.onnx"),
             class_embeddings: PathBuf::new(),
             score_thresh: 0.1,
-            regions: Regions::Class,
+            regions: RegionMode::Class,
             mask_threshold: 0.25,
             overlap_threshold: 0.5,
             iterations: 2,

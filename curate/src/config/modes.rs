@@ -68,7 +68,7 @@ mode! {
 
 mode! {
     /// `panst3r.regions`: what one crop region is.
-    Regions {
+    RegionMode {
         /// One region per class present in the crop (the paper).
         Class = "class",
         /// One region per 8-connected component of each class.

@@ -1,5 +1,5 @@
 //! The dataset layouts: each adapter turns the listing of an input folder into records,
-//! claiming the files it recognises (SPEC section 9, `reference/datasets.md`).
+//! claiming the files it recognises (docs/datasets.md).
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;

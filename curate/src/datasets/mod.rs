@@ -1,5 +1,5 @@
 //! Dataset adapters: detect a layout by its signature files and yield records in a
-//! deterministic order (SPEC section 9, `reference/datasets.md`).
+//! deterministic order (docs/datasets.md).
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};

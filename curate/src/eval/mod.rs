@@ -1,5 +1,5 @@
 //! `curate eval`: 2D mIoU and mAcc of any stage's label map against ground truth, in the
-//! dataset's class space, and the verifier's removal statistics (SPEC section 10).
+//! dataset's class space, and the verifier's removal statistics (docs/curation.md, "`curate eval`").
 
 pub mod gt;
 

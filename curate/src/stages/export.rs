@@ -1,5 +1,5 @@
-//! Stage `export`: the training labels a panoramic segmentation trainer reads (SPEC section
-//! 7): `labels/<dataset>/<scene>/<image>.png` (uint8 class id, 255 = ignore) or the panoptic
+//! Stage `export`: the training labels a panoramic segmentation trainer reads (docs/curation.md,
+//! "Stage `export`"): `labels/<dataset>/<scene>/<image>.png` (uint8 class id, 255 = ignore) or the panoptic
 //! RGB encoding, optional colour previews, and — after the run — `classes.json` and
 //! `manifest.jsonl` over every exported item.
 

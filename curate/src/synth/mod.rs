@@ -1,5 +1,5 @@
 //! `curate synth`: deterministic ray-traced indoor rooms rendered to ERP with exact
-//! per-pixel ground truth (SPEC section 11). Test equipment for the whole pipeline.
+//! per-pixel ground truth (docs/datasets.md, "The synthetic world"). Test equipment for the whole pipeline.
 
 mod render;
 mod scene;

@@ -1,4 +1,4 @@
-//! Shape–label matching on the ERP (SPEC section 5): crop regions splatted onto the
+//! Shape–label matching on the ERP (docs/curation.md, "Stage `match`"): crop regions splatted onto the
 //! panorama, merged across crops where they agree, IoU affinity against SAM masks, the
 //! strict τ test, and composition. Pure functions over bitsets; no files.
 

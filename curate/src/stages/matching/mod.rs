@@ -1,5 +1,5 @@
 //! Stage `match`: PanSt3R's crop labels carried onto SAM3's panorama masks by shape–label
-//! matching (SPEC section 5), plus the raw splatted PanSt3R map.
+//! matching (docs/curation.md, "Stage `match`"), plus the raw splatted PanSt3R map.
 
 pub mod core;
 
@@ -13,7 +13,7 @@ use self::core::{SplatRegion, assign, compose, merge_regions};
 use super::sam3::decode_masks;
 use super::{ItemCtx, LoadError, StageError, StageId, StageRun, StageSpec, Stats, round6, to_json};
 use crate::artifacts;
-use crate::config::{Affinity, Config, ErpConfig, MatchConfig, ProjectionConfig, Regions};
+use crate::config::{Affinity, Config, ErpConfig, MatchConfig, ProjectionConfig, RegionMode};
 use crate::imageio::{png_gray, png_gray16};
 use crate::masks::BitMask;
 pub use crate::records::{MaskInfo, Matches, RegionInfo, SecondBest};
@@ -268,7 +268,7 @@ impl StageRun for MatchStage {
             )));
         }
         let regions = artifacts::REGIONS.read(item)?;
-        let components_mode = regions.mode == Regions::Components;
+        let components_mode = regions.mode == RegionMode::Components;
         let mut crops = Vec::with_capacity(cams.crops.len());
         let mut ids = Vec::new();
         for c in &cams.crops {

@@ -1,5 +1,5 @@
 //! Stage `panst3r`: coarse semantic labels on the crops. All crops of a panorama go through
-//! the graph in one multi-view call (SPEC section 4); the panoptic result is reduced to one
+//! the graph in one multi-view call (docs/models.md, "PanSt3R"); the panoptic result is reduced to one
 //! label map per crop and its regions.
 
 pub mod postprocess;
@@ -14,7 +14,7 @@ use super::{
     round6, to_json,
 };
 use crate::artifacts;
-use crate::config::{Config, Regions as RegionMode};
+use crate::config::{Config, RegionMode};
 use crate::imageio::{png_gray, png_gray16};
 use crate::masks::{BitMask, components};
 use crate::models::preprocess::resize_normalize_chw;

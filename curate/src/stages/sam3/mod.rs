@@ -1,5 +1,5 @@
 //! Stage `sam3`: class-agnostic masks on the whole ERP with SAM's automatic mask generator
-//! on the SAM3 tracker graphs (SPEC section 3), seam-aware, written as COCO RLE.
+//! on the SAM3 tracker graphs (docs/models.md, "SAM3"), seam-aware, written as COCO RLE.
 
 pub mod amg;
 pub mod probe;

@@ -1,5 +1,5 @@
 //! Stage `verify`: every labelled mask is shown to a VLM as a red-outlined crop with the
-//! paper's question; masks judged Incorrect are dropped (SPEC section 6), or, with
+//! paper's question; masks judged Incorrect are dropped (docs/verify.md), or, with
 //! `verify.on_incorrect = "relabel"`, asked which of their candidate classes they are (their
 //! own label among them, so the class question is a second check of the verdict).
 
