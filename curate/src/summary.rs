@@ -1,12 +1,12 @@
 //! The run record: what a run did, per stage and per failed item, with its resource use;
-//! written to `runs/<timestamp>-shard-I-of-N-<pid>.json` (SPEC section 8).
+//! written to `runs/<timestamp>-shard-I-of-N-<pid>.json` (README, "The work directory").
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-use crate::stages::StageId;
+use crate::stage_id::StageId;
 
 /// What happened to one stage of one item.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]

@@ -1,5 +1,5 @@
 //! Stage `match`: PanSt3R's crop labels carried onto SAM3's panorama masks by shape–label
-//! matching (SPEC section 5), plus the raw splatted PanSt3R map.
+//! matching (docs/curation.md, "Stage `match`"), plus the raw splatted PanSt3R map.
 
 pub mod core;
 
@@ -13,70 +13,13 @@ use self::core::{SplatRegion, assign, compose, merge_regions};
 use super::sam3::decode_masks;
 use super::{ItemCtx, LoadError, StageError, StageId, StageRun, StageSpec, Stats, round6, to_json};
 use crate::artifacts;
-use crate::config::{Affinity, Config, ErpConfig, MatchConfig, ProjectionConfig, Regions};
+use crate::config::{Affinity, Config, ErpConfig, MatchConfig, ProjectionConfig, RegionMode};
 use crate::imageio::{png_gray, png_gray16};
 use crate::masks::BitMask;
+pub use crate::records::{MaskInfo, Matches, RegionInfo, SecondBest};
 use crate::store::StageWriter;
 use crate::vocab::Vocabulary;
 use projection::{CropGrid, Erp, Gray8, SplatMap};
-
-/// `matches.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Matches {
-    /// `merged` or `per-crop`.
-    pub affinity: Affinity,
-    /// τ.
-    pub iou_threshold: f64,
-    /// The regions masks were matched against.
-    pub regions: Vec<RegionInfo>,
-    /// One entry per SAM3 mask, in `masks.json` order.
-    pub masks: Vec<MaskInfo>,
-}
-
-/// A region of `matches.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RegionInfo {
-    /// Region index.
-    pub id: u32,
-    /// Class id.
-    pub class_id: u32,
-    /// Class name.
-    pub class: String,
-    /// `[crop, region]` pairs it is made of.
-    pub members: Vec<[u32; 2]>,
-    /// ERP pixels.
-    pub pixels: u64,
-}
-
-/// A mask of `matches.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct MaskInfo {
-    /// Mask id in `masks.json`.
-    pub mask: u32,
-    /// Class id of the best valid match, or null.
-    pub label: Option<u32>,
-    /// Its name.
-    pub class: Option<String>,
-    /// Best IoU over all regions.
-    pub best_iou: f64,
-    /// Regions of the label's class with IoU > τ.
-    pub matched_regions: Vec<u32>,
-    /// Best IoU of another class.
-    pub second: Option<SecondBest>,
-    /// Pixels.
-    pub area: u64,
-}
-
-/// Second-best class of a mask.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct SecondBest {
-    /// Class id.
-    pub class_id: u32,
-    /// Class name.
-    pub class: String,
-    /// IoU.
-    pub iou: f64,
-}
 
 /// Component regions of every crop: the component-id maps, and each id's class.
 pub type Components<'a> = (&'a [Vec<u16>], &'a [BTreeMap<u32, u32>]);
@@ -325,7 +268,7 @@ impl StageRun for MatchStage {
             )));
         }
         let regions = artifacts::REGIONS.read(item)?;
-        let components_mode = regions.mode == Regions::Components;
+        let components_mode = regions.mode == RegionMode::Components;
         let mut crops = Vec::with_capacity(cams.crops.len());
         let mut ids = Vec::new();
         for c in &cams.crops {
