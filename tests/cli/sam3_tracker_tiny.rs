@@ -128,7 +128,6 @@ fn sam3_tracker_tiny_stage_refuses_the_flawed_decoder_before_any_work() {
 #[test]
 #[ignore = "needs the tiny SAM3 tracker graphs and torch: make test-models"]
 fn sam3_tracker_tiny_masks_repeat_and_match_the_transformers_model() {
-    let dir = tiny();
     let t = tmp();
     let (w1, w2) = (t.path().join("A"), t.path().join("B"));
     let input = png_input(t.path());
@@ -146,30 +145,14 @@ fn sam3_tracker_tiny_masks_repeat_and_match_the_transformers_model() {
         masks.len()
     );
 
-    let manifest = json(&dir.join("manifest.json"));
-    let o = run(std::process::Command::new(reference_python())
-        .arg(root().join("tools/export/sam3_tracker_reference.py"))
-        .args(["--model", s(&dir.join("hf"))])
-        .args(["--image", s(&input.join("scene_0000/pano_00/rgb.png"))])
-        .args(["--masks", s(&w1.join(rel))])
-        .args(["--mask-gain", &manifest["mask_gain"].to_string()])
-        .args(["--iou-power", &manifest["iou_power"].to_string()]));
-    assert!(o.status.success(), "{}", text(&o.stderr));
-    let reference: Vec<serde_json::Value> = serde_json::from_slice(&o.stdout).unwrap();
+    let png = input.join("scene_0000/pano_00/rgb.png");
+    let reference = transformers_masks(&png, &w1.join(rel), 4);
     // Random masks are large noisy regions: box NMS leaves few (1 with this grid).
     assert!(!reference.is_empty(), "{reference:?}");
     for r in &reference {
-        let m = &masks[r["id"].as_u64().unwrap() as usize];
         assert_eq!(r["fragile"], 0, "pixels at the threshold: the comparison would be luck {r}");
-        let iou = m["predicted_iou"].as_f64().unwrap();
-        assert!((r["predicted_iou"].as_f64().unwrap() - iou).abs() < 1e-5, "{r} vs {iou}");
-        assert_eq!(
-            m["segmentation"]["counts"], r["counts"],
-            "mask {} differs from transformers'",
-            r["id"]
-        );
-        assert_eq!(m["area"], r["area"]);
     }
+    same_masks(&masks, &reference);
 
     // Box NMS leaves one mask of random ones; without it (box_nms_thresh = 1: no IoU is
     // above it) every prompt's mask is kept, and several are compared.
@@ -178,25 +161,39 @@ fn sam3_tracker_tiny_masks_repeat_and_match_the_transformers_model() {
     assert_eq!(code(&o), 0, "{}", text(&o.stderr));
     let masks: Vec<serde_json::Value> =
         serde_json::from_slice(&std::fs::read(w3.join(rel)).unwrap()).unwrap();
-    let o = run(std::process::Command::new(reference_python())
-        .arg(root().join("tools/export/sam3_tracker_reference.py"))
-        .args(["--model", s(&dir.join("hf"))])
-        .args(["--image", s(&input.join("scene_0000/pano_00/rgb.png"))])
-        .args(["--masks", s(&w3.join(rel))])
-        .args(["--mask-gain", &manifest["mask_gain"].to_string()])
-        .args(["--iou-power", &manifest["iou_power"].to_string()])
-        .args(["--limit", "8"]));
-    assert!(o.status.success(), "{}", text(&o.stderr));
-    let reference: Vec<serde_json::Value> = serde_json::from_slice(&o.stdout).unwrap();
+    let reference = transformers_masks(&png, &w3.join(rel), 8);
     // A mask with pixels at the threshold is left out (float noise decides them), not passed.
-    let solid: Vec<&serde_json::Value> = reference.iter().filter(|r| r["fragile"] == 0).collect();
+    let solid: Vec<serde_json::Value> =
+        reference.iter().filter(|r| r["fragile"] == 0).cloned().collect();
     assert!(
         solid.len() >= 3,
         "{} of {} masks comparable: {reference:?}",
         solid.len(),
         reference.len()
     );
-    for r in solid {
+    same_masks(&masks, &solid);
+}
+
+/// What transformers' model gives for the prompts of up to `limit` records of `masks_json`
+/// (tools/export/sam3_tracker_reference.py, with the gain variant's output gain).
+fn transformers_masks(png: &Path, masks_json: &Path, limit: usize) -> Vec<serde_json::Value> {
+    let dir = tiny();
+    let manifest = json(&dir.join("manifest.json"));
+    let o = run(std::process::Command::new(reference_python())
+        .arg(root().join("tools/export/sam3_tracker_reference.py"))
+        .args(["--model", s(&dir.join("hf"))])
+        .args(["--image", s(png)])
+        .args(["--masks", s(masks_json)])
+        .args(["--mask-gain", &manifest["mask_gain"].to_string()])
+        .args(["--iou-power", &manifest["iou_power"].to_string()])
+        .args(["--limit", &limit.to_string()]));
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
+/// Each reference mask equals the stage's record of the same id: RLE, area, predicted IoU.
+fn same_masks(masks: &[serde_json::Value], reference: &[serde_json::Value]) {
+    for r in reference {
         let m = masks.iter().find(|m| m["id"] == r["id"]).unwrap();
         let iou = m["predicted_iou"].as_f64().unwrap();
         assert!((r["predicted_iou"].as_f64().unwrap() - iou).abs() < 1e-5, "{r} vs {iou}");
