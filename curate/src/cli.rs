@@ -379,6 +379,11 @@ pub struct PackArgs {
     /// Rows are never split across shards.
     #[arg(long, value_name = "SIZE", value_parser = crate::pack::shards::parse_size)]
     pub shard_size: Option<u64>,
+    /// With --shards parquet: the card's `license` (a Hub identifier, e.g. cc-by-nc-4.0), once
+    /// you have checked the source datasets' terms (default: `other`, flagged as not
+    /// confirmed).
+    #[arg(long, value_name = "ID", value_parser = crate::pack::parse_license)]
+    pub license: Option<String>,
 }
 
 impl From<PackArgs> for PackOptions {
@@ -394,6 +399,7 @@ impl From<PackArgs> for PackOptions {
             label_studio_root: a.label_studio_root,
             shards: a.shards,
             shard_size: a.shard_size,
+            license: a.license,
         }
     }
 }

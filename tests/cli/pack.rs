@@ -431,6 +431,17 @@ fn hf_parquet_shards_load_in_datasets_stay_under_the_limit_and_repeat_byte_for_b
     assert!(card.starts_with("---\n") && card.contains("path: data/validation-*"), "{card}");
     assert!(card.contains("## Licence\n\n**Not confirmed.**"), "{card}");
     check_stats_counts(&one);
+    // The licence the user confirmed goes into the card, and nothing is left to confirm.
+    let licensed = t.path().join("licensed");
+    let o = pack(&w, &licensed, "hf", &[&parquet[..], &["--license", "cc-by-nc-4.0"]].concat())
+        .expect(0);
+    assert!(!o.stderr().contains("licence not confirmed"), "{}", o.stderr());
+    let card = std::fs::read_to_string(licensed.join("README.md")).unwrap();
+    assert!(
+        card.contains("\nlicense: cc-by-nc-4.0\n") && !card.contains("Not confirmed"),
+        "{card}"
+    );
+    std::fs::remove_dir_all(&licensed).unwrap();
 
     // A small limit: several shards, numbered NNNNN-of-NNNNN, none over it.
     let limit = files["validation-00000-of-00001.parquet"] / 2;
@@ -501,6 +512,8 @@ fn hf_parquet_shards_load_in_datasets_stay_under_the_limit_and_repeat_byte_for_b
         ("hf", &["--shards", "parquet", "--images", "link"][..], "embeds the image bytes"),
         ("hf", &["--shards", "parquet", "--shard-size", "20KB"][..], "raise --shard-size"),
         ("hf", &["--shard-size", "1MB"][..], "--shard-size is for --shards parquet"),
+        ("hf", &["--license", "mit"][..], "--license is for the Hub card"),
+        ("hf", &["--shards", "parquet", "--license", "CC BY"][..], "not a licence identifier"),
     ] {
         let to = t.path().join("refused");
         let o = pack(&w, &to, format, extra).expect(1);

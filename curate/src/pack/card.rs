@@ -78,7 +78,20 @@ pub(super) fn card(
     );
 
     if ctx.shards.is_some() {
-        let _ = writeln!(s, "## Licence\n\n**Not confirmed.** {}\n", licence_text(ctx));
+        match ctx.opts.license.as_deref() {
+            Some(id) => {
+                let _ = writeln!(
+                    s,
+                    "## Licence\n\n`{id}`, as set with `curate pack --license {id}` by whoever packed \
+                     it, after checking the terms of the source datasets ({}): the labels are \
+                     derived from their panoramas.\n",
+                    datasets(ctx).join(", ")
+                );
+            }
+            None => {
+                let _ = writeln!(s, "## Licence\n\n**Not confirmed.** {}\n", licence_text(ctx));
+            }
+        }
     }
 
     let _ = writeln!(s, "## How it was made\n");
@@ -444,8 +457,9 @@ fn licence_text(ctx: &IndexCtx<'_>) -> String {
         "The card's `license` is `other` because curate records no licence for its source \
          datasets ({}): the labels are derived from their panoramas, which each dataset \
          publishes under its own terms (several of them for research use only). Check those \
-         terms, then set `license` in the YAML block above (a Hub licence identifier, or \
-         `other` with `license_name` and `license_link`) before publishing this dataset.",
+         terms, then pack again with `--license ID` (a Hub licence identifier), or set \
+         `license` in the YAML block above (an identifier, or `other` with `license_name` and \
+         `license_link`) before publishing this dataset.",
         datasets(ctx).join(", ")
     )
 }
@@ -454,7 +468,8 @@ fn licence_text(ctx: &IndexCtx<'_>) -> String {
 pub(super) fn licence_note(ctx: &IndexCtx<'_>) -> String {
     format!(
         "licence not confirmed: README.md says `license: other`, as curate records no licence \
-         for {}; check the source datasets' terms and set it before publishing",
+         for {}; check the source datasets' terms and pack with --license ID, or set it in the \
+         card, before publishing",
         datasets(ctx).join(", ")
     )
 }
@@ -472,8 +487,15 @@ fn front_matter(
     splits: &BTreeMap<&'static str, SplitStats>,
 ) -> String {
     let mut s = String::from("---\n");
-    let _ = writeln!(s, "# Not confirmed: see Licence below. Set it before publishing.");
-    let _ = writeln!(s, "license: other");
+    match ctx.opts.license.as_deref() {
+        Some(id) => {
+            let _ = writeln!(s, "license: {id}");
+        }
+        None => {
+            let _ = writeln!(s, "# Not confirmed: see Licence below. Set it before publishing.");
+            let _ = writeln!(s, "license: other");
+        }
+    }
     let _ = writeln!(s, "task_categories:\n- image-segmentation");
     let _ = writeln!(s, "tags:\n- panorama\n- equirectangular\n- indoor\n- pseudo-labels");
     let _ = writeln!(s, "dataset_info:");

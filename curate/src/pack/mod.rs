@@ -113,6 +113,9 @@ pub struct PackOptions {
     pub shards: Option<shards::Shards>,
     /// With parquet shards: the largest shard file in bytes (`None`: 500 MB).
     pub shard_size: Option<u64>,
+    /// With parquet shards: the card's `license`, as the user confirmed it (`None`: `other`,
+    /// flagged as not confirmed).
+    pub license: Option<String>,
 }
 
 /// Why a pack could not be written. Nothing is left half-written under `--to`: the pack is
@@ -395,6 +398,22 @@ fn check_target(to: &Path, work: &WorkDir) -> Result<(), PackError> {
 
 const FRACTION: &str = "expected a fraction of the scenes in [0, 1], e.g. 0.1";
 
+/// `--license`: a Hub licence identifier as the dataset card's `license` takes it (lower
+/// case letters, digits, `-`, `.`, `+`; e.g. `cc-by-nc-4.0`, `mit`, `other`).
+pub fn parse_license(text: &str) -> Result<String, String> {
+    let t = text.trim();
+    let ok = !t.is_empty()
+        && t.len() <= 64
+        && t.chars().all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || "-.+".contains(c));
+    if ok {
+        Ok(t.to_string())
+    } else {
+        Err(format!(
+            "`{text}` is not a licence identifier: use the Hub's, in lower case (e.g. cc-by-nc-4.0, mit, other)"
+        ))
+    }
+}
+
 /// `--val-fraction`: a number in [0, 1] (a negative one is refused here, not read as a flag).
 pub fn parse_fraction(text: &str) -> Result<f64, String> {
     match text.trim().parse::<f64>() {
@@ -425,6 +444,11 @@ pub fn pack(work: &WorkDir, config: &Config, opts: &PackOptions) -> Result<PackR
     }
     if opts.shard_size.is_some() && opts.shards.is_none() {
         return Err(PackError::Usage("--shard-size is for --shards parquet".into()));
+    }
+    if opts.license.is_some() && opts.shards.is_none() {
+        return Err(PackError::Usage(
+            "--license is for the Hub card of --format hf --shards parquet".into(),
+        ));
     }
     if opts.shards.is_some() && opts.images == ImageMode::Link {
         return Err(PackError::Usage(
@@ -689,7 +713,8 @@ fn write_index(
     let fingerprint = hash_canonical(config)
         .map_err(|source| PackError::Json { what: "the configuration", source })?;
     let card = card::card(ctx, &stats.total, &stats.splits, left_out, &fingerprint);
-    let confirm = ctx.shards.map(|_| card::licence_note(ctx));
+    let confirm =
+        ctx.shards.filter(|_| ctx.opts.license.is_none()).map(|_| card::licence_note(ctx));
     write_atomic(&dir.join("README.md"), card.as_bytes())?;
     let marker = format!("curate {} pack\n", crate::store::TOOL_VERSION);
     write_atomic(&dir.join(PACK_MARKER), marker.as_bytes())?;
