@@ -16,6 +16,7 @@ trap '[ -z "$server" ] || kill $server 2>/dev/null || true' EXIT
 
 # judge name, then the server's error-model flags.
 judges=(
+  "error-free|--error-rate 0"
   "symmetric 20%|--error-rate 0.2 --error-seed 0"
   "paper-like (5.2% / 80.3%)|--error-rate 0.2 --error-rate-right 0.052 --error-rate-wrong 0.803 --error-seed 0"
 )
