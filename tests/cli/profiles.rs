@@ -295,8 +295,11 @@ fn a_huge_reply_is_a_failed_request_and_nothing_large_is_written() {
     assert_eq!(code(&o), 3, "{}", text(&o.stderr));
     let (small, large) = (peak(&w), peak(&w2));
     eprintln!("peak RSS: {small} KiB (10 MB replies), {large} KiB (200 MB replies)");
+    // The margin: the run's peak beside other tests varies by about 65 MiB on its own (seen
+    // in CI: 625 MiB once, 690 MiB alone, with 10 MB replies), while a client that held one
+    // 200 MB reply would add at least 190 MiB.
     assert!(
-        large < small + 64 * 1024,
+        large < small + 128 * 1024,
         "peak RSS {small} KiB with 10 MB replies, {large} KiB with 200 MB"
     );
 }
