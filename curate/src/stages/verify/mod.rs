@@ -333,12 +333,7 @@ impl StageRun for VerifyStage {
         let masks = decode_masks(&records)?;
         // The item's verdict cache survives reruns of the stage.
         let cache_path = item.dir.join(CACHE_FILE);
-        let mut cache: BTreeMap<String, CacheEntry> = std::fs::read_to_string(&cache_path)
-            .unwrap_or_default()
-            .lines()
-            .filter_map(|l| serde_json::from_str::<CacheEntry>(l).ok())
-            .map(|e| (e.key.clone(), e))
-            .collect();
+        let mut cache = read_cache(&cache_path, |e: &CacheEntry| &e.key);
         let png = self.p.image_format == ImageFormat::Png;
         // Render every labelled mask's crop (CPU), then ask what the cache does not know.
         let mut jobs = Vec::new();
@@ -471,13 +466,7 @@ impl StageRun for VerifyStage {
         }
         // Class answers survive reruns like verdicts do (their own cache file).
         let class_cache_path = item.dir.join(CLASS_CACHE_FILE);
-        let mut class_cache: BTreeMap<String, ClassCacheEntry> =
-            std::fs::read_to_string(&class_cache_path)
-                .unwrap_or_default()
-                .lines()
-                .filter_map(|l| serde_json::from_str::<ClassCacheEntry>(l).ok())
-                .map(|e| (e.key.clone(), e))
-                .collect();
+        let mut class_cache = read_cache(&class_cache_path, |e: &ClassCacheEntry| &e.key);
         let ids = class_names(&matches);
         let id_of = |c: &vlm::Choice| {
             c.chosen
@@ -556,14 +545,7 @@ impl StageRun for VerifyStage {
             }
         }
         if class_changed {
-            let mut text = String::new();
-            for e in class_cache.values() {
-                let line = serde_json::to_string(e)
-                    .map_err(|e| StageError::fatal_from("serialising the class cache", e))?;
-                text.push_str(&line);
-                text.push('\n');
-            }
-            write_atomic(&class_cache_path, text.as_bytes())?;
+            write_cache(&class_cache_path, &class_cache, "serialising the class cache")?;
         }
         if let Some(e) = class_fatal {
             return Err(e);
@@ -743,17 +725,40 @@ impl VerifyStage {
             }
         }
         if changed {
-            let mut text = String::new();
-            for e in cache.values() {
-                let line = serde_json::to_string(e)
-                    .map_err(|e| StageError::fatal_from("serialising the verdict cache", e))?;
-                text.push_str(&line);
-                text.push('\n');
-            }
-            write_atomic(path, text.as_bytes())?;
+            write_cache(path, cache, "serialising the verdict cache")?;
         }
         Ok(())
     }
+}
+
+/// A per-item answer cache (one JSON object a line) by key; a line that does not read (a
+/// file cut by a kill) is left out, so its question is asked again.
+fn read_cache<T: serde::de::DeserializeOwned>(
+    path: &std::path::Path,
+    key: impl Fn(&T) -> &String,
+) -> BTreeMap<String, T> {
+    std::fs::read_to_string(path)
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<T>(l).ok())
+        .map(|e| (key(&e).clone(), e))
+        .collect()
+}
+
+/// Writes an answer cache atomically, in key order.
+fn write_cache<T: Serialize>(
+    path: &std::path::Path,
+    cache: &BTreeMap<String, T>,
+    what: &'static str,
+) -> Result<(), StageError> {
+    let mut text = String::new();
+    for e in cache.values() {
+        let line = serde_json::to_string(e).map_err(|e| StageError::fatal_from(what, e))?;
+        text.push_str(&line);
+        text.push('\n');
+    }
+    write_atomic(path, text.as_bytes())?;
+    Ok(())
 }
 
 /// One class question to ask.
