@@ -369,8 +369,7 @@ fn timing_free(w: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
 /// how many kills (CI: 4; the figure in the note comes from 20).
 #[test]
 fn kill_9_at_random_moments_then_rerun_gives_the_labels_of_an_uninterrupted_run() {
-    let kills: usize =
-        std::env::var("CURATE_CRASH_KILLS").ok().and_then(|v| v.parse().ok()).unwrap_or(4);
+    let kills = crash_kills(4);
     let srv = TestServer::start(0, "curate-test-vlm").unwrap();
     let t = tmp();
     let input = fixture("synth");
@@ -380,16 +379,8 @@ fn kill_9_at_random_moments_then_rerun_gives_the_labels_of_an_uninterrupted_run(
     cheap(Curate::fixtures_run(&input, &clean).vlm(&srv.base_url())).expect(0);
     let full = started.elapsed();
     let w = t.path().join("W");
-    // A fixed seed: the moments are random but the same on every machine.
-    let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
-    let mut moments = Vec::new();
-    for _ in 0..kills {
-        x ^= x << 13;
-        x ^= x >> 7;
-        x ^= x << 17;
-        let f = (x >> 11) as f64 / (1u64 << 53) as f64;
-        let at = full.mul_f64(0.05 + 0.9 * f);
-        moments.push(at);
+    let moments = kill_moments(0x9e37_79b9_7f4a_7c15, full, kills);
+    for &at in &moments {
         let mut child =
             cheap(Curate::fixtures_run(&input, &w).vlm(&srv.base_url()).arg("--quiet")).spawn();
         std::thread::sleep(at);

@@ -143,18 +143,9 @@ fn a_region_repainted_in_label_studio_changes_those_pixels_only() {
 
     Curate::fixtures_run(&fixture("synth"), &w).arg("--quiet").expect(0);
     let after = tree(&w.join("labels"));
-    for (k, v) in &before {
-        if k != label_rel && k != "manifest.jsonl" {
-            assert_eq!(Some(v), after.get(k), "{k} changed");
-        }
-    }
-    let new = image::load_from_memory(&after[label_rel]).unwrap().to_luma8();
-    for (x, y, p) in new.enumerate_pixels() {
-        let want = if in_box(x, y) { door } else { old.get_pixel(x, y).0[0] };
-        assert_eq!(p.0[0], want, "pixel ({x}, {y})");
-    }
-    let runs = std::fs::read_dir(w.join("runs")).unwrap().map(|e| e.unwrap().path()).max().unwrap();
-    assert_eq!(json(&runs)["totals"]["export"]["ran"], 1, "only that panorama was re-exported");
+    only_the_box_changed(&before, &after, label_rel, &old, door, in_box);
+    let last = latest_run(&w);
+    assert_eq!(last["totals"]["export"]["ran"], 1, "only that panorama was re-exported");
     // A pack made now carries the correction, and its tasks import as no change.
     let ls2 = t.path().join("ls2");
     pack(&w, &ls2, &[]).expect(0);

@@ -284,11 +284,7 @@ fn a_huge_reply_is_a_failed_request_and_nothing_large_is_written() {
     assert!(written < 5_000_000, "{written} bytes written");
     // Memory stays flat: a reply 20 times larger does not raise the run's peak RSS (a client
     // that read whole replies would hold 200 MB per request in flight).
-    let peak = |w: &Path| {
-        let run =
-            std::fs::read_dir(w.join("runs")).unwrap().map(|e| e.unwrap().path()).max().unwrap();
-        json(&run)["peak_rss_kib"].as_u64().unwrap()
-    };
+    let peak = |w: &Path| latest_run(w)["peak_rss_kib"].as_u64().unwrap();
     srv.set_rules(vec![Rule::parse("huge:bytes=200000000:label=door").unwrap()]);
     let w2 = t.path().join("W2");
     let o = run_with(&w2, &srv.base_url(), "curate-test-vlm", &[]);

@@ -82,8 +82,7 @@ fn a_failed_forced_rerun_keeps_the_previous_labels_stage_results_and_manifest() 
 /// sets how many kills (CI: 3).
 #[test]
 fn kill_9_during_forced_reruns_against_a_failing_server_never_loses_a_label() {
-    let kills: usize =
-        std::env::var("CURATE_CRASH_KILLS").ok().and_then(|v| v.parse().ok()).unwrap_or(3);
+    let kills = crash_kills(3);
     let srv = TestServer::start(0, "curate-test-vlm").unwrap();
     let t = tmp();
     let w = t.path().join("W");
@@ -98,14 +97,7 @@ fn kill_9_during_forced_reruns_against_a_failing_server_never_loses_a_label() {
             let _ = std::fs::remove_file(cache); // a killed run may have answered none
         }
     };
-    // A fixed seed: the moments are random but the same on every machine.
-    let mut x: u64 = 0x2545_f491_4f6c_dd1d;
-    for i in 0..kills {
-        x ^= x << 13;
-        x ^= x >> 7;
-        x ^= x << 17;
-        let f = (x >> 11) as f64 / (1u64 << 53) as f64;
-        let at = full.mul_f64(0.05 + 0.9 * f);
+    for (i, at) in kill_moments(0x2545_f491_4f6c_dd1d, full, kills).into_iter().enumerate() {
         let fault = if i % 2 == 0 { "500" } else { "hang" };
         let how: &[&str] = if i % 3 == 2 { &["--force"] } else { &["--from", "verify"] };
         srv.set_rules(vec![Rule::parse(fault).unwrap()]);

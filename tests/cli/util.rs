@@ -284,3 +284,52 @@ pub fn signal(child: &std::process::Child, sig: i32) {
         .unwrap();
     assert!(ok.success());
 }
+
+/// The newest run record under the work directory `w` (`runs/`, named by start time).
+pub fn latest_run(w: &Path) -> serde_json::Value {
+    let path = std::fs::read_dir(w.join("runs")).unwrap().map(|e| e.unwrap().path()).max().unwrap();
+    json(&path)
+}
+
+/// After the box `in_box` of `label_rel` was repainted to `class` and the labels re-exported:
+/// every other file of `labels/` (but the manifest) is as `before`, and that label map is
+/// `old` outside the box and `class` inside it.
+pub fn only_the_box_changed(
+    before: &BTreeMap<String, Vec<u8>>,
+    after: &BTreeMap<String, Vec<u8>>,
+    label_rel: &str,
+    old: &image::GrayImage,
+    class: u8,
+    in_box: impl Fn(u32, u32) -> bool,
+) {
+    for (k, v) in before {
+        if k != label_rel && k != "manifest.jsonl" {
+            assert_eq!(Some(v), after.get(k), "{k} changed");
+        }
+    }
+    let new = image::load_from_memory(&after[label_rel]).unwrap().to_luma8();
+    for (x, y, p) in new.enumerate_pixels() {
+        let want = if in_box(x, y) { class } else { old.get_pixel(x, y).0[0] };
+        assert_eq!(p.0[0], want, "pixel ({x}, {y})");
+    }
+}
+
+/// How many kills a randomised crash test makes: `CURATE_CRASH_KILLS`, else `default`.
+pub fn crash_kills(default: usize) -> usize {
+    std::env::var("CURATE_CRASH_KILLS").ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+}
+
+/// `n` kill moments within a run that takes `full`, between 5% and 95% of it: random
+/// (xorshift from `seed`) but the same on every machine.
+pub fn kill_moments(seed: u64, full: std::time::Duration, n: usize) -> Vec<std::time::Duration> {
+    let mut x = seed;
+    (0..n)
+        .map(|_| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let f = (x >> 11) as f64 / (1u64 << 53) as f64;
+            full.mul_f64(0.05 + 0.9 * f)
+        })
+        .collect()
+}

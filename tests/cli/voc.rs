@@ -91,19 +91,9 @@ fn a_mask_repainted_in_a_voc_export_changes_those_pixels_only() {
     let o = Curate::fixtures_run(&fixture("synth"), &w).arg("--quiet").expect(0);
     drop(o);
     let after = tree(&w.join("labels"));
-    for (k, v) in &before {
-        if k != label_rel && k != "manifest.jsonl" {
-            assert_eq!(Some(v), after.get(k), "{k} changed");
-        }
-    }
-    let new = image::load_from_memory(&after[label_rel]).unwrap().to_luma8();
-    for (x, y, p) in new.enumerate_pixels() {
-        let want = if in_box(x, y) { door } else { old.get_pixel(x, y).0[0] };
-        assert_eq!(p.0[0], want, "pixel ({x}, {y})");
-    }
+    only_the_box_changed(&before, &after, label_rel, &old, door, in_box);
     // Only that panorama was re-exported.
-    let runs = std::fs::read_dir(w.join("runs")).unwrap().map(|e| e.unwrap().path()).max().unwrap();
-    let last = json(&runs);
+    let last = latest_run(&w);
     assert_eq!(last["totals"]["export"]["ran"], 1, "{}", last["totals"]);
     // It survives a rerun.
     Curate::fixtures_run(&fixture("synth"), &w).arg("--quiet").expect(0);

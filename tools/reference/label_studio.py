@@ -45,14 +45,9 @@ with contextlib.redirect_stdout(io.StringIO()):
     from label_studio_converter import brush
 
 
-def fail(msg):
-    print(json.dumps({"ok": False, "error": msg}))
-    sys.exit(1)
-
-
-def check(cond, msg):
-    if not cond:
-        fail(msg)
+# The readers' own verdict line ({"ok": false, "error": ...} and exit 1); this script's folder
+# is on sys.path when it runs.
+from pack_readers import check, fail  # noqa: E402
 
 
 def alpha_of(result):

@@ -163,15 +163,21 @@ mod tests {
         runs
     }
 
-    #[test]
-    fn a_hand_built_stream_decodes() {
-        // 1×1 image: 4 values; one repeat chunk of 4 words of 255 (width 3: count − 1 = 3).
+    /// The stream header of a 1×1 image: 4 values, 7 bits of word width, the four widths.
+    fn header_1x1() -> BitWriter {
         let mut w = BitWriter { bytes: Vec::new(), bits: 0 };
         w.push(4, 32);
         w.push(7, 5);
         for b in WIDTHS {
             w.push(b - 1, 4);
         }
+        w
+    }
+
+    #[test]
+    fn a_hand_built_stream_decodes() {
+        // 1×1 image: 4 values; one repeat chunk of 4 words of 255 (width 3: count − 1 = 3).
+        let mut w = header_1x1();
         w.push(1, 1);
         w.push(0, 2);
         w.push(3, 3);
@@ -179,12 +185,7 @@ mod tests {
         assert_eq!(decode_alpha(&w.bytes, 1, 1), Ok(vec![255]));
         assert_eq!(encode_region(1, 1, &[(0, 1)]), w.bytes);
         // Literal words: the alpha is every fourth.
-        let mut w = BitWriter { bytes: Vec::new(), bits: 0 };
-        w.push(4, 32);
-        w.push(7, 5);
-        for b in WIDTHS {
-            w.push(b - 1, 4);
-        }
+        let mut w = header_1x1();
         w.push(0, 1);
         w.push(0, 2);
         w.push(3, 3);
