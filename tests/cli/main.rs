@@ -21,6 +21,7 @@ mod datasets;
 mod hardening;
 mod label_studio;
 mod layers;
+mod limits;
 mod matching;
 mod messages;
 mod models;
