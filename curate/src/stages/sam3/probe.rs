@@ -140,37 +140,8 @@ impl Sam3Models {
         // Symbolic dims, bound by this first call: every declared dim must fit the shape
         // produced, and one symbol one value across the encoder's outputs and the decoder's
         // inputs.
-        let mut symbols: BTreeMap<String, (i64, String)> = BTreeMap::new();
-        let mut bind = |spec: &TensorSpec, got: &[i64], whose: &str| -> Result<(), String> {
-            if spec.shape.len() != got.len() {
-                return Err(format!(
-                    "{whose} `{spec}` came out with shape {got:?} in the first call (rank differs)"
-                ));
-            }
-            for (i, (&want, &g)) in spec.shape.iter().zip(got).enumerate() {
-                if want >= 0 && want != g {
-                    return Err(format!(
-                        "{whose} `{spec}` came out with shape {got:?} in the first call"
-                    ));
-                }
-                let Some(sym) = spec.symbols.get(i).filter(|s| want < 0 && !s.is_empty()) else {
-                    continue;
-                };
-                let place = format!("{whose} {} dim {i}", spec.name);
-                match symbols.get(sym) {
-                    Some((v, at)) if *v != g => {
-                        return Err(format!(
-                            "symbolic dim `{sym}` is {v} at {at} but {g} at {place} in the first call"
-                        ));
-                    }
-                    Some(_) => {}
-                    None => {
-                        symbols.insert(sym.clone(), (g, place));
-                    }
-                }
-            }
-            Ok(())
-        };
+        let mut symbols = Symbols::default();
+        let mut bind = |spec: &TensorSpec, got: &[i64], whose: &str| symbols.bind(spec, got, whose);
         let pair_err = |e: String| {
             self.probe_error(format!(
                 "{e}: the encoder and decoder do not work together (are they from the same export?)"
@@ -263,6 +234,44 @@ impl Sam3Models {
                 .collect(),
             max_rel_diff: worst,
         })
+    }
+}
+
+/// Symbolic dims bound by the probe's first call: `symbol → (value, where it was bound)`.
+#[derive(Default)]
+struct Symbols(BTreeMap<String, (i64, String)>);
+
+impl Symbols {
+    /// Checks `got` against `spec` (rank, fixed dims) and binds or checks its symbols.
+    fn bind(&mut self, spec: &TensorSpec, got: &[i64], whose: &str) -> Result<(), String> {
+        if spec.shape.len() != got.len() {
+            return Err(format!(
+                "{whose} `{spec}` came out with shape {got:?} in the first call (rank differs)"
+            ));
+        }
+        for (i, (&want, &g)) in spec.shape.iter().zip(got).enumerate() {
+            if want >= 0 && want != g {
+                return Err(format!(
+                    "{whose} `{spec}` came out with shape {got:?} in the first call"
+                ));
+            }
+            let Some(sym) = spec.symbols.get(i).filter(|s| want < 0 && !s.is_empty()) else {
+                continue;
+            };
+            let place = format!("{whose} {} dim {i}", spec.name);
+            match self.0.get(sym) {
+                Some((v, at)) if *v != g => {
+                    return Err(format!(
+                        "symbolic dim `{sym}` is {v} at {at} but {g} at {place} in the first call"
+                    ));
+                }
+                Some(_) => {}
+                None => {
+                    self.0.insert(sym.clone(), (g, place));
+                }
+            }
+        }
+        Ok(())
     }
 }
 

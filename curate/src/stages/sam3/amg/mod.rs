@@ -354,52 +354,7 @@ pub fn generate(
             filled: Vec::new(),
             scratch: BitMask::new(ww, wh),
         };
-        let mut cands: Vec<Candidate> = Vec::new();
-        for chunk in points.chunks(p.batch.max(1)) {
-            let mut problem = None;
-            predictor.predict(chunk, ww, wh, &mut |pred| {
-                let side = pred.side;
-                let cells = side * side;
-                let n = pred.iou.len() / 3;
-                if side == 0
-                    || pred.first + n > chunk.len()
-                    || pred.logits.len() < n * 3 * cells
-                    || (p.object_score_thresh.is_some() && pred.object.len() < n)
-                {
-                    problem = Some(format!(
-                        "model returned {} logits, {} IoU values and {} object scores for prompts {}..{} of {}",
-                        pred.logits.len(),
-                        pred.iou.len(),
-                        pred.object.len(),
-                        pred.first,
-                        pred.first + n,
-                        chunk.len()
-                    ));
-                    return;
-                }
-                for pi in 0..n {
-                    if let Some(t) = p.object_score_thresh
-                        && pred.object[pi] <= t
-                    {
-                        continue;
-                    }
-                    let point = chunk[pred.first + pi];
-                    for k in 0..3 {
-                        let iou = pred.iou[pi * 3 + k];
-                        if p.pred_iou_thresh > 0.0 && (iou.is_nan() || iou <= p.pred_iou_thresh) {
-                            continue;
-                        }
-                        let lg = &pred.logits[(pi * 3 + k) * cells..(pi * 3 + k + 1) * cells];
-                        if let Some(c) = filter.candidate(lg, side, iou, point) {
-                            cands.push(c);
-                        }
-                    }
-                }
-            })?;
-            if let Some(e) = problem {
-                return Err(e);
-            }
-        }
+        let cands = window_candidates(predictor, &points, ww, wh, p, &mut filter)?;
         let boxes: Vec<[f32; 4]> = cands.iter().map(|c| box_f32(c.bbox)).collect();
         let scores: Vec<f32> = cands.iter().map(|c| c.iou).collect();
         let mut grid = Vec::new();
@@ -442,6 +397,65 @@ pub fn generate(
         );
     }
     Ok(out)
+}
+
+/// Prompts the predictor with `points` of one window in batches of `p.batch` and keeps the
+/// candidates that pass the per-mask filters (object score, predicted IoU, stability).
+fn window_candidates(
+    predictor: &mut dyn Predictor,
+    points: &[[f64; 2]],
+    ww: u32,
+    wh: u32,
+    p: &AmgParams,
+    filter: &mut MaskFilter<'_>,
+) -> Result<Vec<Candidate>, String> {
+    let mut cands: Vec<Candidate> = Vec::new();
+    for chunk in points.chunks(p.batch.max(1)) {
+        let mut problem = None;
+        predictor.predict(chunk, ww, wh, &mut |pred| {
+            let side = pred.side;
+            let cells = side * side;
+            let n = pred.iou.len() / 3;
+            if side == 0
+                || pred.first + n > chunk.len()
+                || pred.logits.len() < n * 3 * cells
+                || (p.object_score_thresh.is_some() && pred.object.len() < n)
+            {
+                problem = Some(format!(
+                    "model returned {} logits, {} IoU values and {} object scores for prompts {}..{} of {}",
+                    pred.logits.len(),
+                    pred.iou.len(),
+                    pred.object.len(),
+                    pred.first,
+                    pred.first + n,
+                    chunk.len()
+                ));
+                return;
+            }
+            for pi in 0..n {
+                if let Some(t) = p.object_score_thresh
+                    && pred.object[pi] <= t
+                {
+                    continue;
+                }
+                let point = chunk[pred.first + pi];
+                for k in 0..3 {
+                    let iou = pred.iou[pi * 3 + k];
+                    if p.pred_iou_thresh > 0.0 && (iou.is_nan() || iou <= p.pred_iou_thresh) {
+                        continue;
+                    }
+                    let lg = &pred.logits[(pi * 3 + k) * cells..(pi * 3 + k + 1) * cells];
+                    if let Some(c) = filter.candidate(lg, side, iou, point) {
+                        cands.push(c);
+                    }
+                }
+            }
+        })?;
+        if let Some(e) = problem {
+            return Err(e);
+        }
+    }
+    Ok(cands)
 }
 
 /// SAM's `postprocess_small_regions`: fill holes, then remove islands, smaller than
