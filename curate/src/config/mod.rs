@@ -1,87 +1,22 @@
 //! The TOML configuration: canonical keys (each set and explained in `configs/paper.toml`), `--set` overrides, validation
 //! with errors that name the offending key.
 
+mod error;
 mod load;
 mod modes;
 mod validate;
+mod verify;
 
 use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
+pub use error::ConfigError;
 pub use modes::{
     Affinity, AnswerMode, ExportFormat, ImageFormat, OnIncorrect, Provider, RegionMode,
     SamplingPreset, Seam, Server, Unparsed,
 };
-
-/// A configuration problem, always naming the key or file involved.
-#[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
-    /// The config file could not be read.
-    #[error("reading config {path}: {source}")]
-    Read {
-        /// The file.
-        path: PathBuf,
-        /// Why.
-        source: std::io::Error,
-    },
-    /// The file is not valid TOML.
-    #[error("config {origin} is not valid TOML: {message}")]
-    Syntax {
-        /// File name or `--set`.
-        origin: String,
-        /// Parser message.
-        message: String,
-    },
-    /// A key that does not exist.
-    #[error("unknown config key `{key}` ({origin}); known keys in [{table}]: {known}")]
-    UnknownKey {
-        /// Dotted key.
-        key: String,
-        /// File or `--set`.
-        origin: String,
-        /// Table of the key.
-        table: String,
-        /// Keys that table accepts.
-        known: String,
-    },
-    /// A value of the wrong type.
-    #[error("config key `{key}` ({origin}): {message}")]
-    Type {
-        /// Dotted key.
-        key: String,
-        /// File or `--set`.
-        origin: String,
-        /// What was expected.
-        message: String,
-    },
-    /// A value outside its range.
-    #[error("config key `{key}` = {value} ({origin}): {message}")]
-    Range {
-        /// Dotted key.
-        key: String,
-        /// The value given.
-        value: String,
-        /// File or `--set` that gave it (filled in by [`Config::load`]).
-        origin: String,
-        /// The valid range.
-        message: String,
-    },
-    /// Keys each valid on its own that do not go together.
-    #[error("config ({origin}): {message}")]
-    Combination {
-        /// The files and `--set`s that gave values.
-        origin: String,
-        /// What does not fit.
-        message: String,
-    },
-    /// A `--set` argument without `=`.
-    #[error("--set expects key=value, got `{arg}`")]
-    SetSyntax {
-        /// The argument.
-        arg: String,
-    },
-}
+pub use verify::{UrlList, VerifyConfig};
 
 /// `[erp]`: the working panorama size.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -314,141 +249,6 @@ impl Default for MatchConfig {
     }
 }
 
-/// `[verify]`: the VLM verifier.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct VerifyConfig {
-    /// Run the verifier.
-    pub enabled: bool,
-    /// OpenAI-compatible base URL(s), e.g. `http://127.0.0.1:8000/v1`.
-    pub base_url: UrlList,
-    /// Model name sent with each request.
-    pub model: String,
-    /// Environment variable holding the API key (never the key itself).
-    pub api_key_env: String,
-    /// Requests in flight.
-    pub concurrency: u32,
-    /// Longest side of the crop sent.
-    pub max_side: u32,
-    /// Margin around the mask's box, as a fraction of the box side.
-    pub margin: f64,
-    /// Sampling temperature.
-    pub temperature: f64,
-    /// Nucleus sampling.
-    pub top_p: f64,
-    /// Completion token cap.
-    pub max_tokens: u32,
-    /// Sampling seed.
-    pub seed: u64,
-    /// Request timeout, seconds.
-    pub timeout_s: f64,
-    /// Connect timeout, seconds.
-    pub connect_timeout_s: f64,
-    /// Retries after the first attempt.
-    pub retries: u32,
-    /// Policy for unparsed replies: `keep` or `remove`.
-    pub unparsed: Unparsed,
-    /// Prompt template; `{lbl}` is replaced by the class name. Empty = the paper's prompt.
-    pub prompt: String,
-    /// Image encoding of the crop: `jpeg` or `png`.
-    pub image_format: ImageFormat,
-    /// Consecutive failed requests that open the circuit breaker.
-    pub breaker_threshold: u32,
-    /// How long an open breaker waits for the server to recover, seconds.
-    pub breaker_wait_s: f64,
-    /// First retry delay, seconds (doubles per retry, jittered).
-    pub backoff_base_s: f64,
-    /// Longest retry delay, seconds (`Retry-After` is honoured up to the larger of this and 60 s).
-    pub backoff_max_s: f64,
-    /// With several endpoints: how long one that failed three times in a row is left out
-    /// before it gets requests again, seconds.
-    pub endpoint_cooldown_s: f64,
-    /// The server's profile ("auto": from `/models`).
-    pub server: Server,
-    /// How long to wait for a server that is still loading (closed port, 503), seconds.
-    pub ready_timeout_s: f64,
-    /// Bytes read of one reply at most; a longer reply is a failed request.
-    pub max_reply_bytes: u64,
-    /// How the first reply is written: `free` (the paper's) or `schema` (JSON constrained
-    /// to `{"reasoning", "answer"}`).
-    pub answer: AnswerMode,
-    /// Sampling preset: `greedy` (temperature/top_p as set), `qwen3-vl-instruct`,
-    /// `qwen3-vl-thinking`.
-    pub sampling: SamplingPreset,
-    /// A mask judged Incorrect: `remove` (the paper) or `relabel` (ask which candidate class
-    /// it is).
-    pub on_incorrect: OnIncorrect,
-    /// Also ask the class question about unlabelled masks that have candidates.
-    pub label_unlabelled: bool,
-}
-
-impl Default for VerifyConfig {
-    fn default() -> Self {
-        Self {
-            enabled: true,
-            base_url: UrlList(vec!["http://127.0.0.1:8000/v1".into()]),
-            model: "Qwen/Qwen3-VL-8B-Instruct".into(),
-            api_key_env: "CURATE_VLM_API_KEY".into(),
-            concurrency: 32,
-            max_side: 512,
-            margin: 0.25,
-            temperature: 0.0,
-            top_p: 1.0,
-            max_tokens: 512,
-            seed: 0,
-            timeout_s: 180.0,
-            connect_timeout_s: 5.0,
-            retries: 3,
-            unparsed: Unparsed::Keep,
-            prompt: String::new(),
-            image_format: ImageFormat::Jpeg,
-            breaker_threshold: 16,
-            breaker_wait_s: 60.0,
-            backoff_base_s: 0.5,
-            backoff_max_s: 8.0,
-            endpoint_cooldown_s: 30.0,
-            server: Server::Auto,
-            ready_timeout_s: 300.0,
-            max_reply_bytes: 256 * 1024,
-            answer: AnswerMode::Free,
-            sampling: SamplingPreset::Greedy,
-            on_incorrect: OnIncorrect::Remove,
-            label_unlabelled: false,
-        }
-    }
-}
-
-/// One URL or a list of URLs.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(from = "OneOrMany", into = "OneOrMany")]
-pub struct UrlList(pub Vec<String>);
-
-#[derive(Serialize, Deserialize)]
-#[serde(untagged)]
-enum OneOrMany {
-    One(String),
-    Many(Vec<String>),
-}
-
-impl From<OneOrMany> for UrlList {
-    fn from(v: OneOrMany) -> Self {
-        match v {
-            OneOrMany::One(s) => Self(vec![s]),
-            OneOrMany::Many(v) => Self(v),
-        }
-    }
-}
-
-impl From<UrlList> for OneOrMany {
-    fn from(v: UrlList) -> Self {
-        if v.0.len() == 1 {
-            Self::One(v.0.into_iter().next().unwrap_or_default())
-        } else {
-            Self::Many(v.0)
-        }
-    }
-}
-
 /// `[runtime]`: ONNX Runtime.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -560,108 +360,4 @@ pub struct Config {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use std::path::Path;
-
-    fn write(dir: &Path, text: &str) -> PathBuf {
-        let p = dir.join("c.toml");
-        std::fs::write(&p, text).unwrap();
-        p
-    }
-
-    #[test]
-    fn defaults_are_the_papers() {
-        let c = Config::load(None, &[]).unwrap();
-        assert_eq!(c.projection.views, 5);
-        assert_eq!(c.projection.overlap_h, 85);
-        assert_eq!(c.matching.iou_threshold, 0.7);
-        assert_eq!(c.verify.concurrency, 32);
-    }
-
-    #[test]
-    fn paper_toml_sets_every_export_key_with_its_default() {
-        let paper = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/paper.toml");
-        let c = Config::load(Some(&paper), &[]).unwrap();
-        assert_eq!(c.export, ExportConfig::default());
-        let text = std::fs::read_to_string(&paper).unwrap();
-        let section = text.split("[export]").nth(1).unwrap();
-        let keys = toml::Value::try_from(ExportConfig::default()).unwrap();
-        for key in keys.as_table().unwrap().keys() {
-            assert!(
-                section.lines().any(|l| l.starts_with(&format!("{key} ="))),
-                "configs/paper.toml does not set export.{key}"
-            );
-        }
-    }
-
-    #[test]
-    fn unknown_keys_name_the_key_and_the_alternatives() {
-        let dir = tempfile::tempdir().unwrap();
-        let p = write(dir.path(), "[projection]\nveiws = 4\n");
-        let err = Config::load(Some(&p), &[]).unwrap_err().to_string();
-        assert!(err.contains("projection.veiws") && err.contains("views"), "{err}");
-        let err = Config::load(None, &["matc.iou_threshold=0.5".into()]).unwrap_err().to_string();
-        assert!(err.contains("matc.iou_threshold"), "{err}");
-    }
-
-    #[test]
-    fn wrong_types_name_the_key() {
-        let err =
-            Config::load(None, &["projection.views=\"five\"".into()]).unwrap_err().to_string();
-        assert!(err.contains("projection.views") && err.contains("five"), "{err}");
-    }
-
-    #[test]
-    fn out_of_range_values_name_the_key() {
-        let err = Config::load(None, &["match.iou_threshold=1.5".into()]).unwrap_err().to_string();
-        assert!(err.contains("match.iou_threshold"), "{err}");
-        let err = Config::load(None, &["match.iou_threshold=1".into()]).unwrap_err().to_string();
-        assert!(err.contains("match.iou_threshold") && err.contains("below 1"), "{err}");
-        let err = Config::load(None, &["projection.overlap_h=250".into()]).unwrap_err().to_string();
-        assert!(err.contains("projection"), "{err}");
-    }
-
-    #[test]
-    fn set_reads_toml_values_and_bare_strings() {
-        let c = Config::load(
-            None,
-            &[
-                "verify.model=Qwen/Qwen3-VL-8B-Instruct".into(),
-                "match.iou_threshold=0.6".into(),
-                "projection.fov_deg=90".into(),
-                "verify.base_url=[\"http://a/v1\", \"http://b/v1\"]".into(),
-            ],
-        )
-        .unwrap();
-        assert_eq!(c.verify.model, "Qwen/Qwen3-VL-8B-Instruct");
-        assert_eq!(c.matching.iou_threshold, 0.6);
-        assert_eq!(c.projection.fov_deg, Some(90.0));
-        assert_eq!(c.verify.base_url.0.len(), 2);
-    }
-
-    #[test]
-    fn file_paths_resolve_against_the_config_file() {
-        let dir = tempfile::tempdir().unwrap();
-        let p = write(dir.path(), "[sam3]\nencoder = \"m/enc.onnx\"\n");
-        let c = Config::load(Some(&p), &[]).unwrap();
-        assert_eq!(c.sam3.encoder, std::fs::canonicalize(dir.path()).unwrap().join("m/enc.onnx"));
-    }
-
-    #[test]
-    fn effective_config_round_trips() {
-        let c = Config::load(None, &["projection.fov_deg=95.5".into()]).unwrap();
-        let text = c.to_toml().unwrap();
-        let dir = tempfile::tempdir().unwrap();
-        let p = write(dir.path(), &text);
-        let back = Config::load(Some(&p), &[]).unwrap();
-        // Relative paths are re-anchored at the file; everything else is unchanged.
-        assert_eq!(back.projection, c.projection);
-        assert_eq!(back.matching, c.matching);
-        assert_eq!(back.verify, c.verify);
-        assert_eq!(
-            back.sam3.encoder,
-            std::fs::canonicalize(dir.path()).unwrap().join(&c.sam3.encoder)
-        );
-    }
-}
+mod tests;
