@@ -29,18 +29,39 @@ pub struct ConfigArgs {
     pub sets: Vec<String>,
 }
 
+/// The work directory a command reads: `status`, `audit`, `eval`, `pack`, `review`.
+#[derive(Debug, Clone, Args)]
+pub struct WorkDirArgs {
+    /// Work directory.
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+}
+
+/// The ground truth to score against and the class space to score in: `eval`, `ablate`.
+#[derive(Debug, Clone, Args)]
+pub struct GroundTruthArgs {
+    /// Ground-truth root (a dataset folder with labels).
+    #[arg(long, value_name = "DIR")]
+    pub gt: PathBuf,
+    /// Class space: synth, stanford2d3d, matterport3d, tof360, or a mapping TOML file.
+    #[arg(long, value_name = "NAME")]
+    pub dataset: String,
+    /// All classes, or a named subset of the mapping (shared7, shared9).
+    #[arg(long, default_value = "all")]
+    pub classes: String,
+    /// Class table of a plain-folder ground truth: one name per label value, `<void>` = ignore.
+    #[arg(long, value_name = "FILE")]
+    pub gt_classes: Option<PathBuf>,
+}
+
 /// Options of `ablate`.
 #[derive(Debug, Args)]
 pub struct AblateArgs {
     /// Input folder (as for `run`).
     #[arg(long, value_name = "DIR")]
     pub input: PathBuf,
-    /// Ground-truth root (as for `eval`; usually the input folder).
-    #[arg(long, value_name = "DIR")]
-    pub gt: PathBuf,
-    /// Class space to score in: synth, stanford2d3d, matterport3d, tof360, or a mapping file.
-    #[arg(long, value_name = "NAME")]
-    pub dataset: String,
+    #[command(flatten)]
+    pub truth: GroundTruthArgs,
     /// Folder for the ablation (the settings go to OUT/ablate/<setting>/).
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
@@ -48,12 +69,6 @@ pub struct AblateArgs {
     /// eight, unless a swept `--set` is given (then the configuration's own grid).
     #[arg(long, value_name = "GRIDS")]
     pub grids: Option<String>,
-    /// All classes, or a named subset of the mapping (shared7, shared9).
-    #[arg(long, default_value = "all")]
-    pub classes: String,
-    /// Class table of a plain-folder ground truth (as for `eval`).
-    #[arg(long, value_name = "FILE")]
-    pub gt_classes: Option<PathBuf>,
     /// Leave the verifier out (no VLM server needed; no `verified` column).
     #[arg(long)]
     pub no_verify: bool,
@@ -124,9 +139,8 @@ pub struct RunArgs {
 /// decision; a decisions file's own `who`/`why` win).
 #[derive(Debug, Args)]
 pub struct ReviewTarget {
-    /// Work directory.
-    #[arg(long, value_name = "DIR")]
-    pub out: PathBuf,
+    #[command(flatten)]
+    pub work: WorkDirArgs,
     /// Who decided (where a decisions file does not say).
     #[arg(long)]
     pub who: Option<String>,
@@ -201,9 +215,8 @@ pub enum Command {
     },
     /// Per-stage done / stale / failed counts of a work directory.
     Status {
-        /// Work directory.
-        #[arg(long, value_name = "DIR")]
-        out: PathBuf,
+        #[command(flatten)]
+        work: WorkDirArgs,
         #[command(flatten)]
         config: ConfigArgs,
         /// Also list every item with the state of each stage.
@@ -219,9 +232,8 @@ pub enum Command {
     /// A static HTML report: what the verifier removed, could not judge and kept (sampled),
     /// the unlabelled masks, a page per panorama, decisions to save for `curate review apply`.
     Audit {
-        /// Work directory.
-        #[arg(long, value_name = "DIR")]
-        out: PathBuf,
+        #[command(flatten)]
+        work: WorkDirArgs,
         /// Where to write the index (default: OUT/audit/index.html); the other pages and
         /// images go beside it.
         #[arg(long, value_name = "FILE")]
@@ -244,24 +256,13 @@ pub enum Command {
     },
     /// Score label maps against ground truth: mIoU, mAcc, per class, verifier statistics.
     Eval {
-        /// Work directory.
-        #[arg(long, value_name = "DIR")]
-        out: PathBuf,
-        /// Ground-truth root (a dataset folder with labels).
-        #[arg(long, value_name = "DIR")]
-        gt: PathBuf,
-        /// Class space: synth, stanford2d3d, matterport3d, tof360, or a mapping TOML file.
-        #[arg(long, value_name = "NAME")]
-        dataset: String,
-        /// All classes, or a named subset of the mapping (shared7, shared9).
-        #[arg(long, default_value = "all")]
-        classes: String,
+        #[command(flatten)]
+        work: WorkDirArgs,
+        #[command(flatten)]
+        truth: GroundTruthArgs,
         /// Which map to score: raw, matched or verified (default: the last present).
         #[arg(long)]
         stage: Option<LabelSource>,
-        /// Class table of a plain-folder ground truth: one name per label value, `<void>` = ignore.
-        #[arg(long, value_name = "FILE")]
-        gt_classes: Option<PathBuf>,
         #[command(flatten)]
         config: ConfigArgs,
         /// Machine-readable output.
@@ -282,9 +283,8 @@ pub enum Command {
     /// COCO panoptic), or a Pascal VOC folder (CVAT) or Label Studio tasks for an annotation
     /// tool, from the fresh labels of a work directory.
     Pack {
-        /// Work directory.
-        #[arg(long, value_name = "DIR")]
-        out: PathBuf,
+        #[command(flatten)]
+        work: WorkDirArgs,
         #[command(flatten)]
         options: PackArgs,
         #[command(flatten)]

@@ -4,11 +4,12 @@
 //! writes the tables and the plot.
 
 use std::collections::BTreeMap;
+use std::collections::btree_map::Entry;
 use std::path::{Path, PathBuf};
 
 use super::AppError;
 use crate::ablate::{Ablation, Score, Setting, Work};
-use crate::args::{RunRequest, Shard};
+use crate::args::{AblateRequest, RunRequest, Shard};
 use crate::config::Config;
 use crate::progress::ProgressMode;
 use crate::runner::Selection;
@@ -16,14 +17,12 @@ use crate::stages::export::LabelSource;
 use crate::summary::RunSummary;
 use crate::workdir::WorkDir;
 
-type AblateOptions = crate::cli::AblateArgs;
-
 /// Where the settings and the shared store live.
 pub fn ablate_dir(out: &Path) -> PathBuf {
     out.join("ablate")
 }
 
-fn setting_config(o: &AblateOptions, s: &Setting, share: &Path) -> Result<Config, AppError> {
+fn setting_config(o: &AblateRequest, s: &Setting, share: &Path) -> Result<Config, AppError> {
     let mut sets = s.sets.clone();
     if o.no_verify {
         sets.push("verify.enabled=false".into());
@@ -31,7 +30,7 @@ fn setting_config(o: &AblateOptions, s: &Setting, share: &Path) -> Result<Config
     // TOML basic string: the path with its backslashes and quotes escaped.
     let share = share.display().to_string().replace('\\', "\\\\").replace('"', "\\\"");
     sets.push(format!("runtime.share_dir=\"{share}\""));
-    Ok(Config::load(o.config.config.as_deref(), &sets)?)
+    Ok(Config::load(o.config_file.as_deref(), &sets)?)
 }
 
 /// The maps a configuration produces, in pipeline order.
@@ -46,18 +45,20 @@ fn maps(config: &Config) -> Vec<LabelSource> {
     m
 }
 
-pub(super) fn ablate(o: AblateOptions) -> Result<u8, AppError> {
-    let settings = crate::ablate::settings(o.grids.as_deref(), &o.config.sets)
+/// Runs every setting, scores each, writes the tables and the plot; the exit code is the
+/// worst of the runs' (a signal's at once).
+pub(super) fn ablate(o: &AblateRequest) -> Result<u8, AppError> {
+    let settings = crate::ablate::settings(o.grids.as_deref(), &o.sets)
         .map_err(|e| AppError::Usage(e.to_string()))?;
     let root = ablate_dir(&o.out);
     let share = root.join("shared");
     // Every setting's configuration first: a bad key stops the ablation before any run.
     let configs: Vec<Config> =
-        settings.iter().map(|s| setting_config(&o, s, &share)).collect::<Result<_, _>>()?;
+        settings.iter().map(|s| setting_config(o, s, &share)).collect::<Result<_, _>>()?;
     let vocab =
         crate::vocab::Vocabulary::load(&configs[0].vocabulary.classes).map_err(AppError::Usage)?;
     // The class space and subset too: a typo in --classes is found now, not after hours.
-    crate::eval::gt::ClassSpace::load(&o.dataset, &vocab, o.gt_classes.as_deref())?;
+    crate::eval::gt::ClassSpace::load(&o.truth.dataset, &vocab, o.truth.gt_classes.as_deref())?;
     let mut work: BTreeMap<String, Work> = BTreeMap::new();
     let mut code = 0u8;
     for (i, (s, config)) in settings.iter().zip(&configs).enumerate() {
@@ -70,38 +71,10 @@ pub(super) fn ablate(o: AblateOptions) -> Result<u8, AppError> {
                 s.sets.join(" ")
             );
         }
-        let dir = root.join(&s.name);
-        let jobs = crate::args::effective_jobs(o.jobs, config);
-        let req = RunRequest {
-            input: o.input.clone(),
-            out: dir.clone(),
-            config: config.clone(),
-            selection: Selection::default(),
-            shard: Shard::ALL,
-            shard_origin: None,
-            filter: None,
-            limit: None,
-            dataset: None,
-            jobs,
-            progress: if o.quiet { ProgressMode::Quiet } else { ProgressMode::Auto },
-            quiet: o.quiet,
-            check: crate::freshness::Check::Sizes,
-        };
-        let started = crate::timefmt::now_unix_ms();
-        let rc = super::run::run(req)?;
-        if let Some(r) = WorkDir::new(&dir).latest_run::<RunSummary>()
-            && r.started >= crate::timefmt::iso_utc(started)
-        {
-            let w = work.entry(s.name.clone()).or_default();
-            for (stage, t) in &r.totals {
-                w.ran.insert(stage.name().to_string(), t.ran);
-                w.reused.insert(stage.name().to_string(), t.reused);
-            }
-        }
-        match rc {
+        match run_setting(o, &root.join(&s.name), config, work.entry(s.name.clone()))? {
             0 => {}
             // Stopped by a signal: what finished is kept; the next `ablate` goes on.
-            130 | 143 => return Ok(rc),
+            rc @ (130 | 143) => return Ok(rc),
             n => {
                 crate::say!(
                     "setting {}: the run ended with exit code {n}; its figures count the finished items",
@@ -114,15 +87,7 @@ pub(super) fn ablate(o: AblateOptions) -> Result<u8, AppError> {
     let mut scores = Vec::new();
     for (s, config) in settings.iter().zip(&configs) {
         for map in maps(config) {
-            let opts = crate::eval::EvalOptions {
-                out: root.join(&s.name),
-                gt: o.gt.clone(),
-                dataset: o.dataset.clone(),
-                classes: o.classes.clone(),
-                stage: Some(map),
-                gt_classes: o.gt_classes.clone(),
-                vocab: vocab.clone(),
-            };
+            let opts = o.truth.eval_options(root.join(&s.name), Some(map), vocab.clone());
             let r = crate::eval::evaluate(&opts, config)?;
             scores.push(Score {
                 setting: s.name.clone(),
@@ -135,15 +100,58 @@ pub(super) fn ablate(o: AblateOptions) -> Result<u8, AppError> {
         }
     }
     let result = Ablation {
-        dataset: o.dataset.clone(),
-        classes: o.classes.clone(),
+        dataset: o.truth.dataset.clone(),
+        classes: o.truth.classes.clone(),
         settings,
         scores,
         work,
-        paper: crate::ablate::paper_figures(&o.dataset),
+        paper: crate::ablate::paper_figures(&o.truth.dataset),
     };
-    let md = crate::ablate::markdown(&result);
-    let json = serde_json::to_vec_pretty(&result)
+    write_results(o, &root, &result)?;
+    Ok(code)
+}
+
+/// Runs one setting as a plain `curate run` into `dir`; what this run ran and reused goes
+/// into its entry (only when the run got as far as its record).
+fn run_setting(
+    o: &AblateRequest,
+    dir: &Path,
+    config: &Config,
+    entry: Entry<'_, String, Work>,
+) -> Result<u8, AppError> {
+    let req = RunRequest {
+        input: o.input.clone(),
+        out: dir.to_path_buf(),
+        config: config.clone(),
+        selection: Selection::default(),
+        shard: Shard::ALL,
+        shard_origin: None,
+        filter: None,
+        limit: None,
+        dataset: None,
+        jobs: crate::args::effective_jobs(o.jobs, config),
+        progress: if o.quiet { ProgressMode::Quiet } else { ProgressMode::Auto },
+        quiet: o.quiet,
+        check: crate::freshness::Check::Sizes,
+    };
+    let started = crate::timefmt::now_unix_ms();
+    let rc = super::run::run(req)?;
+    if let Some(r) = WorkDir::new(dir).latest_run::<RunSummary>()
+        && r.started >= crate::timefmt::iso_utc(started)
+    {
+        let w = entry.or_default();
+        for (stage, t) in &r.totals {
+            w.ran.insert(stage.name().to_string(), t.ran);
+            w.reused.insert(stage.name().to_string(), t.reused);
+        }
+    }
+    Ok(rc)
+}
+
+/// OUT/ablate/ablation.{md,json,png}, and the table (or the JSON) on stdout.
+fn write_results(o: &AblateRequest, root: &Path, result: &Ablation) -> Result<(), AppError> {
+    let md = crate::ablate::markdown(result);
+    let json = serde_json::to_vec_pretty(result)
         .map_err(|e| AppError::fatal("serialising the ablation", e))?;
     let write = |name: &str, bytes: &[u8]| {
         let path = root.join(name);
@@ -154,9 +162,9 @@ pub(super) fn ablate(o: AblateOptions) -> Result<u8, AppError> {
     write("ablation.json", &json)?;
     let png = root.join("ablation.png");
     let with_text =
-        crate::ablate::plot(&result, &png).map_err(|e| AppError::Usage(e.to_string()))?;
+        crate::ablate::plot(result, &png).map_err(|e| AppError::Usage(e.to_string()))?;
     if o.json {
-        super::print_json(&result)?;
+        super::print_json(result)?;
     } else {
         super::out(format_args!("{}", md.trim_end()));
     }
@@ -169,5 +177,5 @@ pub(super) fn ablate(o: AblateOptions) -> Result<u8, AppError> {
             if with_text { "" } else { " (no system font found: drawn without text)" }
         );
     }
-    Ok(code)
+    Ok(())
 }

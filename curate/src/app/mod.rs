@@ -1,16 +1,21 @@
-//! Command implementations: each turns validated arguments into work and an exit code.
+//! Command implementations: each turns its validated request ([`crate::args::Request`])
+//! into work and an exit code, one module per command.
 
 mod ablate;
-mod explain;
+mod audit;
+mod datasets;
+mod eval;
 mod models;
+mod pack;
+mod project;
+mod review;
 mod run;
 mod status;
+mod synth;
 
-use crate::args::{ArgsError, RunRequest, load_config, work_config};
-use crate::cli::{Cli, Command, ModelsCommand};
-use crate::runner::Selection;
+use crate::args::{ArgsError, Request};
+use crate::cli::Cli;
 use crate::stages::LoadError;
-use crate::workdir::WorkDir;
 
 /// An error that ends a command, with its exit code.
 #[derive(Debug, thiserror::Error)]
@@ -96,187 +101,18 @@ pub(crate) fn print_json<T: serde::Serialize>(value: &T) -> Result<(), AppError>
 /// Runs a parsed command line; returns the exit code.
 pub fn main(cli: Cli) -> Result<u8, AppError> {
     let env = |k: &str| std::env::var(k).ok();
-    match cli.command {
-        Command::Run { args, from, only } => {
-            let selection = Selection { from, only, force: args.force };
-            run::run(RunRequest::new(&args, selection, env)?)
-        }
-        Command::Stage { stage, args } => {
-            let selection = Selection { from: None, only: Some(stage), force: args.force };
-            run::run(RunRequest::new(&args, selection, env)?)
-        }
-        Command::Project { config, json, .. } => {
-            explain::explain(&load_config(&config, &[])?, json)
-        }
-        Command::Status { out, config, items, deep, json } => {
-            status::status(&out, &config, items, deep, json)
-        }
-        Command::Datasets { input, dataset, json } => {
-            explain::datasets(&input, dataset.as_deref(), json)
-        }
-        Command::Audit { out: dir, html, gt, dataset, gt_classes, config, json } => {
-            let cfg = work_config(&WorkDir::new(&dir), &config)?;
-            let gt = match (gt, dataset) {
-                (Some(dir), Some(dataset)) => {
-                    Some(crate::audit::GtOptions { dir, dataset, classes: gt_classes })
-                }
-                _ => None,
-            };
-            if json {
-                print_json(&crate::audit::collect(&dir, &cfg, gt.as_ref())?)?;
-            } else {
-                let (page, report) = crate::audit::write(&dir, &cfg, gt.as_ref(), html.as_deref())?;
-                crate::say!(
-                    "wrote {} ({} removed, {} unparsed, {} failed of {} verified masks; {} unlabelled; {} panorama pages)",
-                    page.display(),
-                    report.removed,
-                    report.unparsed,
-                    report.failed,
-                    report.kept + report.removed + report.failed,
-                    report.unlabelled,
-                    report.panorama_pages
-                );
-            }
-            Ok(0)
-        }
-        Command::Eval { out: dir, gt, dataset, classes, stage, gt_classes, config, json } => {
-            let cfg = work_config(&WorkDir::new(&dir), &config)?;
-            let vocab =
-                crate::vocab::Vocabulary::load(&cfg.vocabulary.classes).map_err(AppError::Usage)?;
-            let opts = crate::eval::EvalOptions {
-                out: dir,
-                gt,
-                dataset,
-                classes,
-                stage,
-                gt_classes,
-                vocab,
-            };
-            let report = crate::eval::evaluate(&opts, &cfg)?;
-            if json {
-                print_json(&report)?;
-            } else {
-                out(format_args!("{}", crate::eval::table(&report).trim_end()));
-            }
-            Ok(0)
-        }
-        Command::Ablate(args) => ablate::ablate(args),
-        Command::Review { action } => match action {
-            crate::cli::ReviewCommand::Apply { file, to } => {
-                let crate::cli::ReviewTarget { out: dir, who, why, config } = to;
-                let cfg = work_config(&WorkDir::new(&dir), &config)?;
-                let a = crate::review::apply(&file, &dir, &cfg, who.as_deref(), why.as_deref())?;
-                let actions: Vec<String> =
-                    a.by_action.iter().map(|(k, v)| format!("{v} {k}")).collect();
-                crate::say!(
-                    "recorded {} decision(s) ({}) in {}; {} panorama(s) changed: `curate run` re-exports them",
-                    a.decisions,
-                    actions.join(", "),
-                    dir.join("overrides.jsonl").display(),
-                    a.items
-                );
-                Ok(0)
-            }
-            crate::cli::ReviewCommand::Import { format, dir, to, json } => {
-                let crate::cli::ReviewTarget { out, who, why, config } = to;
-                let work = WorkDir::new(&out);
-                let cfg = work_config(&work, &config)?;
-                let note = std::path::absolute(&dir).unwrap_or_else(|_| dir.clone());
-                let note = note.display().to_string();
-                let by = crate::pack::import::ImportBy {
-                    source: Some(&note),
-                    who: who.as_deref(),
-                    why: why.as_deref(),
-                };
-                let label_studio = format == "label-studio";
-                let r = if label_studio {
-                    crate::pack::labelstudio::import(&work, &cfg, &dir, &by)?
-                } else {
-                    crate::pack::voc::import(&work, &cfg, &dir, &by)?
-                };
-                if json {
-                    print_json(&r)?;
-                } else if label_studio {
-                    crate::say!(
-                        "read {} annotated task(s) from {} ({} without annotation left alone): {} pixel(s) differ from curate's labels; {} panorama(s) changed: `curate run` re-exports them",
-                        r.files,
-                        dir.display(),
-                        r.unannotated.unwrap_or(0),
-                        r.pixels,
-                        r.items_changed
-                    );
-                } else {
-                    crate::say!(
-                        "read {} mask(s) from {}: {} pixel(s) differ from curate's labels; {} panorama(s) changed: `curate run` re-exports them",
-                        r.files,
-                        dir.join("SegmentationClass").display(),
-                        r.pixels,
-                        r.items_changed
-                    );
-                }
-                if !r.unmatched.is_empty() {
-                    crate::say!(
-                        "{} file(s) name no item of {} and were left alone, e.g. {}",
-                        r.unmatched.len(),
-                        out.display(),
-                        r.unmatched[0]
-                    );
-                }
-                Ok(0)
-            }
-        },
-        Command::Pack { out: dir, options, config, json } => {
-            let opts = crate::pack::PackOptions::from(options);
-            let work = WorkDir::new(&dir);
-            let cfg = work_config(&work, &config)?;
-            let report = crate::pack::pack(&work, &cfg, &opts)?;
-            if json {
-                print_json(&report)?;
-            } else {
-                let n = |m: &std::collections::BTreeMap<&str, usize>, k: &str| {
-                    m.get(k).copied().unwrap_or(0)
-                };
-                let left: usize = report.left_out.values().sum();
-                crate::say!(
-                    "wrote {} ({}, {} labels): train {} panoramas / {} scenes, val {} / {}{}",
-                    report.to.display(),
-                    opts.format.name(),
-                    report.label_source,
-                    n(&report.items, "train"),
-                    n(&report.scenes, "train"),
-                    n(&report.items, "val"),
-                    n(&report.scenes, "val"),
-                    if left == 0 {
-                        String::new()
-                    } else {
-                        let why: Vec<String> =
-                            report.left_out.iter().map(|(k, c)| format!("{c} × {k}")).collect();
-                        format!("; left out {left} (map not fresh: {})", why.join(", "))
-                    }
-                );
-                if !report.shards.is_empty() {
-                    let list: Vec<String> =
-                        report.shards.iter().map(|(k, n)| format!("{k} {n}")).collect();
-                    crate::say!("parquet shards: {}", list.join(", "));
-                }
-                if let Some(note) = &report.confirm {
-                    crate::say!("{note}");
-                }
-            }
-            Ok(0)
-        }
-        Command::Models { command: ModelsCommand::Inspect { file, config, json } } => {
-            models::inspect(&file, &load_config(&config, &[])?, json)
-        }
-        Command::Synth { out, scenes, panos, width, seed, format } => {
-            let opts = crate::synth::SynthOptions { scenes, panos, width, seed, format };
-            let n = crate::synth::write_dataset(&out, &opts).map_err(|e| match e {
-                // A bad option is a usage error (exit 1), a failed write a runtime one.
-                crate::synth::SynthError::Option(m) => AppError::Usage(m),
-                e => AppError::fatal(format!("writing {}", out.display()), e),
-            })?;
-            crate::say!("wrote {n} panoramas ({scenes} scenes) to {}", out.display());
-            Ok(0)
-        }
+    match Request::new(cli, env)? {
+        Request::Run(req) => run::run(req),
+        Request::Project(req) => project::explain(&req),
+        Request::Status(req) => status::status(&req),
+        Request::Datasets(req) => datasets::datasets(&req),
+        Request::Audit(req) => audit::audit(&req),
+        Request::Eval(req) => eval::eval(&req),
+        Request::Ablate(req) => ablate::ablate(&req),
+        Request::ReviewApply(req) => review::apply(&req),
+        Request::ReviewImport(req) => review::import(&req),
+        Request::Pack(req) => pack::pack(&req),
+        Request::Inspect(req) => models::inspect(&req),
+        Request::Synth(req) => synth::synth(&req),
     }
 }

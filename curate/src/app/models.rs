@@ -7,6 +7,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use super::{AppError, out, print_json};
+use crate::args::InspectRequest;
 use crate::config::Config;
 use crate::models::{Contract, Model, TensorSpec};
 use crate::stages::{LoadError, panst3r, sam3};
@@ -205,7 +206,8 @@ fn trials(model: &Model, config: &Config, file: &Path) -> Vec<Trial> {
 }
 
 /// Prints the report; exit 0 when the graph fits a contract, 1 when it fits none.
-pub(super) fn inspect(file: &Path, config: &Config, json: bool) -> Result<u8, AppError> {
+pub(super) fn inspect(req: &InspectRequest) -> Result<u8, AppError> {
+    let (file, config, json) = (req.file.as_path(), &req.config, req.json);
     const HINT: &str = "Give the path of an .onnx file (with its .onnx_data beside it, if any)";
     let model =
         crate::models::load(&config.runtime, "ONNX", file, HINT).map_err(LoadError::from)?;

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use super::AppError;
 use crate::args::RunRequest;
-use crate::datasets::{Record, discover};
+use crate::datasets::{Record, Skipped, discover};
 use crate::freshness::ItemStates;
 use crate::pipeline::{Mode, plan};
 use crate::runner::{AbortFlag, RunCtx, Triage, shard_of};
@@ -42,10 +42,12 @@ fn sort(triage: &[Triage]) -> Sorted {
     Sorted { todo, done, needed }
 }
 
-pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
-    if let (Some(origin), false) = (req.shard_origin, req.quiet) {
-        crate::say!("shard {} (from {origin})", req.shard);
-    }
+/// The selected records of a run, and the input files discovery skipped.
+type Items = (Vec<Record>, Vec<Skipped>);
+
+/// This run's items: discovered (the skipped inputs said), then selected; `None` when a
+/// shard of more array tasks than items has nothing to do, which is not an error.
+fn items(req: &RunRequest) -> Result<Option<Items>, AppError> {
     let disc = discover(&req.input, req.dataset.as_deref())?;
     let skipped_inputs = disc.skipped;
     if !req.quiet && !skipped_inputs.is_empty() {
@@ -62,7 +64,7 @@ pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
             if skipped_inputs.len() > 3 { " (all in the run record)" } else { "" }
         );
     }
-    let records = select(disc.records, &req);
+    let records = select(disc.records, req);
     if records.is_empty() {
         if req.shard.count > 1 && req.filter.is_none() && req.limit.is_none() {
             // More array tasks than items: an empty shard is not an error.
@@ -73,13 +75,25 @@ pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
                     req.input.display()
                 );
             }
-            return Ok(0);
+            return Ok(None);
         }
         return Err(AppError::Usage(format!(
             "no items left under {} after --filter/--shard/--limit",
             req.input.display()
         )));
     }
+    Ok(Some((records, skipped_inputs)))
+}
+
+/// Runs the pipeline over the selected items, then writes the labels' manifest and the
+/// run record; the exit code says how it went.
+pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
+    if let (Some(origin), false) = (req.shard_origin, req.quiet) {
+        crate::say!("shard {} (from {origin})", req.shard);
+    }
+    let Some((records, skipped_inputs)) = items(&req)? else {
+        return Ok(0);
+    };
     let work = WorkDir::new(&req.out);
     // One process per shard: a second one on the same shard is refused before any work.
     let _lock = crate::lock::acquire(&req.out, req.shard.index, req.shard.count)
@@ -129,20 +143,7 @@ pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
         ..Default::default()
     };
     if !req.quiet {
-        let names: Vec<&str> = summary.stages.iter().map(|s| s.name()).collect();
-        crate::say!(
-            "curate {}: {} item(s), stages: {}",
-            crate::store::TOOL_VERSION,
-            records.len(),
-            names.join(" → ")
-        );
-        if !sorted.done.is_empty() {
-            crate::say!(
-                "{} item(s) already done, {} to process",
-                sorted.done.len(),
-                sorted.todo.len()
-            );
-        }
+        announce(&summary, &sorted);
     }
     let abort = AbortFlag::default();
     let ran = crate::runner::run(&ctx, &todo_records, &mut summary, &abort, &stop);
@@ -165,8 +166,34 @@ pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
         let e = crate::stages::error_chain(&e);
         summary.fatal.get_or_insert(e);
     }
+    Ok(finish(&work, &summary, started_ms, req.quiet, &stop))
+}
+
+/// What this run is about to do.
+fn announce(summary: &RunSummary, sorted: &Sorted) {
+    let names: Vec<&str> = summary.stages.iter().map(|s| s.name()).collect();
+    crate::say!(
+        "curate {}: {} item(s), stages: {}",
+        crate::store::TOOL_VERSION,
+        summary.items,
+        names.join(" → ")
+    );
+    if !sorted.done.is_empty() {
+        crate::say!("{} item(s) already done, {} to process", sorted.done.len(), sorted.todo.len());
+    }
+}
+
+/// Writes the run record, prints the totals and works out the exit code (a signal's, when
+/// one cut the run short).
+fn finish(
+    work: &WorkDir,
+    summary: &RunSummary,
+    started_ms: u64,
+    quiet: bool,
+    stop: &crate::signals::Stop,
+) -> u8 {
     let name = summary.record_name(started_ms);
-    let record = match work.write_run_record(&name, &summary, &summary.config) {
+    let record = match work.write_run_record(&name, summary, &summary.config) {
         Ok(p) => Some(p),
         Err(e) => {
             crate::say!("warning: the run record could not be written: {e}");
@@ -174,17 +201,17 @@ pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
         }
     };
     // `--quiet` means no progress and no totals, never silence about what failed.
-    print_summary(&summary, record.as_deref(), req.quiet);
+    print_summary(summary, record.as_deref(), quiet);
     if let (Some(code), Some(sig)) = (stop.exit_code(), stop.signal()) {
         // The exit says what happened: a signal that came when every item had finished
         // cut nothing short.
         if summary.totals.values().any(|t| t.aborted > 0) {
             crate::say!("stopped by {sig}: finished items are kept; run the same command to go on");
-            return Ok(code);
+            return code;
         }
         crate::say!("{sig} received after every item had finished: nothing was cut short");
     }
-    Ok(summary.exit_code())
+    summary.exit_code()
 }
 
 /// Rewrites `labels/classes.json` and `labels/manifest.jsonl` over every item of the work

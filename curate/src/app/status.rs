@@ -2,17 +2,14 @@
 //! ([`crate::freshness`]), with the configuration of the work directory's latest run.
 
 use std::collections::BTreeMap;
-use std::path::Path;
 
 use serde::Serialize;
 
 use super::{AppError, out, print_json};
-use crate::args::work_config;
-use crate::cli::ConfigArgs;
-use crate::freshness::{Check, ItemStates, State};
+use crate::args::StatusRequest;
+use crate::freshness::{ItemStates, State};
 use crate::pipeline::{Mode, plan};
 use crate::stages::StageId;
-use crate::workdir::WorkDir;
 
 #[derive(Serialize)]
 struct ItemLine {
@@ -37,28 +34,16 @@ struct Report {
     per_item: Option<Vec<ItemLine>>,
 }
 
-pub(super) fn status(
-    out_dir: &Path,
-    args: &ConfigArgs,
-    list_items: bool,
-    deep: bool,
-    json: bool,
-) -> Result<u8, AppError> {
+/// Counts each stage's states over the work directory's items; exit 3 when any failed.
+pub(super) fn status(req: &StatusRequest) -> Result<u8, AppError> {
     use rayon::prelude::*;
-    let work = WorkDir::new(out_dir);
-    if !work.items_root().is_dir() {
-        return Err(AppError::Usage(format!(
-            "{} has no work/ folder: nothing has run there yet",
-            out_dir.display()
-        )));
-    }
-    let config = work_config(&work, args)?;
-    let check = if deep { Check::Hashes } else { Check::Sizes };
-    let stages = plan(&config, &Mode::Evaluate, &work)?;
+    let (work, config, check) = (&req.work, &req.config, req.check);
+    let (list_items, json) = (req.items, req.json);
+    let stages = plan(config, &Mode::Evaluate, work)?;
     let items: Vec<ItemStates> = work
         .known_items()
         .into_par_iter()
-        .map(|r| ItemStates::evaluate_with(&stages, &work, r, check))
+        .map(|r| ItemStates::evaluate_with(&stages, work, r, check))
         .collect();
     let mut report = Report {
         items: items.len(),
@@ -95,7 +80,7 @@ pub(super) fn status(
     }
     let header: Vec<String> = State::ALL.iter().map(|s| format!("{:>7}", s.name())).collect();
     let mut lines = vec![
-        format!("{} item(s) in {}", report.items, out_dir.display()),
+        format!("{} item(s) in {}", report.items, work.root().display()),
         format!("  {:<8} {}", "stage", header.join(" ")),
     ];
     for (id, counts) in &report.stages {

@@ -1,14 +1,12 @@
-//! `curate project --explain` (the geometry of a configuration) and `curate datasets` (what
-//! an input folder holds): commands that only look.
-
-use std::collections::BTreeMap;
-use std::path::Path;
+//! `curate project --explain`: the geometry of a configuration (focal length, fields of
+//! view, coverage).
 
 use super::{AppError, out, print_json};
-use crate::config::Config;
+use crate::args::ProjectRequest;
 use crate::stages::project::ProjectStage;
 
-pub(super) fn explain(config: &Config, json: bool) -> Result<u8, AppError> {
+pub(super) fn explain(req: &ProjectRequest) -> Result<u8, AppError> {
+    let (config, json) = (&req.config, req.json);
     let grid = projection::CropGrid::new(config.projection.grid_spec())
         .map_err(|e| AppError::Usage(format!("projection: {e}")))?;
     let erp = projection::Erp::new(config.erp.width)
@@ -99,59 +97,4 @@ pub(super) fn explain(config: &Config, json: bool) -> Result<u8, AppError> {
         }
     }
     Ok(0)
-}
-
-pub(super) fn datasets(input: &Path, dataset: Option<&str>, json: bool) -> Result<u8, AppError> {
-    let disc = crate::datasets::discover_listing(input, dataset)?;
-    // Colliding names are listed (the listing is what finds them), and the exit says that
-    // `run` refuses this input as it is.
-    let code = if disc.collisions.is_empty() { 0 } else { 1 };
-    if json {
-        print_json(&disc)?;
-        return Ok(code);
-    }
-    let mut lines: Vec<String> = Vec::new();
-    lines.push(format!("{}:", input.display()));
-    for f in &disc.found {
-        lines.push(format!(
-            "  {:<13} {:>6} panorama(s) in {:>4} scene(s), {:>6} with ground truth",
-            f.dataset, f.images, f.scenes, f.with_gt
-        ));
-        lines.push(format!("                because: {}", f.signature));
-    }
-    let mut per_scene: BTreeMap<(String, String), usize> = BTreeMap::new();
-    for r in &disc.records {
-        *per_scene.entry((r.dataset.clone(), r.scene_id.clone())).or_default() += 1;
-    }
-    for ((d, s), n) in per_scene.iter().take(20) {
-        lines.push(format!("    {d}/{s}: {n}"));
-    }
-    if per_scene.len() > 20 {
-        lines.push(format!("    … and {} more scenes", per_scene.len() - 20));
-    }
-    if !disc.skipped.is_empty() {
-        lines.push(format!("  skipped {} file(s):", disc.skipped.len()));
-        for s in disc.skipped.iter().take(20) {
-            lines.push(format!("    {}: {}", s.path.display(), s.reason));
-        }
-        if disc.skipped.len() > 20 {
-            lines.push(format!("    … and {} more", disc.skipped.len() - 20));
-        }
-    }
-    if !disc.collisions.is_empty() {
-        lines.push(format!(
-            "  {} item name(s) taken by more than one input (`curate run` refuses them; rename all but one of each):",
-            disc.collisions.len()
-        ));
-        for c in &disc.collisions {
-            let files: Vec<String> = c.files.iter().map(|f| f.display().to_string()).collect();
-            lines.push(format!("    {}: {}", c.key, files.join(", ")));
-        }
-    }
-    for l in lines {
-        if !out(format_args!("{l}")) {
-            break;
-        }
-    }
-    Ok(code)
 }
