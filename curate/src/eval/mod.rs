@@ -2,6 +2,7 @@
 //! dataset's class space, and the verifier's removal statistics (docs/curation.md, "`curate eval`").
 
 pub mod gt;
+mod verifier;
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -17,6 +18,7 @@ use crate::pipeline::{Mode, plan};
 use crate::stages::export::{LabelSource, label_source};
 use crate::vocab::Vocabulary;
 use crate::workdir::WorkDir;
+pub use verifier::VerifierStats;
 
 /// Options of `curate eval`.
 #[derive(Debug, Clone)]
@@ -46,35 +48,6 @@ pub struct ClassScore {
     pub acc: Option<f64>,
     /// Ground-truth pixels.
     pub gt_pixels: u64,
-}
-
-/// Verifier quality (paper Table "ablation_curation").
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct VerifierStats {
-    /// Labelled masks whose label differs from the ground-truth majority class inside them.
-    pub mislabeled: u64,
-    /// Of those, removed by the verifier.
-    pub wrong_removed: u64,
-    /// Labelled masks whose label is right.
-    pub correct: u64,
-    /// Of those, removed by the verifier.
-    pub correct_removed: u64,
-    /// wrong_removed / mislabeled.
-    pub wrong_removed_fraction: Option<f64>,
-    /// correct_removed / correct.
-    pub correct_removed_fraction: Option<f64>,
-    /// Masks that took another class from the class question (`verify.on_incorrect =
-    /// "relabel"`, `verify.label_unlabelled`) whose new class is the ground truth's.
-    pub relabelled_right: u64,
-    /// Those whose new class is not.
-    pub relabelled_wrong: u64,
-    /// Masks without a right label after `match` (mislabelled or unlabelled) that carry the
-    /// right one after `verify`.
-    pub recovered: u64,
-    /// Masks judged Incorrect that the class question kept under their own label.
-    pub reconfirmed: u64,
-    /// Of those, the ones whose label is right (a judge's error undone).
-    pub reconfirmed_right: u64,
 }
 
 /// The result, as `--json` prints it.
@@ -130,19 +103,7 @@ pub enum EvalError {
 /// effective configuration): only items whose scored stage is fresh count.
 pub fn evaluate(opts: &EvalOptions, config: &Config) -> Result<EvalReport, EvalError> {
     let space = ClassSpace::load(&opts.dataset, &opts.vocab, opts.gt_classes.as_deref())?;
-    let selected: Vec<usize> = if opts.classes == "all" {
-        (0..space.classes.len()).collect()
-    } else {
-        let names = space.subsets.get(&opts.classes).ok_or_else(|| {
-            EvalError::Usage(format!(
-                "--classes {}: {} has no such subset (known: all{})",
-                opts.classes,
-                space.name,
-                space.subsets.keys().map(|k| format!(", {k}")).collect::<String>()
-            ))
-        })?;
-        names.iter().filter_map(|n| space.classes.iter().position(|c| c == n)).collect()
-    };
+    let selected = selected_classes(&space, &opts.classes)?;
     let work = WorkDir::new(&opts.out);
     let stages = plan(config, &Mode::Evaluate, &work)?;
     let items: Vec<ItemStates> = {
@@ -178,19 +139,7 @@ pub fn evaluate(opts: &EvalOptions, config: &Config) -> Result<EvalReport, EvalE
     // conf[g][p]: g dataset class, p dataset class or n (= unlabelled / unmapped).
     let mut conf = vec![vec![0u64; n + 1]; n];
     let mut images = 0;
-    let mut verifier = VerifierStats {
-        mislabeled: 0,
-        wrong_removed: 0,
-        correct: 0,
-        correct_removed: 0,
-        wrong_removed_fraction: None,
-        correct_removed_fraction: None,
-        relabelled_right: 0,
-        relabelled_wrong: 0,
-        recovered: 0,
-        reconfirmed: 0,
-        reconfirmed_right: 0,
-    };
+    let mut verifier = VerifierStats::default();
     let mut verifier_seen = false;
     let is_selected: Vec<bool> = (0..n).map(|c| selected.contains(&c)).collect();
     let (w, h) = (config.erp.width, config.erp.width / 2);
@@ -220,59 +169,7 @@ pub fn evaluate(opts: &EvalOptions, config: &Config) -> Result<EvalReport, EvalE
         // is fresh for this item.
         if item.state_of(artifacts::VERDICTS.stage()).is_none() {
             verifier_seen = true;
-            let verdicts = artifacts::VERDICTS.read(item)?;
-            let masks = artifacts::MASKS.read(item)?;
-            let by_id: BTreeMap<u32, &crate::stages::sam3::MaskRecord> =
-                masks.iter().map(|m| (m.id, m)).collect();
-            // The ground truth's majority class inside a mask, if it has ground truth.
-            let majority_of = |id: u32| -> Result<Option<u8>, EvalError> {
-                let Some(m) = by_id.get(&id) else { return Ok(None) };
-                let bits = m.decode().map_err(|detail| {
-                    EvalError::Usage(format!("{key}: masks.json mask {id}: {detail}"))
-                })?;
-                let mut hist = vec![0u64; n];
-                for (x, y) in bits.pixels() {
-                    let g = gt[(y * w + x) as usize];
-                    if g != 255 {
-                        hist[g as usize] += 1;
-                    }
-                }
-                let best =
-                    hist.iter().enumerate().max_by_key(|(i, c)| (**c, std::cmp::Reverse(*i)));
-                Ok(best.filter(|(_, c)| **c > 0).map(|(g, _)| g as u8))
-            };
-            let maps_to = |label: u32| space.from_vocab.get(label as usize).copied().flatten();
-            for v in &verdicts {
-                let Some(majority) = majority_of(v.mask)? else { continue };
-                let right = maps_to(v.label_id) == Some(majority);
-                if right {
-                    verifier.correct += 1;
-                    verifier.correct_removed += u64::from(v.removed);
-                } else {
-                    verifier.mislabeled += 1;
-                    verifier.wrong_removed += u64::from(v.removed);
-                }
-                let new = v.relabel.as_ref().and_then(|r| r.label_id);
-                if new == Some(v.label_id) {
-                    verifier.reconfirmed += 1;
-                    verifier.reconfirmed_right += u64::from(right);
-                } else if let Some(new) = new {
-                    let now_right = maps_to(new) == Some(majority);
-                    verifier.relabelled_right += u64::from(now_right);
-                    verifier.relabelled_wrong += u64::from(!now_right);
-                    verifier.recovered += u64::from(now_right && !right);
-                }
-            }
-            if artifacts::LABELLED.path(&item.dir).is_file() {
-                for l in artifacts::LABELLED.read(item)? {
-                    let Some(new) = l.answer.label_id else { continue };
-                    let Some(majority) = majority_of(l.mask)? else { continue };
-                    let now_right = maps_to(new) == Some(majority);
-                    verifier.relabelled_right += u64::from(now_right);
-                    verifier.relabelled_wrong += u64::from(!now_right);
-                    verifier.recovered += u64::from(now_right);
-                }
-            }
+            verifier.add_item(item, &gt, w, &space)?;
         }
     }
     if images == 0 {
@@ -287,23 +184,7 @@ pub fn evaluate(opts: &EvalOptions, config: &Config) -> Result<EvalReport, EvalE
             }
         )));
     }
-    let mut per_class = BTreeMap::new();
-    let (mut ious, mut accs) = (Vec::new(), Vec::new());
-    for &c in &selected {
-        let gt_pixels: u64 = conf[c].iter().sum();
-        let tp = conf[c][c];
-        let fp: u64 = (0..n).filter(|&g| g != c).map(|g| conf[g][c]).sum();
-        let (iou, acc) = if gt_pixels == 0 {
-            (None, None)
-        } else {
-            let iou = tp as f64 / (gt_pixels + fp) as f64;
-            let acc = tp as f64 / gt_pixels as f64;
-            ious.push(iou);
-            accs.push(acc);
-            (Some(iou), Some(acc))
-        };
-        per_class.insert(space.classes[c].clone(), ClassScore { iou, acc, gt_pixels });
-    }
+    let (per_class, ious, accs) = class_scores(&conf, &selected, &space);
     let mean = |v: &[f64]| if v.is_empty() { 0.0 } else { v.iter().sum::<f64>() / v.len() as f64 };
     let frac = |a: u64, b: u64| (b > 0).then(|| a as f64 / b as f64);
     verifier.wrong_removed_fraction = frac(verifier.wrong_removed, verifier.mislabeled);
@@ -319,6 +200,50 @@ pub fn evaluate(opts: &EvalOptions, config: &Config) -> Result<EvalReport, EvalE
         verifier: verifier_seen.then_some(verifier),
         not_fresh,
     })
+}
+
+/// The dataset classes `--classes` names: all, or a subset of the class space.
+fn selected_classes(space: &ClassSpace, classes: &str) -> Result<Vec<usize>, EvalError> {
+    if classes == "all" {
+        return Ok((0..space.classes.len()).collect());
+    }
+    let names = space.subsets.get(classes).ok_or_else(|| {
+        EvalError::Usage(format!(
+            "--classes {}: {} has no such subset (known: all{})",
+            classes,
+            space.name,
+            space.subsets.keys().map(|k| format!(", {k}")).collect::<String>()
+        ))
+    })?;
+    Ok(names.iter().filter_map(|n| space.classes.iter().position(|c| c == n)).collect())
+}
+
+/// Per-class IoU and accuracy from the confusion counts `conf[g][p]`, with the IoUs and
+/// accuracies of the classes that have ground-truth pixels (for the means).
+fn class_scores(
+    conf: &[Vec<u64>],
+    selected: &[usize],
+    space: &ClassSpace,
+) -> (BTreeMap<String, ClassScore>, Vec<f64>, Vec<f64>) {
+    let n = space.classes.len();
+    let mut per_class = BTreeMap::new();
+    let (mut ious, mut accs) = (Vec::new(), Vec::new());
+    for &c in selected {
+        let gt_pixels: u64 = conf[c].iter().sum();
+        let tp = conf[c][c];
+        let fp: u64 = (0..n).filter(|&g| g != c).map(|g| conf[g][c]).sum();
+        let (iou, acc) = if gt_pixels == 0 {
+            (None, None)
+        } else {
+            let iou = tp as f64 / (gt_pixels + fp) as f64;
+            let acc = tp as f64 / gt_pixels as f64;
+            ious.push(iou);
+            accs.push(acc);
+            (Some(iou), Some(acc))
+        };
+        per_class.insert(space.classes[c].clone(), ClassScore { iou, acc, gt_pixels });
+    }
+    (per_class, ious, accs)
 }
 
 /// The human-readable table.
