@@ -2,18 +2,22 @@
 //! building sessions once per run with the configured execution providers, and checking a
 //! graph's tensors against the contract before any work.
 
+mod contract;
 pub mod npy;
 pub mod onnx_graph;
 pub mod preprocess;
+mod runtime;
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Mutex, OnceLock};
 
 use ort::session::Session;
-use ort::value::ValueType;
 
 use crate::config::{Provider, RuntimeConfig};
+use contract::dtype_name;
+pub use contract::{Contract, Expect, TensorSpec};
+pub use runtime::{OrtRuntime, library_candidates, runtime};
 
 /// Why a model cannot be used. All of these stop a run before any work.
 #[derive(Debug, thiserror::Error)]
@@ -59,254 +63,6 @@ pub enum ModelError {
         /// ONNX Runtime's message.
         detail: String,
     },
-}
-
-/// The loaded ONNX Runtime.
-pub struct OrtRuntime {
-    /// The library file.
-    pub library: PathBuf,
-    /// Its version string.
-    pub version: String,
-    env: ort::environment::Environment,
-}
-
-static RUNTIME: OnceLock<Result<OrtRuntime, String>> = OnceLock::new();
-
-const INSTALL_HINT: &str = "Install it with `python3 -m pip install onnxruntime==1.31.1` (or `onnxruntime-gpu` \
-     for CUDA) and point ORT_DYLIB_PATH (or runtime.onnxruntime in the config) at \
-     <site-packages>/onnxruntime/capi/libonnxruntime.so.1.31.1; `make setup` installs it into the project's .venv";
-
-/// Candidate library locations, in the documented order.
-pub fn library_candidates(cfg: &RuntimeConfig) -> Vec<(String, PathBuf)> {
-    let mut out = Vec::new();
-    if !cfg.onnxruntime.as_os_str().is_empty() {
-        out.push(("runtime.onnxruntime".into(), cfg.onnxruntime.clone()));
-    }
-    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH").filter(|p| !p.is_empty()) {
-        out.push(("ORT_DYLIB_PATH".into(), PathBuf::from(p)));
-    }
-    let mut venvs: Vec<(String, PathBuf)> = Vec::new();
-    // The project's local venv: next to the working directory, or above the binary
-    // (target/release/curate → ../../.venv).
-    if let Ok(cwd) = std::env::current_dir() {
-        venvs.push(("project .venv".into(), cwd.join(".venv")));
-    }
-    if let Ok(exe) = std::env::current_exe() {
-        for up in exe.ancestors().skip(1).take(4) {
-            venvs.push(("project .venv".into(), up.join(".venv")));
-        }
-    }
-    for var in ["VIRTUAL_ENV", "CONDA_PREFIX"] {
-        if let Some(p) = std::env::var_os(var) {
-            venvs.push((format!("${var}"), PathBuf::from(p)));
-        }
-    }
-    if let Some(home) = std::env::var_os("HOME") {
-        venvs.push(("user site-packages".into(), PathBuf::from(home).join(".local")));
-    }
-    venvs.push(("system".into(), PathBuf::from("/usr/local")));
-    venvs.push(("system".into(), PathBuf::from("/usr")));
-    for (label, root) in venvs {
-        for lib in ["lib", "lib64"] {
-            let Ok(entries) = std::fs::read_dir(root.join(lib)) else { continue };
-            let mut pythons: Vec<PathBuf> = entries
-                .flatten()
-                .map(|e| e.path())
-                .filter(|p| {
-                    p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("python3"))
-                })
-                .collect();
-            pythons.sort();
-            for py in pythons {
-                for pkgs in ["site-packages", "dist-packages"] {
-                    let capi = py.join(pkgs).join("onnxruntime/capi");
-                    if let Ok(files) = std::fs::read_dir(&capi) {
-                        let mut libs: Vec<PathBuf> = files
-                            .flatten()
-                            .map(|e| e.path())
-                            .filter(|p| {
-                                p.file_name().is_some_and(|n| {
-                                    n.to_string_lossy().starts_with("libonnxruntime.so")
-                                })
-                            })
-                            .collect();
-                        // The fully versioned name first (libonnxruntime.so.1.31.1).
-                        libs.sort_by_key(|p| std::cmp::Reverse(p.as_os_str().len()));
-                        if let Some(l) = libs.into_iter().next() {
-                            out.push((label.clone(), l));
-                        }
-                    }
-                }
-            }
-        }
-    }
-    out
-}
-
-/// Loads ONNX Runtime once per process (the first configuration wins).
-pub fn runtime(cfg: &RuntimeConfig) -> Result<&'static OrtRuntime, ModelError> {
-    RUNTIME
-        .get_or_init(|| {
-            let candidates = library_candidates(cfg);
-            let Some((source, path)) = candidates.iter().find(|(src, p)| {
-                p.exists() || src == "runtime.onnxruntime" || src == "ORT_DYLIB_PATH"
-            }) else {
-                return Err(format!("ONNX Runtime (libonnxruntime) not found. {INSTALL_HINT}"));
-            };
-            if !path.exists() {
-                return Err(format!(
-                    "{source} points at {}, which does not exist. {INSTALL_HINT}",
-                    path.display()
-                ));
-            }
-            let builder = ort::init_from(path).map_err(|e| {
-                format!(
-                    "loading ONNX Runtime from {} ({source}): {e}. {INSTALL_HINT}",
-                    path.display()
-                )
-            })?;
-            let env =
-                builder.with_name("curate").with_telemetry(false).build().map_err(|e| {
-                    format!("initialising ONNX Runtime from {}: {e}", path.display())
-                })?;
-            let version = ort::info().to_string();
-            Ok(OrtRuntime { library: path.clone(), version, env })
-        })
-        .as_ref()
-        .map_err(|e| ModelError::Runtime(e.clone()))
-}
-
-/// A tensor of a graph's interface: name, element type, shape (−1 = dynamic).
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct TensorSpec {
-    /// Name.
-    pub name: String,
-    /// Element type, e.g. `f32`, `i64`.
-    pub dtype: String,
-    /// Dimensions, −1 when dynamic.
-    pub shape: Vec<i64>,
-    /// The graph's symbolic name of each dimension (empty when it has none).
-    pub symbols: Vec<String>,
-}
-
-impl TensorSpec {
-    /// The shape with symbolic dimensions by name, e.g. `[1, num_points, 3]` (`?` for a
-    /// dynamic dimension without a name).
-    pub fn shape_text(&self) -> String {
-        let dims: Vec<String> = self
-            .shape
-            .iter()
-            .enumerate()
-            .map(|(i, d)| match (d, self.symbols.get(i).filter(|s| !s.is_empty())) {
-                (d, _) if *d >= 0 => d.to_string(),
-                (_, Some(sym)) => sym.clone(),
-                _ => "?".into(),
-            })
-            .collect();
-        format!("[{}]", dims.join(", "))
-    }
-}
-
-impl std::fmt::Display for TensorSpec {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let dims: Vec<String> =
-            self.shape.iter().map(|d| if *d < 0 { "?".into() } else { d.to_string() }).collect();
-        write!(f, "{} {}[{}]", self.name, self.dtype, dims.join(","))
-    }
-}
-
-/// What the contract requires of one tensor: dims `None` are free.
-#[derive(Debug, Clone)]
-pub struct Expect {
-    /// Name.
-    pub name: &'static str,
-    /// Element type.
-    pub dtype: &'static str,
-    /// Required dimensions (`None` = any); the length is the rank.
-    pub dims: Vec<Option<i64>>,
-}
-
-impl Expect {
-    /// An `f32` tensor.
-    pub fn f32(name: &'static str, dims: Vec<Option<i64>>) -> Self {
-        Self { name, dtype: "f32", dims }
-    }
-}
-
-impl std::fmt::Display for Expect {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let dims: Vec<String> =
-            self.dims.iter().map(|d| d.map_or("?".into(), |v| v.to_string())).collect();
-        write!(f, "{} {}[{}]", self.name, self.dtype, dims.join(","))
-    }
-}
-
-/// A graph interface curate knows: the tensors a stage binds by name. Outputs beyond these
-/// are allowed (never read); inputs beyond these and the optional ones are not (a run could
-/// not feed them).
-#[derive(Debug, Clone)]
-pub struct Contract {
-    /// Which graph, e.g. "SAM3 vision encoder".
-    pub what: &'static str,
-    /// Required inputs.
-    pub inputs: Vec<Expect>,
-    /// Required outputs.
-    pub outputs: Vec<Expect>,
-    /// Inputs the stage feeds when the graph declares them.
-    pub optional_inputs: Vec<&'static str>,
-}
-
-impl Contract {
-    /// What keeps a graph with these tensors from fitting, one line each (empty: it fits).
-    pub fn problems(&self, inputs: &[TensorSpec], outputs: &[TensorSpec]) -> Vec<String> {
-        let mut problems = Vec::new();
-        for (kind, expected, found) in
-            [("input", &self.inputs, inputs), ("output", &self.outputs, outputs)]
-        {
-            for e in expected {
-                match found.iter().find(|f| f.name == e.name) {
-                    None => problems.push(format!("missing {kind} `{e}`")),
-                    Some(f) => {
-                        let rank_ok = f.shape.len() == e.dims.len();
-                        let dims_ok = rank_ok
-                            && e.dims
-                                .iter()
-                                .zip(&f.shape)
-                                .all(|(want, got)| want.is_none_or(|w| *got < 0 || *got == w));
-                        if f.dtype != e.dtype || !dims_ok {
-                            problems.push(format!("{kind} expected `{e}`, found `{f}`"));
-                        }
-                    }
-                }
-            }
-        }
-        for f in inputs {
-            if !self.inputs.iter().any(|e| e.name == f.name)
-                && !self.optional_inputs.contains(&f.name.as_str())
-            {
-                problems.push(format!("unexpected input `{f}`"));
-            }
-        }
-        problems
-    }
-}
-
-fn dtype_name(t: &ValueType) -> (String, Vec<i64>, Vec<String>) {
-    match t {
-        ValueType::Tensor { ty, shape, dimension_symbols } => {
-            let name = match format!("{ty:?}").as_str() {
-                "Float32" => "f32".to_string(),
-                "Float16" => "f16".to_string(),
-                "Int64" => "i64".to_string(),
-                "Int32" => "i32".to_string(),
-                "Uint8" => "u8".to_string(),
-                "Bool" => "bool".to_string(),
-                other => other.to_lowercase(),
-            };
-            (name, shape.iter().copied().collect(), dimension_symbols.iter().cloned().collect())
-        }
-        other => (format!("{other:?}"), Vec::new(), Vec::new()),
-    }
 }
 
 /// A loaded graph: one session per run, shared by all items (inference is serialised;
