@@ -260,138 +260,143 @@ struct CocoPanoptic<'a> {
 pub(super) fn write_format_index(dir: &Path, ctx: &IndexCtx<'_>) -> Result<(), PackError> {
     let fmt = ctx.opts.format;
     match fmt {
-        PackFormat::Hf => {
-            // Parquet shards carry the metadata columns themselves.
-            for split in Split::ALL.into_iter().filter(|_| ctx.shards.is_none()) {
-                let s = fmt.split_dir(split);
-                let mut text = String::new();
-                for item in ctx.items.iter().filter(|i| i.split == split) {
-                    let r = &item.states.record;
-                    let pose = match &r.pose {
-                        Some(p) => serde_json::to_string(p)
-                            .map_err(|source| PackError::Json { what: "a pose", source })?,
-                        None => String::new(),
-                    };
-                    let row = HfRow {
-                        file_name: format!("images/{}.{}", item.name, item.image.ext()),
-                        label_file_name: format!("labels/{}.png", item.name),
-                        dataset: &r.dataset,
-                        scene_id: &r.scene_id,
-                        image_id: &r.image_id,
-                        pose,
-                    };
-                    text.push_str(
-                        &serde_json::to_string(&row)
-                            .map_err(|source| PackError::Json { what: "metadata.jsonl", source })?,
-                    );
-                    text.push('\n');
-                }
-                // An empty split gets no folder: `datasets` then has no such split.
-                if !text.is_empty() {
-                    write_atomic(&dir.join(format!("{s}/metadata.jsonl")), text.as_bytes())?;
-                }
-            }
-            // transformers' `id2label`: string keys, written in id order (a sorted map of
-            // strings would put "10" before "2").
-            let mut text = String::from("{\n");
-            for (id, name) in ctx.vocab.names().iter().enumerate() {
-                let name = serde_json::to_string(name)
-                    .map_err(|source| PackError::Json { what: "id2label.json", source })?;
-                let comma = if id + 1 < ctx.vocab.len() { "," } else { "" };
-                text.push_str(&format!("  \"{id}\": {name}{comma}\n"));
-            }
-            text.push_str("}\n");
-            write_atomic(&dir.join("id2label.json"), text.as_bytes())?;
-        }
+        PackFormat::Hf => write_hf_index(dir, ctx)?,
         PackFormat::Mmseg => {
             let text = super::mmseg::config(ctx.items, ctx.vocab);
             write_atomic(&dir.join("mmseg_config.py"), text.as_bytes())?;
         }
         PackFormat::Voc => super::voc::write_index(dir, ctx.items, ctx.written, ctx.vocab)?,
         PackFormat::LabelStudio => super::labelstudio::write_index(dir, ctx.written, ctx.vocab)?,
-        PackFormat::CocoPanoptic => {
-            let categories = panoptic::categories(ctx.vocab, ctx.stuff);
-            for split in Split::ALL {
-                let s = fmt.split_dir(split);
-                let mut images = Vec::new();
-                let mut annotations = Vec::new();
-                let mut objects = Vec::new();
-                // Ids over the whole pack (items are in name order), not per split.
-                let chosen = ctx
-                    .items
-                    .iter()
-                    .zip(ctx.written)
-                    .enumerate()
-                    .filter(|(_, (i, _))| i.split == split);
-                for (n, (item, w)) in chosen {
-                    let r = &item.states.record;
-                    images.push(CocoImage {
-                        id: n + 1,
-                        file_name: format!("{}.{}", item.name, item.image.ext()),
-                        width: item.label_w,
-                        height: item.label_h,
-                        dataset: &r.dataset,
-                        scene_id: &r.scene_id,
-                        source_image_id: &r.image_id,
-                        pose: r.pose.as_ref(),
-                    });
-                    for (seg, rle) in &w.rles {
-                        let Some(info) = w.segments.iter().find(|s| s.id == *seg) else { continue };
-                        objects.push(CocoInstance {
-                            // Unique over the pack: image id × 2^20 + segment id.
-                            id: ((n as u64 + 1) << 20) + u64::from(*seg),
-                            image_id: n + 1,
-                            category_id: info.category_id,
-                            segmentation: rle,
-                            area: info.area,
-                            bbox: info.bbox,
-                            iscrowd: info.iscrowd,
-                        });
-                    }
-                    annotations.push(CocoAnnotation {
-                        image_id: n + 1,
-                        file_name: format!("{}.png", item.name),
-                        segments_info: &w.segments,
-                    });
-                }
-                let info = || CocoInfo {
-                    description: format!("curate pack ({} labels), {s} split", ctx.source.name()),
-                    version: crate::store::TOOL_VERSION,
-                };
-                let instances = CocoInstances {
-                    info: info(),
-                    licenses: Vec::new(),
-                    images: &images,
-                    annotations: objects,
-                    categories: categories.iter().filter(|c| c.isthing == 1).collect(),
-                };
-                let rel = format!("annotations/instances_{s}.json");
-                write_atomic(&dir.join(&rel), &json_bytes("instances json", &instances)?)?;
-                let json = CocoPanoptic {
-                    info: info(),
-                    licenses: Vec::new(),
-                    images,
-                    annotations,
-                    categories: &categories,
-                };
-                let rel = format!("annotations/panoptic_{s}.json");
-                write_atomic(&dir.join(&rel), &json_bytes("panoptic json", &json)?)?;
-                // The folders exist even for an empty split.
-                for d in [
-                    format!("annotations/panoptic_{s}"),
-                    format!("annotations/panoptic_semseg_{s}"),
-                    format!("annotations/panoptic_stuff_{s}"),
-                    s.to_string(),
-                ] {
-                    std::fs::create_dir_all(dir.join(&d)).map_err(|source| {
-                        crate::store::StoreError {
-                            action: "creating directory",
-                            path: dir.join(&d),
-                            source,
-                        }
-                    })?;
-                }
+        PackFormat::CocoPanoptic => write_coco_index(dir, ctx)?,
+    }
+    Ok(())
+}
+
+/// hf: each split's `metadata.jsonl` (unless parquet shards carry the columns) and
+/// `id2label.json`.
+fn write_hf_index(dir: &Path, ctx: &IndexCtx<'_>) -> Result<(), PackError> {
+    let fmt = ctx.opts.format;
+    // Parquet shards carry the metadata columns themselves.
+    for split in Split::ALL.into_iter().filter(|_| ctx.shards.is_none()) {
+        let s = fmt.split_dir(split);
+        let mut text = String::new();
+        for item in ctx.items.iter().filter(|i| i.split == split) {
+            let r = &item.states.record;
+            let pose = match &r.pose {
+                Some(p) => serde_json::to_string(p)
+                    .map_err(|source| PackError::Json { what: "a pose", source })?,
+                None => String::new(),
+            };
+            let row = HfRow {
+                file_name: format!("images/{}.{}", item.name, item.image.ext()),
+                label_file_name: format!("labels/{}.png", item.name),
+                dataset: &r.dataset,
+                scene_id: &r.scene_id,
+                image_id: &r.image_id,
+                pose,
+            };
+            text.push_str(
+                &serde_json::to_string(&row)
+                    .map_err(|source| PackError::Json { what: "metadata.jsonl", source })?,
+            );
+            text.push('\n');
+        }
+        // An empty split gets no folder: `datasets` then has no such split.
+        if !text.is_empty() {
+            write_atomic(&dir.join(format!("{s}/metadata.jsonl")), text.as_bytes())?;
+        }
+    }
+    // transformers' `id2label`: string keys, written in id order (a sorted map of
+    // strings would put "10" before "2").
+    let mut text = String::from("{\n");
+    for (id, name) in ctx.vocab.names().iter().enumerate() {
+        let name = serde_json::to_string(name)
+            .map_err(|source| PackError::Json { what: "id2label.json", source })?;
+        let comma = if id + 1 < ctx.vocab.len() { "," } else { "" };
+        text.push_str(&format!("  \"{id}\": {name}{comma}\n"));
+    }
+    text.push_str("}\n");
+    write_atomic(&dir.join("id2label.json"), text.as_bytes())?;
+    Ok(())
+}
+
+/// coco-panoptic: per split the panoptic and the instances JSON, and the folders.
+fn write_coco_index(dir: &Path, ctx: &IndexCtx<'_>) -> Result<(), PackError> {
+    let fmt = ctx.opts.format;
+    let categories = panoptic::categories(ctx.vocab, ctx.stuff);
+    for split in Split::ALL {
+        let s = fmt.split_dir(split);
+        let mut images = Vec::new();
+        let mut annotations = Vec::new();
+        let mut objects = Vec::new();
+        // Ids over the whole pack (items are in name order), not per split.
+        let chosen =
+            ctx.items.iter().zip(ctx.written).enumerate().filter(|(_, (i, _))| i.split == split);
+        for (n, (item, w)) in chosen {
+            let r = &item.states.record;
+            images.push(CocoImage {
+                id: n + 1,
+                file_name: format!("{}.{}", item.name, item.image.ext()),
+                width: item.label_w,
+                height: item.label_h,
+                dataset: &r.dataset,
+                scene_id: &r.scene_id,
+                source_image_id: &r.image_id,
+                pose: r.pose.as_ref(),
+            });
+            for (seg, rle) in &w.rles {
+                let Some(info) = w.segments.iter().find(|s| s.id == *seg) else { continue };
+                objects.push(CocoInstance {
+                    // Unique over the pack: image id × 2^20 + segment id.
+                    id: ((n as u64 + 1) << 20) + u64::from(*seg),
+                    image_id: n + 1,
+                    category_id: info.category_id,
+                    segmentation: rle,
+                    area: info.area,
+                    bbox: info.bbox,
+                    iscrowd: info.iscrowd,
+                });
             }
+            annotations.push(CocoAnnotation {
+                image_id: n + 1,
+                file_name: format!("{}.png", item.name),
+                segments_info: &w.segments,
+            });
+        }
+        let info = || CocoInfo {
+            description: format!("curate pack ({} labels), {s} split", ctx.source.name()),
+            version: crate::store::TOOL_VERSION,
+        };
+        let instances = CocoInstances {
+            info: info(),
+            licenses: Vec::new(),
+            images: &images,
+            annotations: objects,
+            categories: categories.iter().filter(|c| c.isthing == 1).collect(),
+        };
+        let rel = format!("annotations/instances_{s}.json");
+        write_atomic(&dir.join(&rel), &json_bytes("instances json", &instances)?)?;
+        let json = CocoPanoptic {
+            info: info(),
+            licenses: Vec::new(),
+            images,
+            annotations,
+            categories: &categories,
+        };
+        let rel = format!("annotations/panoptic_{s}.json");
+        write_atomic(&dir.join(&rel), &json_bytes("panoptic json", &json)?)?;
+        // The folders exist even for an empty split.
+        for d in [
+            format!("annotations/panoptic_{s}"),
+            format!("annotations/panoptic_semseg_{s}"),
+            format!("annotations/panoptic_stuff_{s}"),
+            s.to_string(),
+        ] {
+            std::fs::create_dir_all(dir.join(&d)).map_err(|source| crate::store::StoreError {
+                action: "creating directory",
+                path: dir.join(&d),
+                source,
+            })?;
         }
     }
     Ok(())
