@@ -7,6 +7,7 @@
 
 pub mod assets;
 pub mod collect;
+mod item;
 pub mod render;
 
 use std::collections::BTreeMap;
