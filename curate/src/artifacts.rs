@@ -1,8 +1,9 @@
-//! The artifact catalogue: every file a stage writes for an item, with its stage, its path
-//! inside the stage directory and how it is decoded. Stages write through these names and
-//! downstream stages, `audit` and `eval` read through them; a read checks that the stage
-//! that wrote the file is fresh for the item, so nobody reads a stale or half-written
-//! result by accident.
+//! The artifact machinery: an [`Artifact<C>`] names one file a stage writes for an item (its
+//! stage, its path inside the stage directory) and its codec `C`, which both encodes what the
+//! stage writes ([`Encode`], through `StageWriter::put`) and decodes what readers get. Each
+//! stage declares its own artifacts in its module; downstream stages, `audit`, `eval` and
+//! `pack` read through those declarations, and a read checks that the stage that wrote the
+//! file is fresh for the item, so nobody reads a stale or half-written result by accident.
 
 use std::borrow::Cow;
 use std::marker::PhantomData;
@@ -10,10 +11,9 @@ use std::path::{Path, PathBuf};
 
 use serde::de::DeserializeOwned;
 
-use crate::imageio::{decode_gray, decode_rgb_sized};
-use crate::records::{
-    Cameras, LabelledRecord, MaskRecord, Matches, Regions, VerdictRecord, VerifySummary,
-};
+use serde::Serialize;
+
+use crate::imageio::{ImageError, decode_gray, decode_rgb_sized, png_gray, png_gray16, png_rgb};
 use crate::stage_id::StageId;
 use projection::{Gray8, Rgb8};
 
@@ -79,8 +79,89 @@ pub struct Jsonl<T>(PhantomData<fn() -> T>);
 pub struct GrayPng;
 /// A 16-bit grey PNG (instance and component ids).
 pub struct Gray16Png;
-/// An RGB image (crops).
+/// An RGB image (crops), written as PNG.
 pub struct RgbImage;
+/// Bytes the stage encoded itself (the verifier's crops, PNG or JPEG as it sent them).
+pub struct Bytes;
+
+/// Why an artifact could not be encoded.
+#[derive(Debug, thiserror::Error)]
+pub enum EncodeError {
+    /// An image encoder failed (the item fails).
+    #[error(transparent)]
+    Image(#[from] ImageError),
+    /// A value did not serialise (a bug: the run stops).
+    #[error("serialising {rel}: {source}")]
+    Json {
+        /// The artifact.
+        rel: String,
+        /// The serialiser's error.
+        source: serde_json::Error,
+    },
+}
+
+/// A codec that encodes `V` into an artifact's bytes: the one encoding of that file.
+pub trait Encode<V: ?Sized> {
+    /// The bytes of `value` for the artifact at `rel`.
+    fn encode(rel: &str, value: &V) -> Result<Vec<u8>, EncodeError>;
+}
+
+/// Pretty JSON, stable key order, trailing newline.
+impl<T: Serialize> Encode<T> for Json<T> {
+    fn encode(rel: &str, value: &T) -> Result<Vec<u8>, EncodeError> {
+        let mut v = serde_json::to_vec_pretty(value)
+            .map_err(|source| EncodeError::Json { rel: rel.into(), source })?;
+        v.push(b'\n');
+        Ok(v)
+    }
+}
+
+/// One compact JSON value per line, each line ending in a newline.
+impl<T: Serialize> Encode<[T]> for Jsonl<T> {
+    fn encode(rel: &str, values: &[T]) -> Result<Vec<u8>, EncodeError> {
+        let mut out = Vec::new();
+        for v in values {
+            serde_json::to_writer(&mut out, v)
+                .map_err(|source| EncodeError::Json { rel: rel.into(), source })?;
+            out.push(b'\n');
+        }
+        Ok(out)
+    }
+}
+
+impl Encode<Gray8> for GrayPng {
+    fn encode(rel: &str, img: &Gray8) -> Result<Vec<u8>, EncodeError> {
+        Ok(png_gray(rel, img)?)
+    }
+}
+
+/// A 16-bit id map to write: `width × height` values, row-major.
+pub struct IdMap<'a> {
+    /// Width.
+    pub width: u32,
+    /// Height.
+    pub height: u32,
+    /// The ids.
+    pub ids: &'a [u16],
+}
+
+impl Encode<IdMap<'_>> for Gray16Png {
+    fn encode(rel: &str, map: &IdMap<'_>) -> Result<Vec<u8>, EncodeError> {
+        Ok(png_gray16(rel, map.width, map.height, map.ids)?)
+    }
+}
+
+impl Encode<Rgb8> for RgbImage {
+    fn encode(rel: &str, img: &Rgb8) -> Result<Vec<u8>, EncodeError> {
+        Ok(png_rgb(rel, img)?)
+    }
+}
+
+impl Encode<[u8]> for Bytes {
+    fn encode(_rel: &str, bytes: &[u8]) -> Result<Vec<u8>, EncodeError> {
+        Ok(bytes.to_vec())
+    }
+}
 
 /// One artifact of a stage: `<item>/<stage>/<rel>`, decoded as `C`.
 pub struct Artifact<C> {
@@ -113,6 +194,14 @@ impl<C> Artifact<C> {
     /// Its path relative to the item directory (`sam3/masks.json`).
     pub fn item_rel(&self) -> String {
         format!("{}/{}", self.stage.name(), self.rel)
+    }
+
+    /// The bytes of `value` in this artifact's encoding.
+    pub fn encode<V: ?Sized>(&self, value: &V) -> Result<Vec<u8>, EncodeError>
+    where
+        C: Encode<V>,
+    {
+        C::encode(&self.rel, value)
     }
 
     /// Its path for the item at `item_dir`.
@@ -229,61 +318,4 @@ impl Artifact<RgbImage> {
         decode_rgb_sized(&path, width, height)
             .map_err(|e| self.unreadable(item, &path, e.to_string()))
     }
-}
-
-/// `project/cameras.json`.
-pub static CAMERAS: Artifact<Json<Cameras>> = Artifact::new(StageId::Project, "cameras.json");
-
-/// `project/crops/NN.png`.
-pub fn crop(index: usize) -> Artifact<RgbImage> {
-    Artifact::indexed(StageId::Project, format!("crops/{index:02}.png"))
-}
-
-/// `sam3/masks.json`.
-pub static MASKS: Artifact<Json<Vec<MaskRecord>>> = Artifact::new(StageId::Sam3, "masks.json");
-
-/// `panst3r/regions.json`.
-pub static REGIONS: Artifact<Json<Regions>> = Artifact::new(StageId::Panst3r, "regions.json");
-
-/// `panst3r/regions/NN.png`: crop `index`'s label map.
-pub fn region_map(index: usize) -> Artifact<GrayPng> {
-    Artifact::indexed(StageId::Panst3r, format!("regions/{index:02}.png"))
-}
-
-/// `panst3r/regions/NN.ids.png`: crop `index`'s component ids (`regions = "components"`).
-pub fn region_ids(index: usize) -> Artifact<Gray16Png> {
-    Artifact::indexed(StageId::Panst3r, format!("regions/{index:02}.ids.png"))
-}
-
-/// `match/matches.json`.
-pub static MATCHES: Artifact<Json<Matches>> = Artifact::new(StageId::Match, "matches.json");
-/// `match/semantic_raw.png`: the splatted PanSt3R labels alone.
-pub static SEMANTIC_RAW: Artifact<GrayPng> = Artifact::new(StageId::Match, "semantic_raw.png");
-/// `match/semantic_matched.png`.
-pub static SEMANTIC_MATCHED: Artifact<GrayPng> =
-    Artifact::new(StageId::Match, "semantic_matched.png");
-/// `match/instances_matched.png`.
-pub static INSTANCES_MATCHED: Artifact<Gray16Png> =
-    Artifact::new(StageId::Match, "instances_matched.png");
-
-/// `verify/verdicts.jsonl`.
-pub static VERDICTS: Artifact<Jsonl<VerdictRecord>> =
-    Artifact::new(StageId::Verify, "verdicts.jsonl");
-/// `verify/labelled.jsonl`: unlabelled masks asked the class question
-/// (`verify.label_unlabelled`; absent otherwise).
-pub static LABELLED: Artifact<Jsonl<LabelledRecord>> =
-    Artifact::new(StageId::Verify, "labelled.jsonl");
-/// `verify/semantic_verified.png`.
-pub static SEMANTIC_VERIFIED: Artifact<GrayPng> =
-    Artifact::new(StageId::Verify, "semantic_verified.png");
-/// `verify/instances_verified.png`.
-pub static INSTANCES_VERIFIED: Artifact<Gray16Png> =
-    Artifact::new(StageId::Verify, "instances_verified.png");
-/// `verify/summary.json`.
-pub static VERIFY_SUMMARY: Artifact<Json<VerifySummary>> =
-    Artifact::new(StageId::Verify, "summary.json");
-
-/// `verify/crops/<mask>.<ext>`: the red-outlined crop shown to the verifier.
-pub fn verify_crop(mask: u32, ext: &str) -> Artifact<()> {
-    Artifact::indexed(StageId::Verify, format!("crops/{mask}.{ext}"))
 }

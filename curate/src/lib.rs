@@ -33,7 +33,6 @@ pub mod pack;
 pub mod pipeline;
 pub mod pool;
 pub mod progress;
-pub mod records;
 pub mod review;
 pub mod runner;
 pub mod share;

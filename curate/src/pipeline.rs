@@ -48,15 +48,24 @@ impl Mode {
     }
 }
 
+/// The configuration's class list (`vocabulary.classes`).
+pub fn vocabulary(config: &Config) -> Result<Vocabulary, LoadError> {
+    Vocabulary::load(&config.vocabulary.classes).map_err(LoadError::Config)
+}
+
 /// The stages of the pipeline this configuration enables, in order.
 pub fn specs(config: &Config) -> Result<Vec<StageSpec>, LoadError> {
-    let vocab = Vocabulary::load(&config.vocabulary.classes).map_err(LoadError::Config)?;
+    specs_with(config, &vocabulary(config)?)
+}
+
+/// [`specs`] with the class list already loaded.
+pub fn specs_with(config: &Config, vocab: &Vocabulary) -> Result<Vec<StageSpec>, LoadError> {
     let mut specs = vec![project::spec(config)?];
     if config.sam3.enabled {
         specs.push(sam3::spec(config)?);
     }
-    specs.push(panst3r::spec(config, &vocab)?);
-    specs.push(matching::spec(config, &vocab)?);
+    specs.push(panst3r::spec(config, vocab)?);
+    specs.push(matching::spec(config, vocab)?);
     // Without SAM3 masks there is nothing to verify.
     if config.verify.enabled && config.sam3.enabled {
         specs.push(verify::spec(config)?);
@@ -73,9 +82,20 @@ pub fn enabled(config: &Config) -> Result<Vec<StageId>, LoadError> {
 /// Plans the configuration's stages. The stages [`Mode::Load`] names are loaded here (their
 /// models checked, their server connected) before any work, in pipeline order.
 pub fn plan(config: &Config, mode: &Mode, work: &WorkDir) -> Result<Vec<Planned>, LoadError> {
+    plan_with(config, &vocabulary(config)?, mode, work)
+}
+
+/// [`plan`] with the class list already loaded (a run loads it once for the plan and the
+/// manifest).
+pub fn plan_with(
+    config: &Config,
+    vocab: &Vocabulary,
+    mode: &Mode,
+    work: &WorkDir,
+) -> Result<Vec<Planned>, LoadError> {
     let ctx = LoadCtx { config, work };
     let mut out = Vec::new();
-    for spec in specs(config)? {
+    for spec in specs_with(config, vocab)? {
         let (run, external) = if mode.loads(spec.id()) {
             // Load first: a missing model gets the stage's own message with its hint.
             let run = spec.load(&ctx)?;
@@ -86,6 +106,25 @@ pub fn plan(config: &Config, mode: &Mode, work: &WorkDir) -> Result<Vec<Planned>
         out.push(Planned { spec, external, run });
     }
     Ok(out)
+}
+
+/// Loads the stages of an evaluated plan that `ids` names and are not loaded yet, in
+/// pipeline order (their models checked and hashed, their server connected): the run's
+/// triage and its load share one plan, built once.
+pub fn load(
+    stages: &mut [Planned],
+    ids: &BTreeSet<StageId>,
+    config: &Config,
+    work: &WorkDir,
+) -> Result<(), LoadError> {
+    let ctx = LoadCtx { config, work };
+    for planned in stages.iter_mut().filter(|p| ids.contains(&p.id()) && p.run.is_none()) {
+        // Load first: a missing model gets the stage's own message with its hint.
+        let run = planned.spec.load(&ctx)?;
+        planned.external = hashes(work, planned.spec.models())?;
+        planned.run = Some(run);
+    }
+    Ok(())
 }
 
 fn hashes(work: &WorkDir, files: &[ModelFile]) -> Result<BTreeMap<String, String>, LoadError> {

@@ -8,7 +8,6 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use crate::artifacts;
 use crate::config::Config;
 use crate::datasets::ItemKey;
 use crate::overrides::{Action, ItemOverrides, Override, OverrideError, Provenance, append_log};
@@ -146,14 +145,16 @@ pub fn apply(
             .ok_or_else(|| fail("not an item of the form dataset/scene/image".into()))?;
         let dir = work.item_dir(&key);
         if !cache.contains_key(&d.item) {
-            let masks =
-                read_json::<Vec<crate::stages::sam3::MaskRecord>>(&artifacts::MASKS.path(&dir))
-                    .map_err(|e| {
-                        fail(format!("{e}; is this the work directory the report was made from?"))
-                    })?;
-            let matches =
-                read_json::<crate::stages::matching::Matches>(&artifacts::MATCHES.path(&dir))
-                    .map_err(|e| fail(e.to_string()))?;
+            let masks = read_json::<Vec<crate::stages::sam3::MaskRecord>>(
+                &crate::stages::sam3::MASKS.path(&dir),
+            )
+            .map_err(|e| {
+                fail(format!("{e}; is this the work directory the report was made from?"))
+            })?;
+            let matches = read_json::<crate::stages::matching::Matches>(
+                &crate::stages::matching::MATCHES.path(&dir),
+            )
+            .map_err(|e| fail(e.to_string()))?;
             let labels = matches.masks.iter().map(|m| (m.mask, m.label)).collect();
             let fp =
                 crate::store::StageRecord::read(&dir.join(crate::stages::StageId::Sam3.name()))

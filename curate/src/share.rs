@@ -50,7 +50,7 @@ impl Share {
         let r = StageRecord::read(&dir).ok().flatten()?;
         let intact = r.status == StageStatus::Done
             && r.fingerprint == fingerprint
-            && r.outputs.is_empty()
+            && r.outputs().next().is_none()
             && r.check_files(&dir, &self.root, false).is_none();
         intact.then_some((dir, r))
     }
@@ -70,7 +70,7 @@ impl Share {
         if old.exists() {
             std::fs::remove_file(&old).map_err(err("removing", &old))?;
         }
-        for rel in record.artifacts.keys() {
+        for rel in record.artifacts() {
             link(&dir.join(rel), &stage_dir.join(rel))?;
         }
         let bytes = std::fs::read(dir.join(STAGE_RECORD)).map_err(err("reading", &dir))?;
@@ -86,7 +86,7 @@ impl Share {
         stage_dir: &Path,
         record: &StageRecord,
     ) -> Result<(), StoreError> {
-        if record.status != StageStatus::Done || !record.outputs.is_empty() {
+        if record.status != StageStatus::Done || record.outputs().next().is_some() {
             return Ok(());
         }
         let dir = self.dir(stage, &record.fingerprint);
@@ -96,7 +96,7 @@ impl Share {
         let parent = dir.parent().unwrap_or(&self.root).to_path_buf();
         let tmp = parent.join(format!(".{}.{}.tmp", record.fingerprint, std::process::id()));
         let _ = std::fs::remove_dir_all(&tmp);
-        for rel in record.artifacts.keys() {
+        for rel in record.artifacts() {
             link(&stage_dir.join(rel), &tmp.join(rel))?;
         }
         std::fs::copy(stage_dir.join(STAGE_RECORD), tmp.join(STAGE_RECORD))

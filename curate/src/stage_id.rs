@@ -2,49 +2,50 @@
 //! below the stages themselves so that the store, the artifact catalogue and the run record
 //! can name a stage without importing it.
 
-/// The stages, in pipeline order.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, serde::Serialize, serde::Deserialize,
-)]
-#[serde(rename_all = "lowercase")]
-pub enum StageId {
+/// Declares [`StageId`] from one list: each stage once, in pipeline order, with its name on
+/// the command line, on disk and in records (the variant, `ALL` and `name()` all come from
+/// it).
+macro_rules! stage_ids {
+    ($($(#[doc = $doc:literal])* $variant:ident = $name:literal,)*) => {
+        /// The stages, in pipeline order.
+        #[derive(
+            Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, serde::Serialize,
+            serde::Deserialize,
+        )]
+        pub enum StageId {
+            $($(#[doc = $doc])* #[serde(rename = $name)] $variant,)*
+        }
+
+        impl StageId {
+            /// All stages in order.
+            pub const ALL: [StageId; [$($name),*].len()] = [$(StageId::$variant),*];
+
+            /// The stage's name on the command line and on disk.
+            pub fn name(self) -> &'static str {
+                match self {
+                    $(StageId::$variant => $name,)*
+                }
+            }
+        }
+    };
+}
+
+stage_ids! {
     /// ERP → perspective crops.
-    Project,
+    Project = "project",
     /// Class-agnostic masks on the whole ERP.
-    Sam3,
+    Sam3 = "sam3",
     /// Coarse labels on the crops.
-    Panst3r,
+    Panst3r = "panst3r",
     /// Shape–label matching.
-    Match,
+    Match = "match",
     /// VLM verification.
-    Verify,
+    Verify = "verify",
     /// Training labels.
-    Export,
+    Export = "export",
 }
 
 impl StageId {
-    /// All stages in order.
-    pub const ALL: [StageId; 6] = [
-        StageId::Project,
-        StageId::Sam3,
-        StageId::Panst3r,
-        StageId::Match,
-        StageId::Verify,
-        StageId::Export,
-    ];
-
-    /// The stage's name on the command line and on disk.
-    pub fn name(self) -> &'static str {
-        match self {
-            StageId::Project => "project",
-            StageId::Sam3 => "sam3",
-            StageId::Panst3r => "panst3r",
-            StageId::Match => "match",
-            StageId::Verify => "verify",
-            StageId::Export => "export",
-        }
-    }
-
     /// Parses a stage name.
     pub fn parse(name: &str) -> Option<StageId> {
         Self::ALL.into_iter().find(|s| s.name() == name)

@@ -9,7 +9,7 @@ use super::AppError;
 use crate::args::RunRequest;
 use crate::datasets::{Record, discover};
 use crate::freshness::ItemStates;
-use crate::pipeline::{Mode, plan};
+use crate::pipeline::{Mode, plan_with};
 use crate::runner::{AbortFlag, RunCtx, Triage, shard_of};
 use crate::stages::StageId;
 use crate::summary::RunSummary;
@@ -91,7 +91,10 @@ pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
     let config_toml = config.to_toml()?;
     work.begin_run(&config_toml).map_err(|e| AppError::fatal("starting the run", e))?;
     // Fingerprints first; models are loaded below for the stages that have work.
-    let stages = plan(config, &Mode::Evaluate, &work)?;
+    // One plan for the run: the class list loaded and the specs built once, the stages with
+    // work loaded into it after the triage.
+    let vocab = crate::pipeline::vocabulary(config)?;
+    let stages = plan_with(config, &vocab, &Mode::Evaluate, &work)?;
     if let Some(only) = req.selection.only
         && !stages.iter().any(|s| s.id() == only)
     {
@@ -113,7 +116,7 @@ pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
     let sorted = sort(&triage);
     if !sorted.needed.is_empty() {
         // Every model (and the VLM server) a stage with work needs, checked before any work.
-        ctx.stages = plan(config, &Mode::Load(sorted.needed.clone()), &work)?;
+        crate::pipeline::load(&mut ctx.stages, &sorted.needed, config, &work)?;
     }
     let todo_records: Vec<Record> = sorted.todo.iter().map(|&i| records[i].clone()).collect();
     let mut summary = RunSummary {
@@ -158,7 +161,7 @@ pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
         fresh[i] = Some(std::mem::take(&mut triage[i].fresh));
     }
     if summary.stages.contains(&StageId::Export)
-        && let Err(e) = finalize_labels(&ctx, &mut summary, &records, &fresh)
+        && let Err(e) = finalize_labels(&ctx, &vocab, &mut summary, &records, &fresh)
     {
         // The first error stays the one reported: after a fatal stop (a full disk, say)
         // the manifest write usually fails too, and that says nothing new.
@@ -193,13 +196,12 @@ pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
 /// holds what the run found (per record, `None` where it cannot tell).
 fn finalize_labels(
     ctx: &RunCtx<'_>,
+    vocab: &crate::vocab::Vocabulary,
     summary: &mut RunSummary,
     records: &[Record],
     fresh: &[Option<BTreeMap<StageId, String>>],
 ) -> Result<(), AppError> {
     use rayon::prelude::*;
-    let vocab =
-        crate::vocab::Vocabulary::load(&ctx.config.vocabulary.classes).map_err(AppError::Usage)?;
     let mine: HashMap<PathBuf, (&Record, &BTreeMap<StageId, String>)> = records
         .iter()
         .zip(fresh)
@@ -228,7 +230,7 @@ fn finalize_labels(
         .map(|(r, fps)| (r, fps.into_iter().map(|(id, fp)| (id.name().to_string(), fp)).collect()))
         .collect();
     let written = crate::lock::with_manifest_lock(ctx.work.root(), || {
-        let n = crate::stages::export::write_manifest(&ctx.work, &vocab, &items)?;
+        let n = crate::stages::export::write_manifest(&ctx.work, vocab, &items)?;
         // Items another running shard owns may be exported right now: theirs to sweep.
         let others = crate::lock::others_running(ctx.work.root());
         let owned_elsewhere = |r: &Record| others.iter().any(|&(i, count)| shard_of(r, count) == i);

@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use serde::Serialize;
 
 use super::AuditError;
-use crate::artifacts::{self, ItemView};
+use crate::artifacts::ItemView;
 use crate::config::Config;
 use crate::datasets::Record;
 use crate::eval::gt::{ClassSpace, decode_gt};
@@ -463,15 +463,19 @@ fn item_part(
     }
     let key = item.record.key().as_path();
     let masks_fp = item.fresh().remove(&StageId::Sam3).unwrap_or_default();
-    let records = artifacts::MASKS.read(item)?;
+    let records = crate::stages::sam3::MASKS.read(item)?;
     let masks = crate::stages::sam3::decode_masks(&records)
         .map_err(|e| AuditError::Empty(format!("{key}: {e}")))?;
-    let matches = artifacts::MATCHES.read(item)?;
+    let matches = crate::stages::matching::MATCHES.read(item)?;
     let verify = item.decision(StageId::Verify).map(|d| d.state());
     let verified = matches!(verify, Some(State::Done | State::Failed))
-        && artifacts::VERDICTS.path(&item.dir).is_file();
+        && crate::stages::verify::VERDICTS.path(&item.dir).is_file();
     let verdicts: BTreeMap<u32, crate::stages::verify::VerdictRecord> = if verified {
-        artifacts::VERDICTS.read(&Unchecked(item))?.into_iter().map(|v| (v.mask, v)).collect()
+        crate::stages::verify::VERDICTS
+            .read(&Unchecked(item))?
+            .into_iter()
+            .map(|v| (v.mask, v))
+            .collect()
     } else {
         BTreeMap::new()
     };
@@ -599,9 +603,9 @@ fn item_part(
     }
     let mut maps = Vec::new();
     for (name, a) in [
-        ("raw", &artifacts::SEMANTIC_RAW),
-        ("matched", &artifacts::SEMANTIC_MATCHED),
-        ("verified", &artifacts::SEMANTIC_VERIFIED),
+        ("raw", &crate::stages::matching::SEMANTIC_RAW),
+        ("matched", &crate::stages::matching::SEMANTIC_MATCHED),
+        ("verified", &crate::stages::verify::SEMANTIC_VERIFIED),
     ] {
         if fresh(a.stage()) && a.path(&item.dir).is_file() {
             maps.push((name.to_string(), a.path(&item.dir)));

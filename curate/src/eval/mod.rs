@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use serde::Serialize;
 
 use self::gt::{ClassSpace, decode_gt};
-use crate::artifacts::{self, ItemView};
+use crate::artifacts::ItemView;
 use crate::config::Config;
 use crate::datasets::{Record, discover};
 use crate::freshness::ItemStates;
@@ -218,10 +218,10 @@ pub fn evaluate(opts: &EvalOptions, config: &Config) -> Result<EvalReport, EvalE
         }
         // Verifier statistics: the verdicts and the masks they are about, when the verifier
         // is fresh for this item.
-        if item.state_of(artifacts::VERDICTS.stage()).is_none() {
+        if item.state_of(crate::stages::verify::VERDICTS.stage()).is_none() {
             verifier_seen = true;
-            let verdicts = artifacts::VERDICTS.read(item)?;
-            let masks = artifacts::MASKS.read(item)?;
+            let verdicts = crate::stages::verify::VERDICTS.read(item)?;
+            let masks = crate::stages::sam3::MASKS.read(item)?;
             let by_id: BTreeMap<u32, &crate::stages::sam3::MaskRecord> =
                 masks.iter().map(|m| (m.id, m)).collect();
             // The ground truth's majority class inside a mask, if it has ground truth.
@@ -263,8 +263,8 @@ pub fn evaluate(opts: &EvalOptions, config: &Config) -> Result<EvalReport, EvalE
                     verifier.recovered += u64::from(now_right && !right);
                 }
             }
-            if artifacts::LABELLED.path(&item.dir).is_file() {
-                for l in artifacts::LABELLED.read(item)? {
+            if crate::stages::verify::LABELLED.path(&item.dir).is_file() {
+                for l in crate::stages::verify::LABELLED.read(item)? {
                     let Some(new) = l.answer.label_id else { continue };
                     let Some(majority) = majority_of(l.mask)? else { continue };
                     let now_right = maps_to(new) == Some(majority);

@@ -24,7 +24,7 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::artifacts::{self, ArtifactError};
+use crate::artifacts::ArtifactError;
 use crate::config::Config;
 use crate::datasets::Pose;
 use crate::freshness::ItemStates;

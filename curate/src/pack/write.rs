@@ -60,8 +60,12 @@ fn read_maps(
     } else if instances {
         Some(match source {
             LabelSource::Raw => component_instances(&sem, w, h),
-            LabelSource::Matched => artifacts::INSTANCES_MATCHED.read(&item.states, w, h)?,
-            LabelSource::Verified => artifacts::INSTANCES_VERIFIED.read(&item.states, w, h)?,
+            LabelSource::Matched => {
+                crate::stages::matching::INSTANCES_MATCHED.read(&item.states, w, h)?
+            }
+            LabelSource::Verified => {
+                crate::stages::verify::INSTANCES_VERIFIED.read(&item.states, w, h)?
+            }
         })
     } else {
         None
@@ -205,7 +209,7 @@ fn verify_record(item: &Item, source: LabelSource) -> Option<VerifyRecord> {
         return None;
     }
     let dir = item.states.dir.join(StageId::Verify.name());
-    StageRecord::read(&dir).ok().flatten().and_then(|r| r.output::<VerifyRecord>().ok())
+    StageRecord::read(&dir).ok().flatten().and_then(|r| crate::stages::verify::RECORD.read(&r).ok())
 }
 
 /// The image's bytes as the pack stores them: the source's, or re-encoded at the label size.

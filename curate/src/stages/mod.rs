@@ -11,15 +11,16 @@ use std::sync::OnceLock;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
-use crate::artifacts::ArtifactError;
+use crate::artifacts::{ArtifactError, EncodeError};
 use crate::config::Config;
 use crate::datasets::{ItemKey, Record};
 use crate::imageio::{ImageError, LoadedErp, load_erp};
 use crate::models::ModelError;
-use crate::store::{StageWriter, StoreError, hash_canonical};
+use crate::store::{PutError, StageWriter, StoreError, hash_canonical};
 use crate::workdir::WorkDir;
 
 pub use crate::stage_id::StageId;
+pub use crate::store::{RecordDecl, RecordError, Recorded};
 
 pub mod export;
 pub mod matching;
@@ -66,8 +67,8 @@ pub enum StageError {
     Incomplete {
         /// What failed.
         message: String,
-        /// The stage's counts.
-        stats: Stats,
+        /// The stage's record.
+        stats: Recorded,
     },
 }
 
@@ -135,6 +136,30 @@ impl From<StoreError> for StageError {
             StageError::Fatal { what, source: None }
         } else {
             StageError::Item { what: e.to_string(), source: None }
+        }
+    }
+}
+
+impl From<EncodeError> for StageError {
+    fn from(e: EncodeError) -> Self {
+        match e {
+            EncodeError::Image(e) => e.into(),
+            EncodeError::Json { .. } => StageError::fatal_from("encoding an artifact", e),
+        }
+    }
+}
+
+impl From<RecordError> for StageError {
+    fn from(e: RecordError) -> Self {
+        StageError::fatal_from("recording the stage's result", e)
+    }
+}
+
+impl From<PutError> for StageError {
+    fn from(e: PutError) -> Self {
+        match e {
+            PutError::Encode(e) => e.into(),
+            PutError::Store(e) => e.into(),
         }
     }
 }
@@ -214,39 +239,6 @@ impl crate::artifacts::ItemView for ItemCtx<'_> {
     }
 }
 
-/// The counts and facts a stage reports for one item: a typed record of the stage,
-/// serialised into `stage.json` (`stats`) and summed into the run summary.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Stats(BTreeMap<String, serde_json::Value>);
-
-impl Stats {
-    /// The stats of a typed record (a struct, so its fields become the keys).
-    pub fn of<T: Serialize>(record: &T) -> Result<Self, StageError> {
-        match serde_json::to_value(record) {
-            Ok(serde_json::Value::Object(map)) => Ok(Self(map.into_iter().collect())),
-            Ok(other) => Err(StageError::fatal(format!(
-                "a stage record must serialise to a JSON object, not {other}"
-            ))),
-            Err(e) => Err(StageError::fatal_from("serialising a stage record", e)),
-        }
-    }
-
-    /// The numeric fields (summed over items in the run summary).
-    pub fn numbers(&self) -> impl Iterator<Item = (&str, f64)> + '_ {
-        self.0.iter().filter_map(|(k, v)| v.as_f64().map(|x| (k.as_str(), x)))
-    }
-
-    /// The map as written to `stage.json`.
-    pub fn into_map(self) -> BTreeMap<String, serde_json::Value> {
-        self.0
-    }
-
-    /// Adds the fields of a record read back from `stage.json`.
-    pub fn extend(&mut self, map: BTreeMap<String, serde_json::Value>) {
-        self.0.extend(map);
-    }
-}
-
 /// How many workers a stage gets in the pipelined runner.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Workers {
@@ -315,7 +307,7 @@ pub struct LoadCtx<'a> {
 /// A loaded stage: models in memory, servers connected.
 pub trait StageRun: Send + Sync {
     /// Computes the artifacts of one item into `out`.
-    fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Stats, StageError>;
+    fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Recorded, StageError>;
 
     /// A progress line for the stage's bar (verify: requests in flight, verdict counts).
     fn progress_message(&self) -> Option<String> {
@@ -438,14 +430,6 @@ pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, StageError> {
         .map_err(|e| StageError::item_from(format!("reading {}", path.display()), e))?;
     serde_json::from_slice(&bytes)
         .map_err(|e| StageError::item_from(format!("parsing {}", path.display()), e))
-}
-
-/// Serializes a JSON artifact (pretty, stable key order, trailing newline).
-pub fn to_json<T: Serialize>(value: &T) -> Result<Vec<u8>, StageError> {
-    let mut v = serde_json::to_vec_pretty(value)
-        .map_err(|e| StageError::fatal_from("serialising a JSON artifact", e))?;
-    v.push(b'\n');
-    Ok(v)
 }
 
 /// Rounds to 6 decimals: scores and fractions in artifacts stay short and stable.

@@ -2,13 +2,69 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{ItemCtx, LoadError, StageError, StageId, StageRun, StageSpec, Stats, to_json};
-use crate::artifacts;
+use super::{ItemCtx, LoadError, RecordDecl, Recorded, StageError, StageId, StageRun, StageSpec};
+use crate::artifacts::{Artifact, Json, RgbImage};
 use crate::config::{Config, ErpConfig, ProjectionConfig};
-use crate::imageio::png_rgb;
-pub use crate::records::{Cameras, CropCamera, ErpSize};
 use crate::store::StageWriter;
 use projection::{CropGrid, CropSampler, Erp, PinholeCrop};
+
+/// `project/cameras.json`.
+pub static CAMERAS: Artifact<Json<Cameras>> = Artifact::new(StageId::Project, "cameras.json");
+
+/// `project/crops/NN.png`.
+pub fn crop(index: usize) -> Artifact<RgbImage> {
+    Artifact::indexed(StageId::Project, format!("crops/{index:02}.png"))
+}
+
+/// The `project` record in `stage.json`.
+pub static RECORD: RecordDecl<ProjectRecord> = RecordDecl::new(StageId::Project);
+
+/// `cameras.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Cameras {
+    /// The working ERP size.
+    pub erp: ErpSize,
+    /// One entry per crop, in crop order.
+    pub crops: Vec<CropCamera>,
+}
+
+/// `{"width", "height"}`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ErpSize {
+    /// Width.
+    pub width: u32,
+    /// Height.
+    pub height: u32,
+}
+
+/// One crop's camera (docs/geometry.md, "Crop grid").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CropCamera {
+    /// `view · rows + row`.
+    pub index: u32,
+    /// Azimuth view.
+    pub view: u32,
+    /// Row (0 = high).
+    pub row: u32,
+    /// Width.
+    pub width: u32,
+    /// Height.
+    pub height: u32,
+    /// Focal x, px.
+    pub fx: f64,
+    /// Focal y, px.
+    pub fy: f64,
+    /// Principal point x in the crop frame (pixel centres at +0.5).
+    pub cx: f64,
+    /// Principal point y in the crop frame.
+    pub cy: f64,
+    /// Yaw, degrees.
+    pub yaw_deg: f64,
+    /// Pitch, degrees.
+    pub pitch_deg: f64,
+    /// Row-major rotation from camera-frame to world-frame rays.
+    pub world_from_camera: [[f64; 3]; 3],
+}
 
 impl From<&PinholeCrop> for CropCamera {
     fn from(c: &PinholeCrop) -> Self {
@@ -97,21 +153,20 @@ impl ProjectStage {
 }
 
 impl StageRun for ProjectStage {
-    fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Stats, StageError> {
+    fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Recorded, StageError> {
         let erp = item.erp()?;
         let crops = self
             .sampler
             .sample(&erp.rgb)
             .map_err(|e| StageError::item_from("sampling crops", e))?;
         for (i, crop) in crops.iter().enumerate() {
-            let a = artifacts::crop(i);
-            out.write(a.rel(), &png_rgb(a.rel(), crop)?)?;
+            out.put(&self::crop(i), crop)?;
         }
-        out.write(artifacts::CAMERAS.rel(), &to_json(&self.cameras())?)?;
-        Stats::of(&ProjectRecord {
+        out.put(&CAMERAS, &self.cameras())?;
+        Ok(RECORD.record(&ProjectRecord {
             crops: crops.len(),
             source_width: erp.source_width,
             source_height: erp.source_height,
-        })
+        })?)
     }
 }

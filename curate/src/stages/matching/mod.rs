@@ -2,21 +2,27 @@
 //! matching (docs/curation.md, "Stage `match`"), plus the raw splatted PanSt3R map.
 
 pub mod core;
+mod records;
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
 pub use self::core::MaskMatch;
 use self::core::{SplatRegion, assign, compose, merge_regions};
+pub use self::records::{
+    INSTANCES_MATCHED, MATCHES, MaskInfo, MatchRecord, Matches, RECORD, RegionInfo,
+    SEMANTIC_MATCHED, SEMANTIC_RAW, SecondBest,
+};
+use super::panst3r::{REGIONS, region_ids, region_map};
+use super::project::CAMERAS;
+use super::sam3::MASKS;
 use super::sam3::decode_masks;
-use super::{ItemCtx, LoadError, StageError, StageId, StageRun, StageSpec, Stats, round6, to_json};
-use crate::artifacts;
+use super::{ItemCtx, LoadError, Recorded, StageError, StageId, StageRun, StageSpec, round6};
+use crate::artifacts::IdMap;
 use crate::config::{Affinity, Config, ErpConfig, MatchConfig, ProjectionConfig, RegionMode};
-use crate::imageio::{png_gray, png_gray16};
 use crate::masks::BitMask;
-pub use crate::records::{MaskInfo, Matches, RegionInfo, SecondBest};
 use crate::store::StageWriter;
 use crate::vocab::Vocabulary;
 use projection::{CropGrid, Erp, Gray8, SplatMap};
@@ -33,31 +39,6 @@ struct MatchParams {
     use_sam3: bool,
     grid: ProjectionConfig,
     erp: ErpConfig,
-}
-
-/// What `match` records per item (the mask counts only when SAM3 ran).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct MatchRecord {
-    /// Fraction of ERP pixels the raw splatted map labels.
-    pub raw_labelled_fraction: f64,
-    /// SAM3 masks.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub masks: Option<usize>,
-    /// Masks that got a label.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub labelled_masks: Option<usize>,
-    /// Masks without a valid match.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub unlabelled_masks: Option<usize>,
-    /// Crop regions splatted.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub regions: Option<usize>,
-    /// Regions after merging across crops.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub merged_regions: Option<usize>,
-    /// Fraction of ERP pixels the matched map labels.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub matched_labelled_fraction: Option<f64>,
 }
 
 /// The `match` stage's spec.
@@ -258,8 +239,8 @@ impl MatchStage {
 }
 
 impl StageRun for MatchStage {
-    fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Stats, StageError> {
-        let cams = artifacts::CAMERAS.read(item)?;
+    fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Recorded, StageError> {
+        let cams = CAMERAS.read(item)?;
         if cams.crops.len() != self.splat.len() {
             return Err(StageError::item(format!(
                 "cameras.json has {} crops but the configured grid has {}; rerun `project`",
@@ -267,22 +248,21 @@ impl StageRun for MatchStage {
                 self.splat.len()
             )));
         }
-        let regions = artifacts::REGIONS.read(item)?;
+        let regions = REGIONS.read(item)?;
         let components_mode = regions.mode == RegionMode::Components;
         let mut crops = Vec::with_capacity(cams.crops.len());
         let mut ids = Vec::new();
         for c in &cams.crops {
             let index = c.index as usize;
-            crops.push(artifacts::region_map(index).read(item, c.width, c.height)?);
+            crops.push(region_map(index).read(item, c.width, c.height)?);
             if components_mode {
-                ids.push(artifacts::region_ids(index).read(item, c.width, c.height)?);
+                ids.push(region_ids(index).read(item, c.width, c.height)?);
             }
         }
         let erp = self.splat.erp();
         let (w, h) = (erp.width(), erp.height());
         let raw = self.raw_map(&crops).map_err(StageError::item)?;
-        let raw_rel = artifacts::SEMANTIC_RAW.rel();
-        out.write(raw_rel, &png_gray(raw_rel, &raw)?)?;
+        out.put(&SEMANTIC_RAW, &raw)?;
         let raw_labelled = raw.as_raw().iter().filter(|&&v| v != 255).count();
         let mut record = MatchRecord {
             raw_labelled_fraction: round6(raw_labelled as f64 / erp.len() as f64),
@@ -294,7 +274,7 @@ impl StageRun for MatchStage {
             matched_labelled_fraction: None,
         };
         if !self.use_sam3 {
-            return Stats::of(&record);
+            return Ok(RECORD.record(&record)?);
         }
         let classes_of: Vec<BTreeMap<u32, u32>> = regions
             .crops
@@ -303,7 +283,7 @@ impl StageRun for MatchStage {
             .collect();
         let components = components_mode.then_some((ids.as_slice(), classes_of.as_slice()));
         let splats = self.splat_regions(&crops, components);
-        let records = artifacts::MASKS.read(item)?;
+        let records = MASKS.read(item)?;
         let masks = decode_masks(&records)?;
         if masks.iter().any(|m| m.width() != w || m.height() != h) {
             return Err(StageError::item(format!(
@@ -317,10 +297,8 @@ impl StageRun for MatchStage {
         let (class_map, inst_map) = compose(&refs, &labels, w, h);
         let sem = Gray8::from_raw(w, h, class_map)
             .map_err(|e| StageError::item_from("the matched label map", e))?;
-        let (sem_rel, inst_rel) =
-            (artifacts::SEMANTIC_MATCHED.rel(), artifacts::INSTANCES_MATCHED.rel());
-        out.write(sem_rel, &png_gray(sem_rel, &sem)?)?;
-        out.write(inst_rel, &png_gray16(inst_rel, w, h, &inst_map)?)?;
+        out.put(&SEMANTIC_MATCHED, &sem)?;
+        out.put(&INSTANCES_MATCHED, &IdMap { width: w, height: h, ids: &inst_map })?;
         let labelled = matched.iter().filter(|m| m.label.is_some()).count();
         let result = Matches {
             affinity: if self.merged { Affinity::Merged } else { Affinity::PerCrop },
@@ -344,7 +322,7 @@ impl StageRun for MatchStage {
                 })
                 .collect(),
         };
-        out.write(artifacts::MATCHES.rel(), &to_json(&result)?)?;
+        out.put(&MATCHES, &result)?;
         let covered = sem.as_raw().iter().filter(|&&v| v != 255).count();
         record.masks = Some(masks.len());
         record.labelled_masks = Some(labelled);
@@ -352,6 +330,6 @@ impl StageRun for MatchStage {
         record.regions = Some(splats.len());
         record.merged_regions = Some(result.regions.len());
         record.matched_labelled_fraction = Some(round6(covered as f64 / erp.len() as f64));
-        Stats::of(&record)
+        Ok(RECORD.record(&record)?)
     }
 }

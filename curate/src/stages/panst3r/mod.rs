@@ -3,23 +3,27 @@
 //! label map per crop and its regions.
 
 pub mod postprocess;
+mod records;
 
 use std::collections::BTreeMap;
 
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
 use self::postprocess::{PanopticParams, panoptic_v2};
-use super::{
-    ItemCtx, LoadError, ModelFile, StageError, StageId, StageRun, StageSpec, Stats, Workers,
-    round6, to_json,
+pub use self::records::{
+    CropRegions, Panst3rRecord, QueryRecord, RECORD, REGIONS, RegionRecord, Regions, region_ids,
+    region_map,
 };
-use crate::artifacts;
+use super::project::{CAMERAS, Cameras};
+use super::{
+    ItemCtx, LoadError, ModelFile, Recorded, StageError, StageId, StageRun, StageSpec, Workers,
+    round6,
+};
+use crate::artifacts::IdMap;
 use crate::config::{Config, RegionMode};
-use crate::imageio::{png_gray, png_gray16};
 use crate::masks::{BitMask, components};
 use crate::models::preprocess::resize_normalize_chw;
 use crate::models::{Contract, Expect, Input, Model, ModelError};
-pub use crate::records::{CropRegions, QueryRecord, RegionRecord, Regions};
 use crate::store::StageWriter;
 use crate::vocab::Vocabulary;
 use projection::Gray8;
@@ -175,19 +179,6 @@ fn is_zero(v: &u32) -> bool {
     *v == 0
 }
 
-/// What `panst3r` records per item.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Panst3rRecord {
-    /// Regions over all crops.
-    pub regions: usize,
-    /// Fraction of crop pixels with a label.
-    pub labelled_fraction: f64,
-    /// Time in the graph.
-    pub model_ms: u64,
-    /// Time in the panoptic post-processing.
-    pub postprocess_ms: u64,
-}
-
 /// The `panst3r` stage's spec.
 pub fn spec(config: &Config, vocab: &Vocabulary) -> Result<StageSpec, LoadError> {
     let q = &config.panst3r;
@@ -233,9 +224,9 @@ pub struct Panst3rStage {
 }
 
 impl StageRun for Panst3rStage {
-    fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Stats, StageError> {
+    fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Recorded, StageError> {
         let m = &self.model;
-        let cams = artifacts::CAMERAS.read(item)?;
+        let cams = CAMERAS.read(item)?;
         let views = cams.crops.len();
         let (cw, ch) = cams
             .crops
@@ -252,21 +243,7 @@ impl StageRun for Panst3rStage {
         // half-pixel centres on floats before the normalisation (as torchvision's Resize in
         // the upstream demo, which has them at 512×384).
         let (iw, ih) = ((cw * m.scale) as usize, (ch * m.scale) as usize);
-        let in_plane = iw * ih;
-        let mut images = vec![0f32; views * 3 * in_plane];
-        for (v, cam) in cams.crops.iter().enumerate() {
-            let crop = artifacts::crop(cam.index as usize).read(item, cw, ch)?;
-            let out = &mut images[v * 3 * in_plane..(v + 1) * 3 * in_plane];
-            if m.scale == 1 {
-                for (i, px) in crop.as_raw().chunks_exact(3).enumerate() {
-                    for c in 0..3 {
-                        out[c * in_plane + i] = (px[c] as f32 / 255.0 - 0.5) / 0.5;
-                    }
-                }
-            } else {
-                out.copy_from_slice(&resize_normalize_chw(&crop, iw, ih, 0.5, 0.5));
-            }
-        }
+        let images = self.images(item, &cams, (cw, ch), (iw, ih))?;
         let t = std::time::Instant::now();
         let mut inputs =
             vec![("images", Input::F32(vec![1, views as i64, 3, ih as i64, iw as i64], images))];
@@ -307,62 +284,10 @@ impl StageRun for Panst3rStage {
         let mut crops = Vec::with_capacity(views);
         let mut labelled = 0u64;
         for (v, labels) in pan.labels.iter().enumerate() {
-            let (map, ids_map) = (
-                artifacts::region_map(cams.crops[v].index as usize),
-                artifacts::region_ids(cams.crops[v].index as usize),
-            );
-            let img = Gray8::from_raw(cw, ch, labels.clone())
-                .map_err(|e| StageError::item_from("a crop label map", e))?;
-            out.write(map.rel(), &png_gray(map.rel(), &img)?)?;
-            let mut per_class: BTreeMap<u8, u64> = BTreeMap::new();
-            for &l in labels {
-                *per_class.entry(l).or_default() += 1;
-            }
-            let void = per_class.remove(&255).unwrap_or(0);
-            labelled += labels.len() as u64 - void;
-            let class_score = |cls: u8| {
-                pan.queries
-                    .iter()
-                    .filter(|qi| qi.selected && qi.label == cls as usize)
-                    .map(|qi| qi.score as f64)
-                    .fold(0.0, f64::max)
-            };
-            let mut regions = Vec::new();
-            if self.mode == RegionMode::Components {
-                let mut ids = vec![0u16; labels.len()];
-                let mut next = 1u32;
-                for &cls in per_class.keys() {
-                    let (lab, sizes) = components(&BitMask::from_labels(labels, cw, ch, cls));
-                    for (i, &l) in lab.iter().enumerate() {
-                        if l != 0 {
-                            ids[i] = (next + l - 1) as u16;
-                        }
-                    }
-                    for (k, &size) in sizes.iter().enumerate() {
-                        regions.push(RegionRecord {
-                            region: next + k as u32,
-                            class_id: cls as u32,
-                            class: self.vocab.name(cls as usize).into(),
-                            pixels: size,
-                            score: round6(class_score(cls)),
-                        });
-                    }
-                    next += sizes.len() as u32;
-                }
-                out.write(ids_map.rel(), &png_gray16(ids_map.rel(), cw, ch, &ids)?)?;
-            } else {
-                for (&cls, &n) in per_class.iter() {
-                    regions.push(RegionRecord {
-                        // In "class" mode the region id is the class id + 1.
-                        region: cls as u32 + 1,
-                        class_id: cls as u32,
-                        class: self.vocab.name(cls as usize).into(),
-                        pixels: n,
-                        score: round6(class_score(cls)),
-                    });
-                }
-            }
-            crops.push(CropRegions { index: cams.crops[v].index, void_pixels: void, regions });
+            let (regions, n) =
+                self.crop_regions(out, &pan, cams.crops[v].index, labels, (cw, ch))?;
+            labelled += n;
+            crops.push(regions);
         }
         let queries = pan
             .queries
@@ -380,12 +305,105 @@ impl StageRun for Panst3rStage {
             .collect();
         let n_regions: usize = crops.iter().map(|c| c.regions.len()).sum();
         let record = Regions { mode: self.mode, crops, queries };
-        out.write(artifacts::REGIONS.rel(), &to_json(&record)?)?;
-        Stats::of(&Panst3rRecord {
+        out.put(&REGIONS, &record)?;
+        Ok(RECORD.record(&Panst3rRecord {
             regions: n_regions,
             labelled_fraction: round6(labelled as f64 / (views * plane) as f64),
             model_ms: model_ms.round() as u64,
             postprocess_ms: post_ms.round() as u64,
-        })
+        })?)
+    }
+}
+
+impl Panst3rStage {
+    /// The crops as the graph's input: `[views, 3, ih, iw]`, normalised.
+    fn images(
+        &self,
+        item: &ItemCtx<'_>,
+        cams: &Cameras,
+        (cw, ch): (u32, u32),
+        (iw, ih): (usize, usize),
+    ) -> Result<Vec<f32>, StageError> {
+        let in_plane = iw * ih;
+        let mut images = vec![0f32; cams.crops.len() * 3 * in_plane];
+        for (v, cam) in cams.crops.iter().enumerate() {
+            let crop = super::project::crop(cam.index as usize).read(item, cw, ch)?;
+            let out = &mut images[v * 3 * in_plane..(v + 1) * 3 * in_plane];
+            if self.model.scale == 1 {
+                for (i, px) in crop.as_raw().chunks_exact(3).enumerate() {
+                    for c in 0..3 {
+                        out[c * in_plane + i] = (px[c] as f32 / 255.0 - 0.5) / 0.5;
+                    }
+                }
+            } else {
+                out.copy_from_slice(&resize_normalize_chw(&crop, iw, ih, 0.5, 0.5));
+            }
+        }
+        Ok(images)
+    }
+
+    /// Writes crop `index`'s label map (and component ids) and returns its regions and its
+    /// labelled pixels.
+    fn crop_regions(
+        &self,
+        out: &mut StageWriter,
+        pan: &postprocess::Panoptic,
+        index: u32,
+        labels: &[u8],
+        (cw, ch): (u32, u32),
+    ) -> Result<(CropRegions, u64), StageError> {
+        let (map, ids_map) = (region_map(index as usize), region_ids(index as usize));
+        let img = Gray8::from_raw(cw, ch, labels.to_vec())
+            .map_err(|e| StageError::item_from("a crop label map", e))?;
+        out.put(&map, &img)?;
+        let mut per_class: BTreeMap<u8, u64> = BTreeMap::new();
+        for &l in labels {
+            *per_class.entry(l).or_default() += 1;
+        }
+        let void = per_class.remove(&255).unwrap_or(0);
+        let labelled = labels.len() as u64 - void;
+        let class_score = |cls: u8| {
+            pan.queries
+                .iter()
+                .filter(|qi| qi.selected && qi.label == cls as usize)
+                .map(|qi| qi.score as f64)
+                .fold(0.0, f64::max)
+        };
+        let mut regions = Vec::new();
+        if self.mode == RegionMode::Components {
+            let mut ids = vec![0u16; labels.len()];
+            let mut next = 1u32;
+            for &cls in per_class.keys() {
+                let (lab, sizes) = components(&BitMask::from_labels(labels, cw, ch, cls));
+                for (i, &l) in lab.iter().enumerate() {
+                    if l != 0 {
+                        ids[i] = (next + l - 1) as u16;
+                    }
+                }
+                for (k, &size) in sizes.iter().enumerate() {
+                    regions.push(RegionRecord {
+                        region: next + k as u32,
+                        class_id: cls as u32,
+                        class: self.vocab.name(cls as usize).into(),
+                        pixels: size,
+                        score: round6(class_score(cls)),
+                    });
+                }
+                next += sizes.len() as u32;
+            }
+            out.put(&ids_map, &IdMap { width: cw, height: ch, ids: &ids })?;
+        } else {
+            for (&cls, &n) in per_class.iter() {
+                regions.push(RegionRecord {
+                    // In "class" mode the region id is the class id + 1.
+                    region: cls as u32 + 1,
+                    class_id: cls as u32,
+                    class: self.vocab.name(cls as usize).into(),
+                    pixels: n,
+                    score: round6(class_score(cls)),
+                });
+            }
+        }
+        Ok((CropRegions { index, void_pixels: void, regions }, labelled))
     }
 }

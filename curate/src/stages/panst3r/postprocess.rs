@@ -61,6 +61,30 @@ fn taps(n_in: usize, n_out: usize) -> Vec<(usize, usize, f32)> {
         .collect()
 }
 
+/// Each query's best class and its probability, kept when above `score_thresh`.
+fn best_classes(cls: &[f32], queries: usize, classes: usize, score_thresh: f32) -> Vec<QueryInfo> {
+    (0..queries)
+        .map(|q| {
+            let row = &cls[q * classes..(q + 1) * classes];
+            let mut best = (f32::NEG_INFINITY, 0);
+            for (c, &l) in row.iter().enumerate() {
+                let s = sigmoid(l);
+                if s > best.0 {
+                    best = (s, c);
+                }
+            }
+            QueryInfo {
+                score: best.0,
+                label: best.1,
+                kept: best.0 > score_thresh,
+                selected: false,
+                area: 0,
+                mask_area: 0,
+            }
+        })
+        .collect()
+}
+
 /// Runs the post-processing.
 ///
 /// `cls` is `Q × C` class logits; `masks` is `V × Q × h × w` mask logits; the output maps
@@ -75,26 +99,7 @@ pub fn panoptic_v2(
     (out_h, out_w): (usize, usize),
     p: &PanopticParams,
 ) -> Panoptic {
-    let mut info: Vec<QueryInfo> = (0..queries)
-        .map(|q| {
-            let row = &cls[q * classes..(q + 1) * classes];
-            let mut best = (f32::NEG_INFINITY, 0);
-            for (c, &l) in row.iter().enumerate() {
-                let s = sigmoid(l);
-                if s > best.0 {
-                    best = (s, c);
-                }
-            }
-            QueryInfo {
-                score: best.0,
-                label: best.1,
-                kept: best.0 > p.score_thresh,
-                selected: false,
-                area: 0,
-                mask_area: 0,
-            }
-        })
-        .collect();
+    let mut info = best_classes(cls, queries, classes, p.score_thresh);
     let mut active: Vec<usize> = (0..queries).filter(|&q| info[q].kept).collect();
     // Sigmoid of the low-resolution masks of the kept queries only.
     let lowres: Vec<Vec<f32>> = active

@@ -3,20 +3,20 @@
 
 pub mod amg;
 pub mod probe;
+mod records;
 
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
 use self::amg::{AmgParams, GeneratedMask, Prediction, Predictor, generate};
+pub use self::records::{MASKS, MaskRecord, RECORD, Sam3Record, Segmentation};
 use super::{
-    ItemCtx, LoadError, ModelFile, StageError, StageId, StageRun, StageSpec, Stats, Workers,
-    round6, to_json,
+    ItemCtx, LoadError, ModelFile, Recorded, StageError, StageId, StageRun, StageSpec, Workers,
+    round6,
 };
-use crate::artifacts;
 use crate::config::{Config, Sam3Generator, Seam};
 use crate::masks::{BitMask, rle};
 use crate::models::preprocess::resize_normalize_chw;
 use crate::models::{Contract, Expect, Input, Model, ModelError};
-pub use crate::records::{MaskRecord, Segmentation};
 use crate::store::StageWriter;
 use projection::Rgb8;
 
@@ -337,23 +337,6 @@ struct Sam3ParamsBody {
     generator: Sam3Generator,
 }
 
-/// What `sam3` records per item.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Sam3Record {
-    /// Masks written.
-    pub masks: usize,
-    /// Of those, masks crossing the seam.
-    pub seam_masks: usize,
-    /// Masks the direct pass found before the seam merge.
-    pub direct_pass_masks: usize,
-    /// Time in the vision encoder.
-    pub encoder_ms: u64,
-    /// Time in the decoder.
-    pub decoder_ms: u64,
-    /// Time in the generator's own work.
-    pub postprocess_ms: u64,
-}
-
 impl From<&Sam3Generator> for AmgParams {
     fn from(s: &Sam3Generator) -> Self {
         AmgParams {
@@ -414,7 +397,7 @@ pub struct Sam3Stage {
 }
 
 impl StageRun for Sam3Stage {
-    fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Stats, StageError> {
+    fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Recorded, StageError> {
         let models = &self.models;
         let erp = &item.erp()?.rgb;
         let (w, h) = (erp.width(), erp.height());
@@ -479,8 +462,8 @@ impl StageRun for Sam3Stage {
                 r
             })
             .collect();
-        out.write(artifacts::MASKS.rel(), &to_json(&records)?)?;
-        Stats::of(&Sam3Record {
+        out.put(&MASKS, &records)?;
+        Ok(RECORD.record(&Sam3Record {
             masks: records.len(),
             seam_masks: records.iter().filter(|r| r.seam).count(),
             direct_pass_masks: n_direct,
@@ -489,70 +472,9 @@ impl StageRun for Sam3Stage {
             postprocess_ms: (total_ms - predictor.encoder_ms - predictor.decoder_ms)
                 .max(0.0)
                 .round() as u64,
-        })
+        })?)
     }
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn mask(w: u32, h: u32, cols: std::ops::Range<u32>, rows: std::ops::Range<u32>) -> BitMask {
-        let mut m = BitMask::new(w, h);
-        for y in rows {
-            for x in cols.clone() {
-                m.set(x % w, y);
-            }
-        }
-        m
-    }
-
-    fn gm(m: BitMask, iou: f32) -> GeneratedMask {
-        GeneratedMask {
-            mask: m,
-            predicted_iou: iou,
-            stability_score: 0.99,
-            point: [0.0, 0.0],
-            crop_box: [0, 0, 64, 32],
-        }
-    }
-
-    #[test]
-    fn an_object_across_the_seam_becomes_one_mask() {
-        let (w, h) = (64, 32);
-        // A sofa spanning columns 58..70 (wrapping to 6): two pieces in the direct pass.
-        let direct = vec![
-            gm(mask(w, h, 58..64, 10..20), 0.9),
-            gm(mask(w, h, 0..6, 10..20), 0.92),
-            gm(mask(w, h, 20..30, 5..9), 0.95),
-        ];
-        // The rolled pass sees it whole (and the other object too, a duplicate).
-        let rolled = vec![gm(mask(w, h, 58..70, 10..20), 0.93), gm(mask(w, h, 20..30, 5..9), 0.94)];
-        let merged = merge_seam(direct, rolled, w, 0.7);
-        assert_eq!(merged.len(), 2, "{merged:?}");
-        let seam: Vec<_> = merged.iter().filter(|m| m.seam).collect();
-        assert_eq!(seam.len(), 1);
-        assert_eq!(seam[0].mask.mask.area(), 12 * 10);
-        assert!(merged.iter().any(|m| !m.seam && m.mask.mask.area() == 40));
-    }
-
-    #[test]
-    fn a_mask_touching_one_border_without_a_seam_twin_is_kept() {
-        let (w, h) = (64, 32);
-        let direct = vec![gm(mask(w, h, 0..8, 0..5), 0.9)];
-        let merged = merge_seam(direct, vec![gm(mask(w, h, 0..8, 0..5), 0.9)], w, 0.7);
-        assert_eq!(merged.len(), 1);
-        assert!(!merged[0].seam);
-    }
-
-    #[test]
-    fn rolling_left_then_masks_back_round_trips() {
-        let mut img = Rgb8::filled(8, 2, [0; 3]);
-        img.set_pixel(1, 0, [9, 9, 9]);
-        let r = roll_left(&img, 4);
-        assert_eq!(r.pixel(5, 0), [9, 9, 9]);
-        let mut m = BitMask::new(8, 2);
-        m.set(5, 0);
-        assert!(m.rolled(4).get(1, 0));
-    }
-}
+mod tests;
