@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 
 use super::AuditError;
 use super::collect::{Gt, List, MaskRow, PanoMask, Panorama, Sink, slug};
-use crate::artifacts::{self, ItemView};
+use crate::artifacts::ItemView;
 use crate::datasets::Record;
 use crate::eval::gt::decode_gt;
 use crate::freshness::{ItemStates, State};
@@ -63,15 +63,15 @@ pub(super) fn item_part(
     }
     let key = item.record.key().as_path();
     let masks_fp = item.fresh().remove(&StageId::Sam3).unwrap_or_default();
-    let records = artifacts::MASKS.read(item)?;
+    let records = crate::stages::sam3::MASKS.read(item)?;
     let masks = crate::stages::sam3::decode_masks(&records)
         .map_err(|e| AuditError::Empty(format!("{key}: {e}")))?;
-    let matches = artifacts::MATCHES.read(item)?;
+    let matches = crate::stages::matching::MATCHES.read(item)?;
     let verify = item.decision(StageId::Verify).map(|d| d.state());
     let verified = matches!(verify, Some(State::Done | State::Failed))
-        && artifacts::VERDICTS.path(&item.dir).is_file();
+        && crate::stages::verify::VERDICTS.path(&item.dir).is_file();
     let verdicts: BTreeMap<u32, VerdictRecord> = if verified {
-        artifacts::VERDICTS.read(&Unchecked(item))?.into_iter().map(|v| (v.mask, v)).collect()
+        crate::stages::verify::VERDICTS.read(&Unchecked(item))?.into_iter().map(|v| (v.mask, v)).collect()
     } else {
         BTreeMap::new()
     };
@@ -103,9 +103,9 @@ pub(super) fn item_part(
     let (rows, pano_masks) = mask_rows(&at, &matches, &masks, &verdicts);
     let mut maps = Vec::new();
     for (name, a) in [
-        ("raw", &artifacts::SEMANTIC_RAW),
-        ("matched", &artifacts::SEMANTIC_MATCHED),
-        ("verified", &artifacts::SEMANTIC_VERIFIED),
+        ("raw", &crate::stages::matching::SEMANTIC_RAW),
+        ("matched", &crate::stages::matching::SEMANTIC_MATCHED),
+        ("verified", &crate::stages::verify::SEMANTIC_VERIFIED),
     ] {
         if fresh(a.stage()) && a.path(&item.dir).is_file() {
             maps.push((name.to_string(), a.path(&item.dir)));

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use serde::Serialize;
 
 use self::gt::{ClassSpace, decode_gt};
-use crate::artifacts::{self, ItemView};
+use crate::artifacts::ItemView;
 use crate::config::Config;
 use crate::datasets::{Record, discover};
 use crate::freshness::ItemStates;
@@ -167,7 +167,7 @@ pub fn evaluate(opts: &EvalOptions, config: &Config) -> Result<EvalReport, EvalE
         }
         // Verifier statistics: the verdicts and the masks they are about, when the verifier
         // is fresh for this item.
-        if item.state_of(artifacts::VERDICTS.stage()).is_none() {
+        if item.state_of(crate::stages::verify::VERDICTS.stage()).is_none() {
             verifier_seen = true;
             verifier.add_item(item, &gt, w, &space)?;
         }

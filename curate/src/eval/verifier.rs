@@ -7,7 +7,7 @@ use serde::Serialize;
 
 use super::EvalError;
 use super::gt::ClassSpace;
-use crate::artifacts;
+
 use crate::freshness::ItemStates;
 
 /// Verifier quality (paper Table "ablation_curation").
@@ -51,8 +51,8 @@ impl VerifierStats {
     ) -> Result<(), EvalError> {
         let key = item.record.key();
         let n = space.classes.len();
-        let verdicts = artifacts::VERDICTS.read(item)?;
-        let masks = artifacts::MASKS.read(item)?;
+        let verdicts = crate::stages::verify::VERDICTS.read(item)?;
+        let masks = crate::stages::sam3::MASKS.read(item)?;
         let by_id: BTreeMap<u32, &crate::stages::sam3::MaskRecord> =
             masks.iter().map(|m| (m.id, m)).collect();
         // The ground truth's majority class inside a mask, if it has ground truth.
@@ -93,8 +93,8 @@ impl VerifierStats {
                 self.recovered += u64::from(now_right && !right);
             }
         }
-        if artifacts::LABELLED.path(&item.dir).is_file() {
-            for l in artifacts::LABELLED.read(item)? {
+        if crate::stages::verify::LABELLED.path(&item.dir).is_file() {
+            for l in crate::stages::verify::LABELLED.read(item)? {
                 let Some(new) = l.answer.label_id else { continue };
                 let Some(majority) = majority_of(l.mask)? else { continue };
                 let now_right = maps_to(new) == Some(majority);

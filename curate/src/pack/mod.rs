@@ -27,7 +27,6 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::artifacts;
 use crate::config::Config;
 use crate::freshness::ItemStates;
 use crate::imageio::{decode_rgb, jpeg_rgb, png_gray, png_rgb};
