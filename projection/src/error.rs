@@ -48,4 +48,10 @@ pub enum GeometryError {
         /// Height requested.
         height: u32,
     },
+    /// A pose matrix that is not a rigid transform.
+    #[error("not a rigid transform: {reason}")]
+    NotRigid {
+        /// What is wrong with it.
+        reason: String,
+    },
 }

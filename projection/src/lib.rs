@@ -15,6 +15,7 @@ mod erp;
 mod error;
 mod grid;
 mod image;
+mod lift;
 mod math;
 mod sample;
 mod splat;
@@ -24,6 +25,10 @@ pub use erp::Erp;
 pub use error::GeometryError;
 pub use grid::{CropGrid, GridSpec, focal_from_overlap, overlap_from_focal};
 pub use image::{Gray8, Image, Rgb8, resize_area, resize_nearest};
+pub use lift::{
+    PixelOrigin, RIGID_TOLERANCE, RigidTransform, point_in_world_from_erp_depth,
+    points_in_world_from_depth_map, ray_in_camera_at_erp_pos, ray_in_camera_from_erp_px,
+};
 pub use math::{Mat3, Vec3};
 pub use sample::CropSampler;
 pub use splat::{Coverage, Footprint, SplatMap};
