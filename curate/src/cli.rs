@@ -331,6 +331,10 @@ pub enum Command {
         /// RGB encoding: jpg or png.
         #[arg(long, default_value = "jpg", value_parser = ["jpg", "png"])]
         format: String,
+        /// Folder layout: curate, or realsee3d (viewpoints with exact depth, poses and
+        /// covisibility; `--panos` viewpoints per scene; RGB always JPEG).
+        #[arg(long, default_value = "curate", value_parser = ["curate", "realsee3d"])]
+        layout: String,
     },
 }
 

@@ -18,6 +18,7 @@ mod profiles;
 mod ablate;
 mod audit;
 mod datasets;
+mod geometry;
 mod hardening;
 mod label_studio;
 mod layers;

@@ -268,8 +268,12 @@ pub fn main(cli: Cli) -> Result<u8, AppError> {
         Command::Models { command: ModelsCommand::Inspect { file, config, json } } => {
             models::inspect(&file, &load_config(&config, &[])?, json)
         }
-        Command::Synth { out, scenes, panos, width, seed, format } => {
-            let opts = crate::synth::SynthOptions { scenes, panos, width, seed, format };
+        Command::Synth { out, scenes, panos, width, seed, format, layout } => {
+            let layout = match layout.as_str() {
+                "realsee3d" => crate::synth::SynthLayout::Realsee3d,
+                _ => crate::synth::SynthLayout::Curate,
+            };
+            let opts = crate::synth::SynthOptions { scenes, panos, width, seed, format, layout };
             let n = crate::synth::write_dataset(&out, &opts).map_err(|e| match e {
                 // A bad option is a usage error (exit 1), a failed write a runtime one.
                 crate::synth::SynthError::Option(m) => AppError::Usage(m),

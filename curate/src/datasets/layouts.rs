@@ -4,6 +4,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
+use super::geometry::{SceneCovisibility, geometry_or_skip, read_covisibility, realsee_geometry};
 use super::{Pose, PoseFrame, Record, Skipped, components, file_name, is_image, parent, stem};
 
 /// Reads a pose file with `parse`; a file that is there but unreadable is named in
@@ -100,6 +101,7 @@ pub(super) fn synth_records(
                 gt_label: set.contains(sem.as_str()).then(|| input.join(&sem)),
                 gt_codec: set.contains(sem.as_str()).then(|| "synth".into()),
                 pose: None,
+                geometry: None,
             });
             claimed.insert(f.clone());
         }
@@ -113,6 +115,7 @@ pub(super) fn realsee_records(
     set: &BTreeSet<&str>,
     claimed: &mut BTreeSet<String>,
     skipped: &mut Vec<Skipped>,
+    covisibility: &mut Vec<SceneCovisibility>,
 ) -> Vec<Record> {
     // scene dir -> viewpoint -> chosen panorama file
     let mut scenes: BTreeMap<String, BTreeMap<String, String>> = BTreeMap::new();
@@ -149,11 +152,7 @@ pub(super) fn realsee_records(
             "realsee3d-real"
         };
         // Native order from viewpoints.txt when present, then any others sorted.
-        let list_path = if scene_dir.is_empty() {
-            "viewpoints.txt".to_string()
-        } else {
-            format!("{scene_dir}/viewpoints.txt")
-        };
+        let list_path = sibling(&scene_dir, "viewpoints.txt");
         let listed: Vec<(usize, String)> = std::fs::read_to_string(input.join(&list_path))
             .map(|t| {
                 t.lines()
@@ -163,42 +162,104 @@ pub(super) fn realsee_records(
                     .collect()
             })
             .unwrap_or_default();
-        let mut order: Vec<String> = Vec::new();
-        for (line, v) in listed {
-            // An entry naming no panorama (a typo, a viewpoint deleted since) is said, not
-            // dropped without a word.
-            let reason = if order.contains(&v) {
-                format!("line {line}: viewpoint `{v}` is listed twice (the first is used)")
-            } else if !vps.contains_key(&v) {
-                format!("line {line}: viewpoint `{v}` has no viewpoints/{v}/panoImage_*.jpg")
-            } else {
-                order.push(v);
-                continue;
-            };
-            skipped.push(Skipped { path: input.join(&list_path), reason });
-        }
-        for v in vps.keys() {
-            if !order.contains(v) {
-                order.push(v.clone());
+        let listed_ids: Vec<String> = listed.iter().map(|(_, v)| v.clone()).collect();
+        let order = viewpoint_order(listed, &vps, &input.join(&list_path), skipped);
+        let cov_rel = sibling(&scene_dir, "covisibility.txt");
+        if set.contains(cov_rel.as_str()) {
+            let file = input.join(&cov_rel);
+            match read_covisibility(&file, &listed_ids) {
+                Ok(matrix) => covisibility.push(SceneCovisibility {
+                    dataset: "realsee3d".into(),
+                    scene_id: scene_id.clone(),
+                    viewpoints: listed_ids,
+                    matrix,
+                    file,
+                }),
+                Err(e) => skipped
+                    .push(Skipped { path: file, reason: format!("covisibility not used: {e}") }),
             }
         }
+        // A viewpoint without depth in a scene whose other viewpoints have it is bad input;
+        // a scene without any depth (the fixtures, a partial download) is merely without.
+        let depth_expected =
+            vps.values().any(|f| set.contains(format!("{}/depth_image.png", parent(f)).as_str()));
         for vp in order {
             let f = &vps[&vp];
-            let seg = format!("{}/segment.png", parent(f));
             let ext = format!("{}/extrinsics.txt", parent(f));
+            let (gt_label, gt_codec) = realsee_ground_truth(input, parent(f), set, subset);
+            let pose = read_pose(input, &ext, set, skipped, parse_realsee_extrinsics);
+            let rgb = input.join(f);
+            let geometry = geometry_or_skip(
+                realsee_geometry(input, parent(f), &rgb, pose.as_ref(), set, depth_expected),
+                &input.join(parent(f)),
+                skipped,
+            );
             out.push(Record {
                 dataset: "realsee3d".into(),
                 scene_id: scene_id.clone(),
                 image_id: vp.clone(),
-                rgb: input.join(f),
-                gt_label: set.contains(seg.as_str()).then(|| input.join(&seg)),
-                gt_codec: set.contains(seg.as_str()).then(|| subset.into()),
-                pose: read_pose(input, &ext, set, skipped, parse_realsee_extrinsics),
+                rgb,
+                gt_label,
+                gt_codec,
+                pose,
+                geometry,
             });
             claimed.insert(f.clone());
         }
     }
     out
+}
+
+/// A viewpoint's ground truth: the dataset's `segment.png` in its subset's label space, or
+/// the exact `semantic.png` that `curate synth --layout realsee3d` writes (synth codec).
+fn realsee_ground_truth(
+    input: &Path,
+    vp_dir: &str,
+    set: &BTreeSet<&str>,
+    subset: &str,
+) -> (Option<std::path::PathBuf>, Option<String>) {
+    let seg = format!("{vp_dir}/segment.png");
+    let synth = format!("{vp_dir}/semantic.png");
+    if set.contains(seg.as_str()) {
+        (Some(input.join(seg)), Some(subset.into()))
+    } else if set.contains(synth.as_str()) {
+        (Some(input.join(synth)), Some("synth".into()))
+    } else {
+        (None, None)
+    }
+}
+
+/// `name` in the scene folder `scene_dir` (the input itself when empty).
+fn sibling(scene_dir: &str, name: &str) -> String {
+    if scene_dir.is_empty() { name.to_string() } else { format!("{scene_dir}/{name}") }
+}
+
+/// The viewpoints in `viewpoints.txt` order, then any others sorted; an entry naming no
+/// panorama (a typo, a viewpoint deleted since) is said, not dropped without a word.
+fn viewpoint_order(
+    listed: Vec<(usize, String)>,
+    vps: &BTreeMap<String, String>,
+    list_path: &Path,
+    skipped: &mut Vec<Skipped>,
+) -> Vec<String> {
+    let mut order: Vec<String> = Vec::new();
+    for (line, v) in listed {
+        let reason = if order.contains(&v) {
+            format!("line {line}: viewpoint `{v}` is listed twice (the first is used)")
+        } else if !vps.contains_key(&v) {
+            format!("line {line}: viewpoint `{v}` has no viewpoints/{v}/panoImage_*.jpg")
+        } else {
+            order.push(v);
+            continue;
+        };
+        skipped.push(Skipped { path: list_path.to_path_buf(), reason });
+    }
+    for v in vps.keys() {
+        if !order.contains(v) {
+            order.push(v.clone());
+        }
+    }
+    order
 }
 
 pub(super) fn omniscenes_records(
@@ -241,6 +302,7 @@ pub(super) fn omniscenes_records(
                 gt_label: None,
                 gt_codec: None,
                 pose: None,
+                geometry: None,
             });
             claimed.insert(f);
         }
@@ -278,6 +340,7 @@ pub(super) fn stanford_records(
                 gt_label: set.contains(sem.as_str()).then(|| input.join(&sem)),
                 gt_codec: set.contains(sem.as_str()).then(|| "stanford2d3d".into()),
                 pose: read_pose(input, &pose, set, skipped, parse_stanford_pose),
+                geometry: None,
             });
             claimed.insert(f.clone());
         }
@@ -310,6 +373,7 @@ pub(super) fn matterport_records(
                     gt_codec: Some("mpcat40".into()),
                     // 360FV-Matterport ships rgb/, depth/ and semantic/ only: no poses.
                     pose: None,
+                    geometry: None,
                 });
                 claimed.insert(f.clone());
             }
@@ -397,6 +461,7 @@ pub(super) fn folder_records(
             gt_label: set.contains(label.as_str()).then(|| input.join(&label)),
             gt_codec: set.contains(label.as_str()).then(|| "folder".into()),
             pose: None,
+            geometry: None,
         });
     }
     out

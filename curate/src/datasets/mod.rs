@@ -28,6 +28,10 @@ pub struct Record {
     /// The camera pose, where the dataset provides one (absent: `item.json` is as before).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pose: Option<Pose>,
+    /// Depth (and its validity mask) that passed discovery's checks, where the dataset has
+    /// them and a rigid pose (absent: `item.json` is as before).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub geometry: Option<Geometry>,
 }
 
 /// Which way a pose matrix maps points.
@@ -122,6 +126,13 @@ pub struct Found {
     pub images: usize,
     /// Panoramas with ground truth.
     pub with_gt: usize,
+    /// Panoramas with depth and a rigid pose ([`Record::geometry`]).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub with_geometry: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 /// Inputs that map to one item key (only one of them could be processed).
@@ -154,6 +165,9 @@ pub struct Discovery {
     /// Inputs that map to one item key (`discover` refuses them; `discover_listing` lists).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub collisions: Vec<Collision>,
+    /// Scenes' covisibility matrices that passed their checks (Realsee3D `covisibility.txt`).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub covisibility: Vec<SceneCovisibility>,
 }
 
 /// Why an input folder cannot be used.
@@ -219,7 +233,16 @@ impl DatasetError {
     }
 }
 
+mod geometry;
 mod layouts;
+mod walk;
+
+use walk::walk;
+
+pub use geometry::{
+    DepthError, DepthMap, Geometry, PLAUSIBLE_DEPTH_M, PixelConvention, SceneCovisibility,
+    load_depth, world_from_camera,
+};
 
 use layouts::{
     folder_records, matterport_records, omniscenes_records, realsee_records, stanford_records,
@@ -251,94 +274,6 @@ pub const PACK_MARKER: &str = ".curate-pack";
 /// before the marker existed) both `work/` and `runs/`.
 pub fn is_work_dir(dir: &Path) -> bool {
     dir.join(WORKDIR_MARKER).is_file() || (dir.join("work").is_dir() && dir.join("runs").is_dir())
-}
-
-/// Lists every file under `input`, relative, `/`-separated, sorted. Symbolic links to
-/// folders are followed once (a folder reached twice, a loop, is skipped and named);
-/// curate work directories, broken links and unreadable folders are skipped and named.
-fn walk(input: &Path, skipped: &mut Vec<Skipped>) -> Result<Vec<String>, DatasetError> {
-    let meta = std::fs::metadata(input)
-        .map_err(|source| DatasetError::Unreadable { path: input.to_path_buf(), source })?;
-    if !meta.is_dir() {
-        return Err(DatasetError::NotADirectory {
-            path: input.to_path_buf(),
-            detail: "not a directory".into(),
-        });
-    }
-    let mut out = Vec::new();
-    // Every folder listed, by its canonical path: a folder reached twice (through a link,
-    // or a link loop) is listed once, the first time in name order.
-    let mut seen: BTreeSet<PathBuf> = BTreeSet::new();
-    let mut stack = vec![(PathBuf::new(), None::<PathBuf>)];
-    while let Some((rel, via_link)) = stack.pop() {
-        let dir = input.join(&rel);
-        if let Ok(canonical) = std::fs::canonicalize(&dir)
-            && !seen.insert(canonical.clone())
-        {
-            let what = if via_link.is_some() { "symbolic link to" } else { "folder" };
-            skipped.push(Skipped {
-                path: dir,
-                reason: format!(
-                    "{what} {}, a folder already listed (a loop or a duplicate)",
-                    canonical.display()
-                ),
-            });
-            continue;
-        }
-        if is_work_dir(&dir) {
-            skipped.push(Skipped {
-                path: dir,
-                reason: "a curate work directory (an --out folder): never read as input".into(),
-            });
-            continue;
-        }
-        if dir.join(PACK_MARKER).is_file() {
-            skipped.push(Skipped {
-                path: dir,
-                reason: "a curate pack (`curate pack --to`): never read as input".into(),
-            });
-            continue;
-        }
-        let mut entries: Vec<std::fs::DirEntry> = match std::fs::read_dir(&dir) {
-            Ok(e) => e.flatten().collect(),
-            Err(e) => {
-                skipped.push(Skipped { path: dir, reason: format!("folder not readable: {e}") });
-                continue;
-            }
-        };
-        entries.sort_by_key(|e| e.file_name());
-        let mut subdirs = Vec::new();
-        for entry in entries {
-            let name = entry.file_name().to_string_lossy().into_owned();
-            let child = rel.join(&name);
-            let Ok(t) = entry.file_type() else { continue };
-            if name.starts_with('.') {
-                if t.is_dir() {
-                    skipped.push(Skipped {
-                        path: entry.path(),
-                        reason: "hidden folder (its name starts with `.`): not searched".into(),
-                    });
-                }
-                continue;
-            }
-            if t.is_dir() {
-                subdirs.push((child, None));
-            } else if t.is_file() {
-                out.push(child.to_string_lossy().replace('\\', "/"));
-            } else if t.is_symlink() {
-                let path = entry.path();
-                match std::fs::metadata(&path) {
-                    Ok(m) if m.is_dir() => subdirs.push((child, Some(path))),
-                    Ok(_) => out.push(child.to_string_lossy().replace('\\', "/")),
-                    Err(_) => skipped.push(Skipped { path, reason: "broken symbolic link".into() }),
-                }
-            }
-        }
-        // Popped in name order.
-        stack.extend(subdirs.into_iter().rev());
-    }
-    out.sort();
-    Ok(out)
 }
 
 pub(super) fn is_image(name: &str) -> bool {
@@ -415,6 +350,7 @@ fn discover_with(
             scenes: scenes.len(),
             images: records.len(),
             with_gt: records.iter().filter(|r| r.gt_label.is_some()).count(),
+            with_geometry: records.iter().filter(|r| r.geometry.is_some()).count(),
         });
         disc.records.extend(records);
     };
@@ -424,7 +360,14 @@ fn discover_with(
         add(&mut disc, "synth", SIGNATURES[0], records);
     }
     if wants("realsee3d") {
-        let records = realsee_records(input, &files, &set, &mut claimed, &mut disc.skipped);
+        let records = realsee_records(
+            input,
+            &files,
+            &set,
+            &mut claimed,
+            &mut disc.skipped,
+            &mut disc.covisibility,
+        );
         add(&mut disc, "realsee3d", SIGNATURES[1], records);
     }
     if wants("omniscenes") {
@@ -529,139 +472,4 @@ fn check_collisions(disc: &Discovery) -> Result<(), DatasetError> {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// A file whose first bytes say what it is (images: the JPEG or PNG signature).
-    fn touch(root: &Path, rel: &str) {
-        let p = root.join(rel);
-        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
-        let bytes: &[u8] = if rel.ends_with(".jpg") {
-            b"\xff\xd8\xff\xe0"
-        } else if rel.ends_with(".png") {
-            b"\x89PNG\r\n\x1a\n"
-        } else {
-            b""
-        };
-        std::fs::write(p, bytes).unwrap();
-    }
-
-    fn png(root: &Path, rel: &str, w: u32, h: u32) {
-        let p = root.join(rel);
-        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
-        image::RgbImage::new(w, h).save(p).unwrap();
-    }
-
-    #[test]
-    fn realsee3d_uses_viewpoints_txt_order_and_ignores_depth() {
-        let d = tempfile::tempdir().unwrap();
-        let r = d.path();
-        for vp in ["1757748477", "1757748400"] {
-            touch(r, &format!("real_world_data/scene_00008/viewpoints/{vp}/panoImage_1600.jpg"));
-            touch(r, &format!("real_world_data/scene_00008/viewpoints/{vp}/depth_image.png"));
-        }
-        std::fs::write(
-            r.join("real_world_data/scene_00008/viewpoints.txt"),
-            "1757748477\n1757748400\n",
-        )
-        .unwrap();
-        let disc = discover(r, None).unwrap();
-        assert_eq!(disc.found.len(), 1);
-        let ids: Vec<_> = disc.records.iter().map(|x| x.image_id.as_str()).collect();
-        assert_eq!(ids, ["1757748477", "1757748400"]);
-        assert_eq!(disc.records[0].scene_id, "scene_00008");
-    }
-
-    #[test]
-    fn poses_come_as_the_dataset_gives_them_and_absent_ones_change_nothing() {
-        let d = tempfile::tempdir().unwrap();
-        let r = d.path();
-        let vp = "real_world_data/scene_00008/viewpoints";
-        touch(r, &format!("{vp}/1/panoImage_1600.jpg"));
-        touch(r, &format!("{vp}/2/panoImage_1600.jpg"));
-        std::fs::write(
-            r.join(format!("{vp}/1/extrinsics.txt")),
-            "1 0 0 1.5\n0 1 0 0.25\n0 0 1 1.6\n0 0 0 1\n",
-        )
-        .unwrap();
-        std::fs::write(r.join(format!("{vp}/2/extrinsics.txt")), "1 0 0\n").unwrap();
-        let disc = discover(r, None).unwrap();
-        let pose = disc.records[0].pose.as_ref().unwrap();
-        assert_eq!(pose.frame, PoseFrame::CameraToWorld);
-        assert_eq!(pose.matrix[0], vec![1.0, 0.0, 0.0, 1.5]);
-        assert_eq!(pose.location, Some([1.5, 0.25, 1.6]));
-        assert_eq!(pose.file, format!("{vp}/1/extrinsics.txt"));
-        // A broken pose file keeps the panorama, without a pose, and says so.
-        assert!(disc.records[1].pose.is_none());
-        assert!(disc.skipped.iter().any(|s| s.reason.contains("pose file not readable")));
-        // A record without a pose serialises as before (item.json unchanged).
-        let mut rec = disc.records[1].clone();
-        rec.pose = None;
-        let text = serde_json::to_string(&rec).unwrap();
-        assert!(!text.contains("pose"), "{text}");
-    }
-
-    #[test]
-    fn omniscenes_sorts_frames_numerically() {
-        let d = tempfile::tempdir().unwrap();
-        for n in [10, 2, 1] {
-            touch(
-                d.path(),
-                &format!(
-                    "omniscenes/change_handheld_pano/handheld_pyebaekRoom_1_scene_2/seq_{n}.jpg"
-                ),
-            );
-        }
-        let disc = discover(d.path(), None).unwrap();
-        let ids: Vec<_> = disc.records.iter().map(|x| x.image_id.as_str()).collect();
-        assert_eq!(ids, ["seq_1", "seq_2", "seq_10"]);
-        assert_eq!(disc.records[0].scene_id, "handheld_pyebaekRoom_1_scene_2");
-    }
-
-    #[test]
-    fn stanford_pairs_rgb_with_semantic() {
-        let d = tempfile::tempdir().unwrap();
-        let base = "camera_0a70_office_12_frame_equirectangular_domain_";
-        touch(d.path(), &format!("area_1/pano/rgb/{base}rgb.png"));
-        touch(d.path(), &format!("area_1/pano/semantic/{base}semantic.png"));
-        touch(d.path(), &format!("area_1/pano/semantic_pretty/{base}semantic_pretty.png"));
-        let disc = discover(d.path(), None).unwrap();
-        assert_eq!(disc.records.len(), 1);
-        let rec = &disc.records[0];
-        assert_eq!(rec.scene_id, "area_1");
-        assert_eq!(rec.image_id, "camera_0a70_office_12_frame_equirectangular_domain");
-        assert!(rec.gt_label.as_ref().unwrap().ends_with(format!("{base}semantic.png")));
-    }
-
-    #[test]
-    fn a_plain_folder_keeps_2_to_1_images_and_says_why_others_are_skipped() {
-        let d = tempfile::tempdir().unwrap();
-        png(d.path(), "a/pano1.png", 64, 32);
-        png(d.path(), "a/photo.png", 64, 48);
-        png(d.path(), "depth/pano1.png", 64, 32);
-        let disc = discover(d.path(), None).unwrap();
-        assert_eq!(disc.records.len(), 1);
-        assert_eq!(disc.records[0].scene_id, "a");
-        assert_eq!(disc.skipped.len(), 2);
-        assert!(disc.skipped.iter().any(|s| s.reason.contains("not 2:1")));
-    }
-
-    #[test]
-    fn an_empty_folder_is_an_error_that_says_what_was_looked_for() {
-        let d = tempfile::tempdir().unwrap();
-        png(d.path(), "photo.png", 64, 48);
-        let err = discover(d.path(), None).unwrap_err().to_string();
-        assert!(
-            err.contains("no panoramas found")
-                && err.contains("realsee3d")
-                && err.contains("not 2:1"),
-            "{err}"
-        );
-    }
-
-    #[test]
-    fn unknown_adapter_names_are_refused() {
-        let d = tempfile::tempdir().unwrap();
-        assert!(discover(d.path(), Some("scannet")).is_err());
-    }
-}
+mod tests;

@@ -128,6 +128,7 @@ fn an_unreadable_source_fails_the_stage_and_blocks_the_rest() {
         gt_label: None,
         gt_codec: None,
         pose: None,
+        geometry: None,
     };
     let stages = vec![
         planned(StageId::Project, vec![], true, None),
@@ -154,6 +155,7 @@ fn evaluate_chains_fresh_fingerprints_down_the_pipeline() {
         gt_label: None,
         gt_codec: None,
         pose: None,
+        geometry: None,
     };
     let stages = vec![
         planned(StageId::Project, vec![], true, None),

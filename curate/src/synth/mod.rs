@@ -1,6 +1,7 @@
 //! `curate synth`: deterministic ray-traced indoor rooms rendered to ERP with exact
 //! per-pixel ground truth (docs/datasets.md, "The synthetic world"). Test equipment for the whole pipeline.
 
+mod realsee;
 mod render;
 mod scene;
 
@@ -8,7 +9,8 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-pub use render::{Rendered, render};
+pub use realsee::{DEPTH_SCALE, Viewpoint, depth_u16, render_viewpoint, viewpoints};
+pub use render::{Lighting, Rendered, RenderedView, render, render_view};
 pub use scene::{CLASSES, Material, Object, Scene, Shape, SynthClass, class_id, generate_scene};
 
 use crate::imageio::{jpeg_rgb, png_gray, png_gray16, png_rgb};
@@ -27,6 +29,20 @@ pub struct SynthOptions {
     pub seed: u64,
     /// "jpg" or "png".
     pub format: String,
+    /// Which folder layout to write.
+    pub layout: SynthLayout,
+}
+
+/// The folder layout `curate synth` writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SynthLayout {
+    /// `<scene>/<pano>/rgb.*`, `semantic.png`, `instance.png`, `camera.json`.
+    #[default]
+    Curate,
+    /// Realsee3D's: `<scene>/viewpoints.txt`, `covisibility.txt`,
+    /// `viewpoints/<id>/panoImage_<w>.jpg`, `depth_image.png`, `depth_scale.txt`,
+    /// `extrinsics.txt`, with the ground truth as `semantic.png` and `instance.png`.
+    Realsee3d,
 }
 
 /// Why synthesis failed.
@@ -68,6 +84,10 @@ struct Manifest<'a> {
     scenes: Vec<ManifestScene<'a>>,
     semantic: &'static str,
     instance: &'static str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    layout: Option<&'static str>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    world_frame: Option<&'static str>,
 }
 
 #[derive(Serialize)]
@@ -95,6 +115,14 @@ struct ManifestObject<'a> {
 struct ManifestPano {
     id: String,
     camera: [f64; 3],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    world_from_camera: Option<[[f64; 4]; 4]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    yaw: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    light: Option<[f64; 3]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    white_balance: Option<[f64; 3]>,
 }
 
 /// Writes `opts.scenes` scenes of `opts.panos` panoramas each into `out`.
@@ -137,11 +165,15 @@ pub fn write_dataset(out: &Path, opts: &SynthOptions) -> Result<usize, SynthErro
         scenes: Vec::new(),
         semantic: "semantic.png: uint8 ScanNet++ top-100 class id, 255 = void",
         instance: "instance.png: uint16 instance id, 0 = none",
+        layout: (opts.layout == SynthLayout::Realsee3d).then_some("realsee3d"),
+        world_frame: (opts.layout == SynthLayout::Realsee3d).then_some(
+            "x right, y down, z forward (the room frame with y flipped: floor at y = 0, ceiling at y = -room[1]); camera in room frame (y up); extrinsics.txt = world_from_camera",
+        ),
     };
     let mut count = 0;
     let scenes: Vec<Scene> =
         (0..opts.scenes).map(|s| generate_scene(opts.seed, s, opts.panos)).collect();
-    for scene in &scenes {
+    for (index, scene) in scenes.iter().enumerate() {
         let mut ms = ManifestScene {
             id: scene.id.clone(),
             room: scene.room,
@@ -152,6 +184,12 @@ pub fn write_dataset(out: &Path, opts: &SynthOptions) -> Result<usize, SynthErro
                 .collect(),
             panoramas: Vec::new(),
         };
+        if opts.layout == SynthLayout::Realsee3d {
+            ms.panoramas = realsee::write_scene(out, scene, opts.seed, index as u32, opts.width)?;
+            count += ms.panoramas.len();
+            manifest.scenes.push(ms);
+            continue;
+        }
         for (k, cam) in scene.cameras.iter().enumerate() {
             let pano_id = format!("pano_{k:02}");
             let dir: PathBuf = out.join(&scene.id).join(&pano_id);
@@ -169,7 +207,14 @@ pub fn write_dataset(out: &Path, opts: &SynthOptions) -> Result<usize, SynthErro
             )?;
             let cam_json = serde_json::json!({"position": cam, "room": scene.room, "frame": "x right, y up, z forward; room floor at y = 0"});
             write_atomic(&dir.join("camera.json"), &json_bytes("camera.json", &cam_json)?)?;
-            ms.panoramas.push(ManifestPano { id: pano_id, camera: *cam });
+            ms.panoramas.push(ManifestPano {
+                id: pano_id,
+                camera: *cam,
+                world_from_camera: None,
+                yaw: None,
+                light: None,
+                white_balance: None,
+            });
             count += 1;
         }
         manifest.scenes.push(ms);

@@ -225,18 +225,112 @@ fn trace(scene: &Scene, o: [f64; 3], d: [f64; 3]) -> Hit {
     best
 }
 
+/// The light of one view: a point light (room frame) and a white balance. Real cameras see
+/// a room under other light from other places; a colour-based model errs differently.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Lighting {
+    /// Point light position, room frame.
+    pub light: [f64; 3],
+    /// Per-channel gain of the camera's white balance (1 = neutral).
+    pub white: [f64; 3],
+}
+
+impl Lighting {
+    /// The light of the curate-layout panoramas: under the ceiling's centre, neutral.
+    pub fn standard(scene: &Scene) -> Self {
+        Self { light: [0.0, scene.room[1] - 0.3, 0.0], white: [1.0; 3] }
+    }
+}
+
 fn shade(scene: &Scene, o: [f64; 3], d: [f64; 3], hit: &Hit) -> [f64; 3] {
+    shade_lit(o, d, hit, &Lighting::standard(scene))
+}
+
+fn shade_lit(o: [f64; 3], d: [f64; 3], hit: &Hit, lighting: &Lighting) -> [f64; 3] {
     let p = [o[0] + hit.t * d[0], o[1] + hit.t * d[1], o[2] + hit.t * d[2]];
     let f = texture(hit.material, p, hit.normal);
     if hit.material == Material::Light {
         return hit.class.albedo.map(|c| (c * f).min(1.0));
     }
-    let light = [0.0, scene.room[1] - 0.3, 0.0];
+    let light = lighting.light;
     let l = [light[0] - p[0], light[1] - p[1], light[2] - p[2]];
     let ln = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt().max(1e-9);
     let cos = ((hit.normal[0] * l[0] + hit.normal[1] * l[1] + hit.normal[2] * l[2]) / ln).max(0.0);
     let k = 0.66 + 0.34 * cos;
-    std::array::from_fn(|i| (hit.class.albedo[i] * hit.tint[i] * f * k).clamp(0.0, 1.0))
+    // × 1.0 for the neutral white balance: the curate layout's colours are unchanged.
+    std::array::from_fn(|i| {
+        (hit.class.albedo[i] * hit.tint[i] * f * k * lighting.white[i]).clamp(0.0, 1.0)
+    })
+}
+
+/// One view rendered in the Realsee3D pixel convention, with its exact range per pixel.
+#[derive(Debug, Clone)]
+pub struct RenderedView {
+    /// Colour, semantic and instance maps.
+    pub maps: Rendered,
+    /// Range along each pixel's ray (metres), row-major.
+    pub range_m: Vec<f64>,
+}
+
+/// Renders the view whose camera-frame rays (x right, y down, z forward) map to room-frame
+/// directions by `room_from_camera`, from `camera` (room frame), with the Realsee3D pixel
+/// convention: pixel `(ix, iy)`'s label and range are those of the ray at `(ix, iy)` itself,
+/// no half-pixel offset; its colour averages four rays around it.
+pub fn render_view(
+    scene: &Scene,
+    camera: [f64; 3],
+    room_from_camera: &projection::Mat3,
+    lighting: &Lighting,
+    width: u32,
+) -> RenderedView {
+    let (w, h) = (width.max(4), width.max(4) / 2);
+    let ray =
+        |x: f64, y: f64| room_from_camera.mul_vec(projection::ray_in_camera_at_erp_pos(x, y, w, h));
+    type Row = (Vec<u8>, Vec<u8>, Vec<u16>, Vec<f64>);
+    let rows: Vec<Row> = (0..h)
+        .into_par_iter()
+        .map(|v| {
+            let mut row: Row = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+            for u in 0..w {
+                let mut acc = [0.0; 3];
+                for (sx, sy) in [(-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25)] {
+                    let d = ray(u as f64 + sx, v as f64 + sy);
+                    let hit = trace(scene, camera, d);
+                    let c = shade_lit(camera, d, &hit, lighting);
+                    for i in 0..3 {
+                        acc[i] += c[i] / 4.0;
+                    }
+                }
+                row.0.extend(acc.map(|c| (c * 255.0).round().clamp(0.0, 255.0) as u8));
+                let hit = trace(scene, camera, ray(u as f64, v as f64));
+                row.1.push(hit.class.id);
+                row.2.push(hit.instance);
+                row.3.push(hit.t);
+            }
+            row
+        })
+        .collect();
+    let (mut rgb, mut sem, mut inst, mut range_m) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for (r, s, i, d) in rows {
+        rgb.extend(r);
+        sem.extend(s);
+        inst.extend(i);
+        range_m.extend(d);
+    }
+    RenderedView {
+        maps: Rendered {
+            rgb: Rgb8::from_raw(w, h, rgb).unwrap_or_else(|_| Rgb8::filled(w, h, [0; 3])),
+            semantic: Gray8::from_raw(w, h, sem).unwrap_or_else(|_| Gray8::filled(w, h, [255])),
+            instance: inst,
+        },
+        range_m,
+    }
+}
+
+/// The range from `camera` to the first surface along the unit direction `d` (room frame).
+pub fn range_along(scene: &Scene, camera: [f64; 3], d: [f64; 3]) -> f64 {
+    trace(scene, camera, d).t
 }
 
 /// Renders the panorama seen from `camera` at ERP width `width`.

@@ -220,6 +220,93 @@ fn place(
     None
 }
 
+/// A table with four legs on free floor, and two or three chairs around it.
+fn add_table_and_chairs(
+    b: &mut Builder,
+    taken: &mut Vec<[f64; 4]>,
+    rng: &mut Rng,
+    half: (f64, f64),
+) {
+    let (hx, hz) = half;
+    // Table with four legs.
+    let tw = rng.range(1.2, 1.6);
+    let td = rng.range(0.7, 0.9);
+    if let Some([x, z]) = place(taken, rng, half, [tw, td], false) {
+        let top = 0.74;
+        let leg = 0.06;
+        let mut parts = vec![bx([x, top - 0.05, z], [x + tw, top, z + td])];
+        for (lx, lz) in [(x, z), (x + tw - leg, z), (x, z + td - leg), (x + tw - leg, z + td - leg)]
+        {
+            parts.push(bx([lx, 0.0, lz], [lx + leg, top - 0.05, lz + leg]));
+        }
+        b.add("table", Material::Wood, parts);
+        // Chairs around it.
+        let n_chairs = 2 + rng.below(2);
+        let spots = [
+            (x + tw * 0.3, z - 0.55),
+            (x + tw * 0.6, z + td + 0.1),
+            (x - 0.55, z + td * 0.3),
+            (x + tw + 0.1, z + td * 0.3),
+        ];
+        for &(cx, cz) in spots.iter().take(n_chairs as usize) {
+            let fp = [cx, cz, cx + 0.45, cz + 0.45];
+            if taken.iter().skip(3).any(|t| overlaps(*t, fp, 0.02))
+                || cx < -hx + 0.05
+                || cx + 0.45 > hx - 0.05
+                || cz < -hz + 0.05
+                || cz + 0.45 > hz - 0.05
+            {
+                continue;
+            }
+            taken.push(fp);
+            let s = 0.45;
+            let mut parts = vec![
+                bx([cx, 0.43, cz], [cx + s, 0.48, cz + s]),
+                bx([cx, 0.48, cz + s - 0.05], [cx + s, 0.92, cz + s]),
+            ];
+            for (lx, lz) in
+                [(cx, cz), (cx + s - 0.04, cz), (cx, cz + s - 0.04), (cx + s - 0.04, cz + s - 0.04)]
+            {
+                parts.push(bx([lx, 0.0, lz], [lx + 0.04, 0.43, lz + 0.04]));
+            }
+            b.add("chair", Material::Fabric, parts);
+        }
+    }
+}
+
+/// Camera 0 and further cameras on free floor, at least 1 m apart (stacked above camera 0
+/// when the floor is full).
+fn place_cameras(
+    objects: &[Object],
+    rng: &mut Rng,
+    half: (f64, f64),
+    cam0: [f64; 3],
+    panos: u32,
+) -> Vec<[f64; 3]> {
+    let (hx, hz) = half;
+    // Further cameras on free floor.
+    let mut cameras = vec![cam0];
+    let mut tries = 0;
+    while (cameras.len() as u32) < panos && tries < 2000 {
+        tries += 1;
+        let c =
+            [rng.range(-hx + 0.9, hx - 0.9), rng.range(1.3, 1.7), rng.range(-hz + 1.2, hz - 0.9)];
+        let fp = [c[0] - 0.35, c[2] - 0.35, c[0] + 0.35, c[2] + 0.35];
+        let clear = objects
+            .iter()
+            .all(|o| !overlaps(footprint(&o.parts), fp, 0.0) || o.class.name == "ceiling lamp");
+        let apart = cameras.iter().all(|p| (p[0] - c[0]).hypot(p[2] - c[2]) > 1.0);
+        if clear && apart {
+            cameras.push(c);
+        }
+    }
+    while (cameras.len() as u32) < panos {
+        let k = cameras.len() as f64;
+        cameras.push([cam0[0], cam0[1] + 0.05 * k, cam0[2]]);
+    }
+    cameras
+}
+
 /// Generates scene `index` of a dataset seeded with `seed`, with `panos` camera positions.
 pub fn generate_scene(seed: u64, index: u32, panos: u32) -> Scene {
     let mut rng = Rng::new(seed.wrapping_mul(0x1000_0001).wrapping_add(index as u64 * 7919 + 1));
@@ -280,50 +367,7 @@ pub fn generate_scene(seed: u64, index: u32, panos: u32) -> Scene {
         vec![Shape::Cylinder { centre: l2, radius: 0.22, y0: h - 0.12, y1: h }],
     );
 
-    // Table with four legs.
-    let tw = rng.range(1.2, 1.6);
-    let td = rng.range(0.7, 0.9);
-    if let Some([x, z]) = place(&mut taken, &mut rng, (hx, hz), [tw, td], false) {
-        let top = 0.74;
-        let leg = 0.06;
-        let mut parts = vec![bx([x, top - 0.05, z], [x + tw, top, z + td])];
-        for (lx, lz) in [(x, z), (x + tw - leg, z), (x, z + td - leg), (x + tw - leg, z + td - leg)]
-        {
-            parts.push(bx([lx, 0.0, lz], [lx + leg, top - 0.05, lz + leg]));
-        }
-        b.add("table", Material::Wood, parts);
-        // Chairs around it.
-        let n_chairs = 2 + rng.below(2);
-        let spots = [
-            (x + tw * 0.3, z - 0.55),
-            (x + tw * 0.6, z + td + 0.1),
-            (x - 0.55, z + td * 0.3),
-            (x + tw + 0.1, z + td * 0.3),
-        ];
-        for &(cx, cz) in spots.iter().take(n_chairs as usize) {
-            let fp = [cx, cz, cx + 0.45, cz + 0.45];
-            if taken.iter().skip(3).any(|t| overlaps(*t, fp, 0.02))
-                || cx < -hx + 0.05
-                || cx + 0.45 > hx - 0.05
-                || cz < -hz + 0.05
-                || cz + 0.45 > hz - 0.05
-            {
-                continue;
-            }
-            taken.push(fp);
-            let s = 0.45;
-            let mut parts = vec![
-                bx([cx, 0.43, cz], [cx + s, 0.48, cz + s]),
-                bx([cx, 0.48, cz + s - 0.05], [cx + s, 0.92, cz + s]),
-            ];
-            for (lx, lz) in
-                [(cx, cz), (cx + s - 0.04, cz), (cx, cz + s - 0.04), (cx + s - 0.04, cz + s - 0.04)]
-            {
-                parts.push(bx([lx, 0.0, lz], [lx + 0.04, 0.43, lz + 0.04]));
-            }
-            b.add("chair", Material::Fabric, parts);
-        }
-    }
+    add_table_and_chairs(&mut b, &mut taken, &mut rng, (hx, hz));
     // Cabinet and bookshelf against walls.
     let cab = [rng.range(0.8, 1.2), rng.range(0.45, 0.55)];
     let cab_h = rng.range(0.9, 1.6);
@@ -355,27 +399,7 @@ pub fn generate_scene(seed: u64, index: u32, panos: u32) -> Scene {
         );
     }
 
-    // Further cameras on free floor.
-    let mut cameras = vec![cam0];
-    let mut tries = 0;
-    while (cameras.len() as u32) < panos && tries < 2000 {
-        tries += 1;
-        let c =
-            [rng.range(-hx + 0.9, hx - 0.9), rng.range(1.3, 1.7), rng.range(-hz + 1.2, hz - 0.9)];
-        let fp = [c[0] - 0.35, c[2] - 0.35, c[0] + 0.35, c[2] + 0.35];
-        let clear = b
-            .objects
-            .iter()
-            .all(|o| !overlaps(footprint(&o.parts), fp, 0.0) || o.class.name == "ceiling lamp");
-        let apart = cameras.iter().all(|p| (p[0] - c[0]).hypot(p[2] - c[2]) > 1.0);
-        if clear && apart {
-            cameras.push(c);
-        }
-    }
-    while (cameras.len() as u32) < panos {
-        let k = cameras.len() as f64;
-        cameras.push([cam0[0], cam0[1] + 0.05 * k, cam0[2]]);
-    }
+    let cameras = place_cameras(&b.objects, &mut rng, (hx, hz), cam0, panos);
     Scene {
         id: format!("scene_{index:04}"),
         room: [w, h, d],
