@@ -141,6 +141,8 @@ fixtures: setup
 	$(CARGO) build --release -p curate
 	rm -rf fixtures/synth
 	./target/release/curate synth --out fixtures/synth --scenes 3 --panos 2 --seed 7
+	rm -rf fixtures/synth_realsee3d
+	./target/release/curate synth --layout realsee3d --out fixtures/synth_realsee3d --scenes 2 --panos 3 --width 256 --seed 7
 	$(VPY) tools/fixtures/make_models.py --synth fixtures/synth/synth.json --out fixtures/models
 	$(VPY) tools/fixtures/make_gt_samples.py
 

@@ -158,6 +158,36 @@ fn lifted_depth_lies_on_the_rooms_true_surfaces_within_the_depth_step() {
     }
 }
 
+#[test]
+fn the_committed_multi_view_fixture_is_what_curate_synth_writes() {
+    let t = tmp();
+    let out = t.path().join("S");
+    let o = curate_out(&[
+        "synth",
+        "--layout",
+        "realsee3d",
+        "--out",
+        out.to_str().unwrap(),
+        "--scenes",
+        "2",
+        "--panos",
+        "3",
+        "--width",
+        "256",
+        "--seed",
+        "7",
+    ]);
+    assert_eq!(code(&o), 0, "{}", text(&o.stderr));
+    let (a, b) = (tree(&fixture("synth_realsee3d")), tree(&out));
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (k, v) in &a {
+        assert!(
+            b[k] == *v,
+            "fixtures/synth_realsee3d/{k} differs from a fresh `curate synth` (run `make fixtures`)"
+        );
+    }
+}
+
 /// A Realsee3D scene of `n` viewpoints made by `curate synth`, to break one at a time.
 fn hand_made_scene(dir: &Path, n: u32) -> PathBuf {
     let input = synth_realsee(dir, 1, n, 128);
