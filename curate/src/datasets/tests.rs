@@ -130,3 +130,60 @@ fn unknown_adapter_names_are_refused() {
     let d = tempfile::tempdir().unwrap();
     assert!(discover(d.path(), Some("scannet")).is_err());
 }
+
+/// One Realsee3D viewpoint with a 16×8 panorama, a depth map of `depth_w` (2 m everywhere),
+/// scale 1000, an identity pose, and a mask when `mask_w` is given (left half valid).
+fn realsee_vp(root: &Path, vp: &str, depth_w: u32, mask_w: Option<u32>) {
+    let d = root.join(format!("scene_1/viewpoints/{vp}"));
+    png(root, &format!("scene_1/viewpoints/{vp}/panoImage_1600.jpg"), 16, 8);
+    image::ImageBuffer::<image::Luma<u16>, _>::from_pixel(
+        depth_w,
+        depth_w / 2,
+        image::Luma([2000]),
+    )
+    .save(d.join("depth_image.png"))
+    .unwrap();
+    std::fs::write(d.join("depth_scale.txt"), "1000\n").unwrap();
+    std::fs::write(d.join("extrinsics.txt"), "1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n").unwrap();
+    if let Some(mw) = mask_w {
+        image::GrayImage::from_fn(mw, mw / 2, |x, _| {
+            image::Luma([if x < mw / 2 { 255 } else { 0 }])
+        })
+        .save(d.join("pano_mask.png"))
+        .unwrap();
+    }
+}
+
+#[test]
+fn a_validity_mask_of_the_panoramas_size_masks_the_depth_and_a_mask_of_another_is_refused() {
+    let d = tempfile::tempdir().unwrap();
+    let r = d.path();
+    realsee_vp(r, "a", 8, Some(16));
+    realsee_vp(r, "b", 16, Some(12));
+    let disc = discover(r, None).unwrap();
+    assert_eq!(disc.records.len(), 2);
+    let a = disc.records.iter().find(|x| x.image_id == "a").unwrap();
+    let g = a.geometry.as_ref().unwrap();
+    assert_eq!((g.ratio, g.pixels), (2, PixelConvention::Corner));
+    let depth = load_depth(a).unwrap();
+    assert_eq!((depth.width, depth.height), (8, 4));
+    for y in 0..4 {
+        for x in 0..8 {
+            let m = depth.metres[y * 8 + x];
+            assert_eq!(m, if x < 4 { 2.0 } else { 0.0 }, "{x},{y}");
+        }
+    }
+    let b = disc.records.iter().find(|x| x.image_id == "b").unwrap();
+    assert!(b.geometry.is_none() && b.pose.is_some());
+    assert!(
+        disc.skipped.iter().any(|s| s.reason.contains("pano_mask.png is 12x6")),
+        "{:?}",
+        disc.skipped
+    );
+    // Without depth anywhere in the scene a viewpoint is simply without geometry.
+    let d2 = tempfile::tempdir().unwrap();
+    touch(d2.path(), "scene_1/viewpoints/c/panoImage_1600.jpg");
+    let disc = discover(d2.path(), None).unwrap();
+    assert!(disc.records[0].geometry.is_none() && disc.skipped.is_empty(), "{:?}", disc.skipped);
+    assert!(matches!(load_depth(&disc.records[0]), Err(DepthError::Absent)));
+}
