@@ -117,8 +117,13 @@ impl Request {
             Command::Models { command: ModelsCommand::Inspect { file, config, json } } => {
                 Request::Inspect(InspectRequest::new(file, &config, json)?)
             }
-            Command::Synth { out, scenes, panos, width, seed, format } => {
-                let options = crate::synth::SynthOptions { scenes, panos, width, seed, format };
+            Command::Synth { out, scenes, panos, width, seed, format, layout } => {
+                let layout = match layout.as_str() {
+                    "realsee3d" => crate::synth::SynthLayout::Realsee3d,
+                    _ => crate::synth::SynthLayout::Curate,
+                };
+                let options =
+                    crate::synth::SynthOptions { scenes, panos, width, seed, format, layout };
                 Request::Synth(SynthRequest { out, options })
             }
         })
