@@ -13,9 +13,9 @@
 mod amg_9fbff94;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use curate::masks::rle;
-use curate::stages::sam3::amg::{AmgParams, GeneratedMask, Prediction, Predictor, generate};
-use curate::stages::sam3::{merge_seam, roll_left};
+use curate::api::rle;
+use curate::api::{AmgParams, GeneratedMask, Prediction, Predictor, generate};
+use curate::api::{merge_seam, roll_left};
 use projection::Rgb8;
 use std::hint::black_box;
 

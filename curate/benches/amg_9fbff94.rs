@@ -9,7 +9,7 @@
 //! the model's low-resolution logits and only NMS survivors are upsampled, the usual speed
 //! trade-off (boxes are therefore known to within one low-resolution cell).
 
-use curate::masks::{BitMask, PixelBox};
+use curate::api::{BitMask, PixelBox};
 use projection::Rgb8;
 
 /// Generator parameters (the `[sam3]` config table).
@@ -427,8 +427,8 @@ pub fn remove_small_regions(
     let mut changed = Vec::with_capacity(masks.len());
     let mut cleaned = Vec::with_capacity(masks.len());
     for m in masks {
-        let (mask, c1) = curate::masks::fill_small(&m.mask, min_area, true);
-        let (mask, c2) = curate::masks::fill_small(&mask, min_area, false);
+        let (mask, c1) = curate::api::fill_small(&m.mask, min_area, true);
+        let (mask, c2) = curate::api::fill_small(&mask, min_area, false);
         if mask.is_empty() {
             continue;
         }

@@ -11,10 +11,10 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use curate::config::Config;
-use curate::masks::BitMask;
-use curate::stages::matching::MatchStage;
-use curate::vocab::Vocabulary;
+use curate::api::BitMask;
+use curate::api::Config;
+use curate::api::MatchStage;
+use curate::api::Vocabulary;
 use projection::{CropGrid, Erp, Gray8, SplatMap};
 use std::hint::black_box;
 
@@ -141,7 +141,7 @@ fn bench(c: &mut Criterion) {
             let (regions, matched) = stage.match_masks(&splats, &masks);
             let labels: Vec<Option<u32>> = matched.iter().map(|m| m.label).collect();
             let refs: Vec<&BitMask> = masks.iter().collect();
-            let composed = curate::stages::matching::core::compose(&refs, &labels, 1024, 512);
+            let composed = curate::api::compose(&refs, &labels, 1024, 512);
             black_box((raw.map(|r| r.as_raw().len()), regions.len(), composed.0.len()))
         })
     });

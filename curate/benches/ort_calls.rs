@@ -4,8 +4,8 @@
 //! `curate/benches/compare_ort.sh`.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use curate::config::RuntimeConfig;
-use curate::models::{Input, load};
+use curate::api::RuntimeConfig;
+use curate::api::{Input, load};
 use std::hint::black_box;
 use std::path::PathBuf;
 

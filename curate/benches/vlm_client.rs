@@ -8,8 +8,8 @@
 use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use curate::masks::BitMask;
-use curate::stages::verify::crop::render;
+use curate::api::BitMask;
+use curate::api::render_crop;
 use projection::Rgb8;
 use std::hint::black_box;
 use testkit::TestServer;
@@ -59,8 +59,8 @@ fn bench(c: &mut Criterion) {
         .build()
         .unwrap_or_else(|e| panic!("{e}"));
     let (erp, mask) = scene();
-    let crop = render(&erp, &mask, 0.25, 512);
-    let jpeg = curate::imageio::jpeg_rgb("crop", &crop, 92).unwrap_or_else(|e| panic!("{e}"));
+    let crop = render_crop(&erp, &mask, 0.25, 512);
+    let jpeg = curate::api::jpeg_rgb("crop", &crop, 92).unwrap_or_else(|e| panic!("{e}"));
     let question = vlm::PAPER_PROMPT.replace("{lbl}", "chair");
 
     let mut g = c.benchmark_group("vlm_throughput");
@@ -106,10 +106,10 @@ fn bench(c: &mut Criterion) {
     // Client CPU per request: what the stage does besides waiting.
     let mut g = c.benchmark_group("vlm_client_cpu_per_request");
     g.bench_function("render_crop_with_outline", |b| {
-        b.iter(|| black_box(render(&erp, &mask, 0.25, 512)))
+        b.iter(|| black_box(render_crop(&erp, &mask, 0.25, 512)))
     });
     g.bench_function("encode_jpeg_q92", |b| {
-        b.iter(|| black_box(curate::imageio::jpeg_rgb("crop", &crop, 92).map(|v| v.len())))
+        b.iter(|| black_box(curate::api::jpeg_rgb("crop", &crop, 92).map(|v| v.len())))
     });
     let s = Sampling::greedy(0.0, 1.0, 512, 0);
     g.bench_function("request_body_base64", |b| {

@@ -60,16 +60,7 @@ pub enum ArtifactError {
     },
 }
 
-impl ArtifactError {
-    /// The stage whose artifact it is.
-    pub fn stage(&self) -> StageId {
-        match self {
-            ArtifactError::NotFresh { stage, .. } | ArtifactError::Unreadable { stage, .. } => {
-                *stage
-            }
-        }
-    }
-}
+impl ArtifactError {}
 
 /// A JSON artifact holding a `T`.
 pub struct Json<T>(PhantomData<fn() -> T>);

@@ -30,29 +30,12 @@ impl Planned {
     }
 }
 
-/// Which stages get their models (and the verifier its server).
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum Mode {
-    /// Load these stages; the others give fingerprints only.
-    Load(BTreeSet<StageId>),
-    /// Fingerprints only (`status`, and a run's triage before it knows what is left).
-    Evaluate,
-}
-
-impl Mode {
-    fn loads(&self, id: StageId) -> bool {
-        match self {
-            Mode::Load(ids) => ids.contains(&id),
-            Mode::Evaluate => false,
-        }
-    }
-}
-
 /// The configuration's class list (`vocabulary.classes`).
 pub fn vocabulary(config: &Config) -> Result<Vocabulary, LoadError> {
     Vocabulary::load(&config.vocabulary.classes).map_err(LoadError::Config)
 }
 
+#[cfg(test)]
 /// The stages of the pipeline this configuration enables, in order.
 pub fn specs(config: &Config) -> Result<Vec<StageSpec>, LoadError> {
     specs_with(config, &vocabulary(config)?)
@@ -74,15 +57,12 @@ pub fn specs_with(config: &Config, vocab: &Vocabulary) -> Result<Vec<StageSpec>,
     Ok(specs)
 }
 
-/// The enabled stages, in order.
-pub fn enabled(config: &Config) -> Result<Vec<StageId>, LoadError> {
-    Ok(specs(config)?.iter().map(StageSpec::id).collect())
-}
-
-/// Plans the configuration's stages. The stages [`Mode::Load`] names are loaded here (their
-/// models checked, their server connected) before any work, in pipeline order.
-pub fn plan(config: &Config, mode: &Mode, work: &WorkDir) -> Result<Vec<Planned>, LoadError> {
-    plan_with(config, &vocabulary(config)?, mode, work)
+/// Plans the configuration's stages: their specs and fingerprints, nothing loaded (`status`,
+/// `audit`, `eval`, `pack`, and a run's triage before it knows what is left; [`load`] loads
+/// the stages with work into the same plan). A model file that is not there is hashed as
+/// `missing`.
+pub fn plan(config: &Config, work: &WorkDir) -> Result<Vec<Planned>, LoadError> {
+    plan_with(config, &vocabulary(config)?, work)
 }
 
 /// [`plan`] with the class list already loaded (a run loads it once for the plan and the
@@ -90,20 +70,12 @@ pub fn plan(config: &Config, mode: &Mode, work: &WorkDir) -> Result<Vec<Planned>
 pub fn plan_with(
     config: &Config,
     vocab: &Vocabulary,
-    mode: &Mode,
     work: &WorkDir,
 ) -> Result<Vec<Planned>, LoadError> {
-    let ctx = LoadCtx { config, work };
     let mut out = Vec::new();
     for spec in specs_with(config, vocab)? {
-        let (run, external) = if mode.loads(spec.id()) {
-            // Load first: a missing model gets the stage's own message with its hint.
-            let run = spec.load(&ctx)?;
-            (Some(run), hashes(work, spec.models())?)
-        } else {
-            (None, hashes_if_present(work, spec.models()))
-        };
-        out.push(Planned { spec, external, run });
+        let external = hashes_if_present(work, spec.models());
+        out.push(Planned { spec, external, run: None });
     }
     Ok(out)
 }
@@ -117,7 +89,7 @@ pub fn load(
     config: &Config,
     work: &WorkDir,
 ) -> Result<(), LoadError> {
-    let ctx = LoadCtx { config, work };
+    let ctx = LoadCtx { config };
     for planned in stages.iter_mut().filter(|p| ids.contains(&p.id()) && p.run.is_none()) {
         // Load first: a missing model gets the stage's own message with its hint.
         let run = planned.spec.load(&ctx)?;
@@ -160,7 +132,7 @@ mod tests {
     use super::*;
 
     fn ids(config: &Config) -> Vec<StageId> {
-        enabled(config).unwrap()
+        specs(config).unwrap().iter().map(StageSpec::id).collect()
     }
 
     #[test]
@@ -208,14 +180,13 @@ mod tests {
         let work = WorkDir::new(dir.path());
         // The default model paths do not exist here: planning for status must still work.
         let config = Config::load(None, &[]).unwrap();
-        let planned = plan(&config, &Mode::Evaluate, &work).unwrap();
+        let mut planned = plan(&config, &work).unwrap();
         assert!(planned.iter().all(|p| p.run.is_none()));
         let sam3 = planned.iter().find(|p| p.id() == StageId::Sam3).unwrap();
         assert_eq!(sam3.external.get("file:sam3.encoder").map(String::as_str), Some("missing"));
         // Loading a stage whose model is missing fails before any work, naming the file.
-        let err = plan(&config, &Mode::Load([StageId::Sam3].into()), &work)
-            .err()
-            .expect("a missing model must stop the plan");
+        let err = load(&mut planned, &[StageId::Sam3].into(), &config, &work)
+            .expect_err("a missing model must stop the plan");
         assert!(err.to_string().contains("vision_encoder.onnx"), "{err}");
         assert_eq!(err.exit_code(), 2);
     }

@@ -1,6 +1,6 @@
 //! The test server's judge: which synthetic class the red contour encloses.
 
-use curate::synth::CLASSES;
+use curate::api::CLASSES;
 
 /// What the judge saw.
 #[derive(Debug, Clone, PartialEq)]

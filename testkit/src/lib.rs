@@ -8,7 +8,7 @@
 //! silently ignored, as the real servers do), where thinking replies put their reasoning,
 //! how it behaves while loading, and its model-name rules.
 //!
-//! The judge knows the synthetic palette (`curate::synth::CLASSES`): it classifies the
+//! The judge knows the synthetic palette (`curate::api::CLASSES`): it classifies the
 //! pixels beside the red contour by chromaticity and takes the class found along most of
 //! the contour as the object the contour encloses (the outside varies along a contour, the
 //! inside does not); ties go to the class enclosed by the contour.

@@ -136,9 +136,9 @@ fn decisions_made_in_the_browser_change_exactly_those_masks_and_survive_reruns()
     }
     // In the touched panoramas every changed pixel lies in a decided mask, and every
     // decided mask changed some.
-    let masks_of = |item: &str| -> BTreeMap<u32, curate::masks::BitMask> {
+    let masks_of = |item: &str| -> BTreeMap<u32, curate::api::BitMask> {
         let p = w.join("work").join(item).join("sam3/masks.json");
-        let recs: Vec<curate::stages::sam3::MaskRecord> =
+        let recs: Vec<curate::api::MaskRecord> =
             serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap();
         recs.into_iter().map(|r| (r.id, r.decode().unwrap())).collect()
     };

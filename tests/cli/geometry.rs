@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use curate::datasets::{Record, discover, load_depth};
+use curate::api::{Record, discover, load_depth};
 use projection::points_in_world_from_depth_map;
 
 use crate::util::*;
@@ -108,7 +108,7 @@ fn lifting_equals_an_independent_numpy_lifting_to_a_millimetre() {
 
 #[test]
 fn lifted_depth_lies_on_the_rooms_true_surfaces_within_the_depth_step() {
-    use curate::synth::{DEPTH_SCALE, generate_scene, render_viewpoint, viewpoints};
+    use curate::api::{DEPTH_SCALE, generate_scene, render_viewpoint, viewpoints};
     let t = tmp();
     let input = synth_realsee(t.path(), 1, 3, 128);
     let disc = discover(&input, None).unwrap();

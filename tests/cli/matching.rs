@@ -276,7 +276,7 @@ fn plant_prediction(w: &Path, gt: &Path, item: &str, pred: &image::GrayImage) {
     let bytes = png.into_inner();
     std::fs::write(stage.join("semantic_raw.png"), &bytes).unwrap();
     let mut record = json(&stage.join("stage.json"));
-    record["artifacts"]["semantic_raw.png"] = curate::store::hash_bytes(&bytes).into();
+    record["artifacts"]["semantic_raw.png"] = curate::api::hash_bytes(&bytes).into();
     record["sizes"]["semantic_raw.png"] = bytes.len().into();
     std::fs::write(stage.join("stage.json"), serde_json::to_vec_pretty(&record).unwrap()).unwrap();
 }

@@ -371,7 +371,7 @@ fn crops_of_a_real_room_outline_the_mask_and_show_context() {
         "sam3.stability_score_thresh=0.8",
     ]);
     assert_eq!(code(&o), 0);
-    let masks: Vec<curate::stages::sam3::MaskRecord> = serde_json::from_slice(
+    let masks: Vec<curate::api::MaskRecord> = serde_json::from_slice(
         &std::fs::read(w.join("work/folder/room/hotel/sam3/masks.json")).unwrap(),
     )
     .unwrap();
@@ -381,7 +381,7 @@ fn crops_of_a_real_room_outline_the_mask_and_show_context() {
     let mut checked = 0;
     for m in masks.iter().filter(|m| m.area > 2_000 && m.area < 60_000).take(8) {
         let bits = m.decode().unwrap();
-        let crop = curate::stages::verify::crop::render(&erp, &bits, 0.25, 512);
+        let crop = curate::api::render_crop(&erp, &bits, 0.25, 512);
         let (cw, ch) = (crop.width(), crop.height());
         assert!(cw % 32 == 0 && ch % 32 == 0 && cw.max(ch) <= 512, "{cw}x{ch}");
         let red: Vec<(u32, u32)> = (0..ch)

@@ -98,8 +98,32 @@ pub(crate) fn print_json<T: serde::Serialize>(value: &T) -> Result<(), AppError>
     Ok(())
 }
 
+/// The binary's whole work: parses the command line, runs the command, and turns the
+/// outcome into the exit code (`--help` and `--version` are successes, every other parse
+/// error is a usage error, 1; a failed command prints each cause once).
+pub fn entry() -> std::process::ExitCode {
+    use clap::Parser as _;
+    use std::process::ExitCode;
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            let code = if e.use_stderr() { 1 } else { 0 };
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
+    match main(cli) {
+        Ok(code) => ExitCode::from(code),
+        Err(err) => {
+            // Each cause once: most messages already carry their source's text.
+            crate::say!("error: {}", crate::stages::error_chain(&err));
+            ExitCode::from(err.exit_code())
+        }
+    }
+}
+
 /// Runs a parsed command line; returns the exit code.
-pub fn main(cli: Cli) -> Result<u8, AppError> {
+pub(crate) fn main(cli: Cli) -> Result<u8, AppError> {
     let env = |k: &str| std::env::var(k).ok();
     match Request::new(cli, env)? {
         Request::Run(req) => run::run(req),

@@ -9,7 +9,7 @@ use super::AppError;
 use crate::args::RunRequest;
 use crate::datasets::{Record, Skipped, discover};
 use crate::freshness::ItemStates;
-use crate::pipeline::{Mode, plan_with};
+use crate::pipeline::plan_with;
 use crate::runner::{AbortFlag, RunCtx, Triage, shard_of};
 use crate::stages::StageId;
 use crate::summary::RunSummary;
@@ -108,7 +108,7 @@ pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
     // One plan for the run: the class list loaded and the specs built once, the stages with
     // work loaded into it after the triage.
     let vocab = crate::pipeline::vocabulary(config)?;
-    let stages = plan_with(config, &vocab, &Mode::Evaluate, &work)?;
+    let stages = plan_with(config, &vocab, &work)?;
     if let Some(only) = req.selection.only
         && !stages.iter().any(|s| s.id() == only)
     {

@@ -8,7 +8,7 @@ use serde::Serialize;
 use super::{AppError, out, print_json};
 use crate::args::StatusRequest;
 use crate::freshness::{ItemStates, State};
-use crate::pipeline::{Mode, plan};
+use crate::pipeline::plan;
 use crate::stages::StageId;
 
 #[derive(Serialize)]
@@ -39,7 +39,7 @@ pub(super) fn status(req: &StatusRequest) -> Result<u8, AppError> {
     use rayon::prelude::*;
     let (work, config, check) = (&req.work, &req.config, req.check);
     let (list_items, json) = (req.items, req.json);
-    let stages = plan(config, &Mode::Evaluate, work)?;
+    let stages = plan(config, work)?;
     let items: Vec<ItemStates> = work
         .known_items()
         .into_par_iter()

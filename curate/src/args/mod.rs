@@ -14,9 +14,9 @@ use crate::config::Config;
 use crate::runner::Selection;
 use crate::workdir::WorkDir;
 pub use requests::{
-    AblateRequest, AuditRequest, DatasetsRequest, EvalRequest, GroundTruth, ImportFormat,
-    InspectRequest, PackRequest, ProjectRequest, ReviewApplyRequest, ReviewImportRequest, ReviewTo,
-    StatusRequest, SynthRequest,
+    AblateRequest, AuditRequest, DatasetsRequest, EvalRequest, ImportFormat, InspectRequest,
+    PackRequest, ProjectRequest, ReviewApplyRequest, ReviewImportRequest, ReviewTo, StatusRequest,
+    SynthRequest,
 };
 pub use run::RunRequest;
 

@@ -14,7 +14,7 @@ use crate::config::Config;
 use crate::datasets::Record;
 use crate::eval::gt::ClassSpace;
 use crate::freshness::ItemStates;
-use crate::pipeline::{Mode, plan};
+use crate::pipeline::plan;
 use crate::stages::export::label_source;
 use crate::vocab::Vocabulary;
 use crate::workdir::WorkDir;
@@ -269,7 +269,7 @@ pub fn collect(
 ) -> Result<Report, AuditError> {
     use rayon::prelude::*;
     let work = WorkDir::new(out);
-    let stages = plan(config, &Mode::Evaluate, &work)?;
+    let stages = plan(config, &work)?;
     let vocab = Vocabulary::load(&config.vocabulary.classes).map_err(AuditError::Empty)?;
     let records = work.known_items();
     if records.is_empty() {

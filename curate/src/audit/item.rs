@@ -71,7 +71,11 @@ pub(super) fn item_part(
     let verified = matches!(verify, Some(State::Done | State::Failed))
         && crate::stages::verify::VERDICTS.path(&item.dir).is_file();
     let verdicts: BTreeMap<u32, VerdictRecord> = if verified {
-        crate::stages::verify::VERDICTS.read(&Unchecked(item))?.into_iter().map(|v| (v.mask, v)).collect()
+        crate::stages::verify::VERDICTS
+            .read(&Unchecked(item))?
+            .into_iter()
+            .map(|v| (v.mask, v))
+            .collect()
     } else {
         BTreeMap::new()
     };

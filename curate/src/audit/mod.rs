@@ -13,7 +13,7 @@ pub mod render;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-pub use collect::{GtOptions, List, MaskRow, Report};
+pub use collect::{GtOptions, MaskRow, Report};
 
 use crate::config::Config;
 use crate::store::{StoreError, write_atomic};

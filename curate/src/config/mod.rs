@@ -16,7 +16,7 @@ pub use modes::{
     Affinity, AnswerMode, ExportFormat, ImageFormat, OnIncorrect, Provider, RegionMode,
     SamplingPreset, Seam, Server, Unparsed,
 };
-pub use verify::{UrlList, VerifyConfig};
+pub use verify::VerifyConfig;
 
 /// `[erp]`: the working panorama size.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -239,10 +239,7 @@ mod walk;
 
 use walk::walk;
 
-pub use geometry::{
-    DepthError, DepthMap, Geometry, PLAUSIBLE_DEPTH_M, PixelConvention, SceneCovisibility,
-    load_depth, world_from_camera,
-};
+pub use geometry::{Geometry, SceneCovisibility, load_depth};
 
 use layouts::{
     folder_records, matterport_records, omniscenes_records, realsee_records, stanford_records,

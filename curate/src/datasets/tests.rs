@@ -1,5 +1,6 @@
 //! Discovery tests: the layouts, their order, poses and geometry.
 
+use super::geometry::{DepthError, PixelConvention};
 use super::*;
 
 /// A file whose first bytes say what it is (images: the JPEG or PNG signature).

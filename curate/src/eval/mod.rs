@@ -14,7 +14,7 @@ use crate::artifacts::ItemView;
 use crate::config::Config;
 use crate::datasets::{Record, discover};
 use crate::freshness::ItemStates;
-use crate::pipeline::{Mode, plan};
+use crate::pipeline::plan;
 use crate::stages::export::{LabelSource, label_source};
 use crate::vocab::Vocabulary;
 use crate::workdir::WorkDir;
@@ -105,7 +105,7 @@ pub fn evaluate(opts: &EvalOptions, config: &Config) -> Result<EvalReport, EvalE
     let space = ClassSpace::load(&opts.dataset, &opts.vocab, opts.gt_classes.as_deref())?;
     let selected = selected_classes(&space, &opts.classes)?;
     let work = WorkDir::new(&opts.out);
-    let stages = plan(config, &Mode::Evaluate, &work)?;
+    let stages = plan(config, &work)?;
     let items: Vec<ItemStates> = {
         use rayon::prelude::*;
         work.known_items()

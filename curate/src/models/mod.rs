@@ -17,7 +17,7 @@ use ort::session::Session;
 use crate::config::{Provider, RuntimeConfig};
 use contract::dtype_name;
 pub use contract::{Contract, Expect, TensorSpec};
-pub use runtime::{OrtRuntime, library_candidates, runtime};
+pub use runtime::runtime;
 
 /// Why a model cannot be used. All of these stop a run before any work.
 #[derive(Debug, thiserror::Error)]

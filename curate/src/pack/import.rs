@@ -11,7 +11,7 @@ use super::PackError;
 use crate::config::Config;
 use crate::freshness::ItemStates;
 use crate::overrides::{ItemOverrides, KEEP, PixelPatch, Provenance};
-use crate::pipeline::{Mode, plan};
+use crate::pipeline::plan;
 use crate::stages::StageId;
 use crate::stages::export::{LabelSource, label_source};
 use crate::store::{hash_bytes, write_atomic};
@@ -126,7 +126,7 @@ pub(super) fn import_maps<T: Send>(
     decode: impl Fn(&T, &ItemStates) -> Result<Vec<u8>, PackError> + Sync,
     by: &ImportBy<'_>,
 ) -> Result<Imported, PackError> {
-    let stages = plan(config, &Mode::Evaluate, work)?;
+    let stages = plan(config, work)?;
     let source = label_source(config);
     let needed = if source == LabelSource::Verified { StageId::Verify } else { StageId::Match };
     let (w, h) = (config.erp.width, config.erp.width / 2);

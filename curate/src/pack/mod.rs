@@ -30,7 +30,7 @@ use serde::Serialize;
 use crate::config::Config;
 use crate::freshness::ItemStates;
 use crate::imageio::{decode_rgb, jpeg_rgb, png_gray, png_rgb};
-use crate::pipeline::{Mode, plan};
+use crate::pipeline::plan;
 use crate::stages::StageId;
 use crate::stages::export::{LabelSource, component_instances, label_source};
 use crate::stages::verify::VerifyRecord;
@@ -280,7 +280,7 @@ pub fn pack(work: &WorkDir, config: &Config, opts: &PackOptions) -> Result<PackR
     checks::options(work, opts)?;
     let vocab = Vocabulary::load(&config.vocabulary.classes).map_err(PackError::Usage)?;
     let stuff = stuff_classes(opts, &vocab)?;
-    let stages = plan(config, &Mode::Evaluate, work)?;
+    let stages = plan(config, work)?;
     let source = opts.stage.unwrap_or_else(|| label_source(config));
     let needed = match source {
         LabelSource::Verified => StageId::Verify,

@@ -72,6 +72,7 @@ impl StuffClasses {
         Some(lut)
     }
 
+    #[cfg(test)]
     /// The stuff class ids in category order (`stuff_classes[1..]` of the separated metadata).
     pub fn stuff_ids(&self, classes: usize) -> Vec<usize> {
         (0..classes).filter(|&c| !self.is_thing(c)).collect()

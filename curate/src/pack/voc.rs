@@ -257,7 +257,7 @@ fn parse_labelmap(path: &Path, vocab: &Vocabulary) -> Result<BTreeMap<[u8; 3], u
     Ok(colors)
 }
 
-pub use super::import::{Imported, PATCH_FILE};
+pub use super::import::Imported;
 
 /// Reads the corrected masks of a VOC folder `voc` (a `curate pack --format voc` edited in
 /// CVAT and exported again as "Segmentation mask 1.1", or the same files edited by any

@@ -9,7 +9,6 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use serde::Serialize;
-use serde::de::DeserializeOwned;
 
 use crate::artifacts::{ArtifactError, EncodeError};
 use crate::config::Config;
@@ -296,12 +295,10 @@ impl LoadError {
 }
 
 /// What a stage's loader sees: the whole configuration (for settings that do not change
-/// its output, such as execution providers or server addresses) and the work directory.
+/// its output, such as execution providers or server addresses).
 pub struct LoadCtx<'a> {
     /// The effective configuration.
     pub config: &'a Config,
-    /// The work directory.
-    pub work: &'a WorkDir,
 }
 
 /// A loaded stage: models in memory, servers connected.
@@ -422,14 +419,6 @@ impl StageSpec {
     pub fn load(&self, ctx: &LoadCtx<'_>) -> Result<Box<dyn StageRun>, LoadError> {
         (self.loader)(ctx)
     }
-}
-
-/// Reads and parses a JSON file.
-pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, StageError> {
-    let bytes = std::fs::read(path)
-        .map_err(|e| StageError::item_from(format!("reading {}", path.display()), e))?;
-    serde_json::from_slice(&bytes)
-        .map_err(|e| StageError::item_from(format!("parsing {}", path.display()), e))
 }
 
 /// Rounds to 6 decimals: scores and fractions in artifacts stay short and stable.

@@ -137,11 +137,6 @@ impl ProjectStage {
         Ok(Self { grid, sampler })
     }
 
-    /// The crop grid.
-    pub fn grid(&self) -> &CropGrid {
-        &self.grid
-    }
-
     /// `cameras.json` of this grid.
     pub fn cameras(&self) -> Cameras {
         let erp = self.sampler.erp();

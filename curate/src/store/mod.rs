@@ -14,12 +14,11 @@ mod writer;
 
 pub use atomic::{remove_leftover_tmp, remove_leftover_tmp_of, write_atomic};
 pub use hash::{
-    FileStamp, StampedHash, hash_bytes, hash_canonical, hash_file, hash_json, stage_fingerprint,
-    stamped_hash,
+    StampedHash, hash_bytes, hash_canonical, hash_file, hash_json, stage_fingerprint, stamped_hash,
 };
 pub use record::{FileEntry, Place, StageRecord, StageStatus, Timings};
 pub use typed::{RecordDecl, RecordError, Recorded};
-pub use writer::{PutError, StageWriter, recover_item_dir, recover_stage_dir};
+pub use writer::{PutError, StageWriter, recover_item_dir};
 
 /// The tool version written into every record.
 pub const TOOL_VERSION: &str = env!("CARGO_PKG_VERSION");

@@ -75,26 +75,12 @@ pub enum RecordError {
     },
 }
 
-impl RecordError {
-    /// The stage whose record it is.
-    pub fn stage(&self) -> StageId {
-        match self {
-            RecordError::OtherStage { stage, .. }
-            | RecordError::NotAnObject { stage, .. }
-            | RecordError::Parse { stage, .. } => *stage,
-        }
-    }
-}
+impl RecordError {}
 
 impl<T: Serialize + DeserializeOwned> RecordDecl<T> {
     /// The declaration of `stage`'s record.
     pub const fn new(stage: StageId) -> Self {
         Self { stage, record: PhantomData }
-    }
-
-    /// The stage.
-    pub fn stage(&self) -> StageId {
-        self.stage
     }
 
     /// What a run of the stage returns: `record`, a struct whose fields become the keys.

@@ -130,11 +130,6 @@ impl StageWriter {
         self.root = Some(root.to_path_buf());
     }
 
-    /// Where this run's artifacts are written until commit.
-    pub fn staging_dir(&self) -> &Path {
-        &self.staging
-    }
-
     /// Writes one artifact (relative path, `/`-separated) atomically.
     pub fn write(&mut self, rel: &str, bytes: &[u8]) -> Result<(), StoreError> {
         let path = self.staging.join(checked_rel(rel, &self.staging)?);

@@ -9,9 +9,9 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-pub use realsee::{DEPTH_SCALE, Viewpoint, depth_u16, render_viewpoint, viewpoints};
-pub use render::{Lighting, Rendered, RenderedView, render, render_view};
-pub use scene::{CLASSES, Material, Object, Scene, Shape, SynthClass, class_id, generate_scene};
+pub use realsee::{DEPTH_SCALE, render_viewpoint, viewpoints};
+pub use render::render;
+pub use scene::{CLASSES, Scene, generate_scene};
 
 use crate::imageio::{jpeg_rgb, png_gray, png_gray16, png_rgb};
 use crate::store::write_atomic;

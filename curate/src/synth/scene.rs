@@ -36,11 +36,6 @@ fn cls(name: &str) -> SynthClass {
     CLASSES.iter().copied().find(|c| c.name == name).unwrap_or(CLASSES[0])
 }
 
-/// Class id of a synthetic class name.
-pub fn class_id(name: &str) -> Option<u8> {
-    CLASSES.iter().find(|c| c.name == name).map(|c| c.id)
-}
-
 /// Surface texture.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Material {

@@ -100,35 +100,35 @@ import json, os
 PACK = "PACK"   # this folder
 
 def get_metadata(pack=PACK):
-with open(os.path.join(pack, "annotations", "panoptic_train.json")) as f:
-    cats = json.load(f)["categories"]     # in class order, id = class id + 1
-return dict(
-    thing_classes=[c["name"] for c in cats if c["isthing"]],
-    thing_colors=[c["color"] for c in cats if c["isthing"]],
-    stuff_classes=[c["name"] for c in cats],
-    stuff_colors=[c["color"] for c in cats],
-    thing_dataset_id_to_contiguous_id={{c["id"]: i for i, c in enumerate(cats) if c["isthing"]}},
-    stuff_dataset_id_to_contiguous_id={{c["id"]: i for i, c in enumerate(cats)}},
-)
+    with open(os.path.join(pack, "annotations", "panoptic_train.json")) as f:
+        cats = json.load(f)["categories"]     # in class order, id = class id + 1
+    return dict(
+        thing_classes=[c["name"] for c in cats if c["isthing"]],
+        thing_colors=[c["color"] for c in cats if c["isthing"]],
+        stuff_classes=[c["name"] for c in cats],
+        stuff_colors=[c["color"] for c in cats],
+        thing_dataset_id_to_contiguous_id={{c["id"]: i for i, c in enumerate(cats) if c["isthing"]}},
+        stuff_dataset_id_to_contiguous_id={{c["id"]: i for i, c in enumerate(cats)}},
+    )
 
 from detectron2.data import DatasetCatalog, MetadataCatalog
 from mask2former.data.datasets.register_coco_panoptic_annos_semseg import load_coco_panoptic_json
 
 meta = get_metadata()
 for split in ("train", "val"):
-p = lambda *a: os.path.join(PACK, *a)
-panoptic_json = p("annotations", f"panoptic_{{split}}.json")
-with open(panoptic_json) as f:
-    if not json.load(f)["images"]:
-        continue                          # an empty split: detectron2 asserts images
-name = f"curate_{{split}}_panoptic_with_sem_seg"
-DatasetCatalog.register(name, lambda s=split, j=panoptic_json: load_coco_panoptic_json(
-    j, p(s), p("annotations", f"panoptic_{{s}}"), p("annotations", f"panoptic_semseg_{{s}}"), meta))
-MetadataCatalog.get(name).set(
-    image_root=p(split), panoptic_root=p("annotations", f"panoptic_{{split}}"),
-    panoptic_json=panoptic_json, sem_seg_root=p("annotations", f"panoptic_semseg_{{split}}"),
-    json_file=p("annotations", f"instances_{{split}}.json"),   # COCO instances, RLE
-    evaluator_type="coco_panoptic_seg", ignore_label=255, label_divisor=1000, **meta)
+    p = lambda *a: os.path.join(PACK, *a)
+    panoptic_json = p("annotations", f"panoptic_{{split}}.json")
+    with open(panoptic_json) as f:
+        if not json.load(f)["images"]:
+            continue                          # an empty split: detectron2 asserts images
+    name = f"curate_{{split}}_panoptic_with_sem_seg"
+    DatasetCatalog.register(name, lambda s=split, j=panoptic_json: load_coco_panoptic_json(
+        j, p(s), p("annotations", f"panoptic_{{s}}"), p("annotations", f"panoptic_semseg_{{s}}"), meta))
+    MetadataCatalog.get(name).set(
+        image_root=p(split), panoptic_root=p("annotations", f"panoptic_{{split}}"),
+        panoptic_json=panoptic_json, sem_seg_root=p("annotations", f"panoptic_semseg_{{split}}"),
+        json_file=p("annotations", f"instances_{{split}}.json"),   # COCO instances, RLE
+        evaluator_type="coco_panoptic_seg", ignore_label=255, label_divisor=1000, **meta)
 ```
 
 Without Mask2Former, detectron2's own `register_coco_panoptic(name, meta, image_root,
@@ -152,25 +152,25 @@ from detectron2.data.datasets import register_coco_panoptic_separated
 PACK = "PACK"   # this folder
 p = lambda *a: os.path.join(PACK, *a)
 with open(p("annotations", "panoptic_train.json")) as f:
-cats = json.load(f)["categories"]
+    cats = json.load(f)["categories"]
 things = [c for c in cats if c["isthing"]]
 stuff = [c for c in cats if not c["isthing"]]
 separated_meta = dict(
-thing_classes=[c["name"] for c in things],
-thing_colors=[c["color"] for c in things],
-thing_dataset_id_to_contiguous_id={{c["id"]: i for i, c in enumerate(things)}},
-stuff_classes=["things"] + [c["name"] for c in stuff],
-stuff_colors=[[82, 18, 128]] + [c["color"] for c in stuff],
-stuff_dataset_id_to_contiguous_id={{0: 0, **{{c["id"]: i + 1 for i, c in enumerate(stuff)}}}},
+    thing_classes=[c["name"] for c in things],
+    thing_colors=[c["color"] for c in things],
+    thing_dataset_id_to_contiguous_id={{c["id"]: i for i, c in enumerate(things)}},
+    stuff_classes=["things"] + [c["name"] for c in stuff],
+    stuff_colors=[[82, 18, 128]] + [c["color"] for c in stuff],
+    stuff_dataset_id_to_contiguous_id={{0: 0, **{{c["id"]: i + 1 for i, c in enumerate(stuff)}}}},
 )
 for split in ("train", "val"):
-with open(p("annotations", f"panoptic_{{split}}.json")) as f:
-    if not json.load(f)["images"]:
-        continue
-register_coco_panoptic_separated(
-    f"curate_{{split}}_panoptic", separated_meta, p(split),
-    p("annotations", f"panoptic_{{split}}"), p("annotations", f"panoptic_{{split}}.json"),
-    p("annotations", f"panoptic_stuff_{{split}}"), p("annotations", f"instances_{{split}}.json"))
+    with open(p("annotations", f"panoptic_{{split}}.json")) as f:
+        if not json.load(f)["images"]:
+            continue
+    register_coco_panoptic_separated(
+        f"curate_{{split}}_panoptic", separated_meta, p(split),
+        p("annotations", f"panoptic_{{split}}"), p("annotations", f"panoptic_{{split}}.json"),
+        p("annotations", f"panoptic_stuff_{{split}}"), p("annotations", f"instances_{{split}}.json"))
 ```
 "#
     )

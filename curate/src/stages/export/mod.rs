@@ -9,7 +9,7 @@ mod manifest;
 use serde::{Deserialize, Serialize};
 
 pub use self::labels::{LabelSource, class_color, classes_json, label_source};
-pub use self::manifest::{ManifestError, ManifestLine, remove_labels, write_manifest};
+pub use self::manifest::{ManifestError, remove_labels, write_manifest};
 use super::matching::{INSTANCES_MATCHED, MATCHES, SEMANTIC_MATCHED, SEMANTIC_RAW};
 use super::sam3::MASKS;
 use super::verify::{INSTANCES_VERIFIED, SEMANTIC_VERIFIED};

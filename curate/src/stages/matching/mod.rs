@@ -9,7 +9,6 @@ use std::sync::Arc;
 
 use serde::Serialize;
 
-pub use self::core::MaskMatch;
 use self::core::{SplatRegion, assign, compose, merge_regions};
 pub use self::records::{
     INSTANCES_MATCHED, MATCHES, MaskInfo, MatchRecord, Matches, RECORD, RegionInfo,

@@ -124,11 +124,6 @@ impl Sam3Models {
             .map(|p| p as usize);
         Ok(Self { encoder, decoder, input_side: side, fixed_prompts })
     }
-
-    /// The execution provider in use.
-    pub fn provider(&self) -> &str {
-        &self.encoder.provider
-    }
 }
 
 struct OrtPredictor<'a> {

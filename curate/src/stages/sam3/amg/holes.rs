@@ -3,6 +3,7 @@
 
 use super::*;
 
+#[cfg(test)]
 /// SAM3's low-resolution post-processing (`SAM2Transforms.postprocess_masks` before its
 /// upsampling) of one mask's `side × side` logits: every 8-connected component of cells
 /// `≤ threshold` with at most `max_hole_area` cells (border-touching ones too) becomes

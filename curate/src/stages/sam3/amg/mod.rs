@@ -17,10 +17,13 @@ use projection::Rgb8;
 mod holes;
 mod resample;
 
+#[cfg(test)]
 pub use holes::fill_holes;
 use holes::*;
+pub use resample::Resampler;
+#[cfg(test)]
+pub use resample::region_above;
 use resample::*;
-pub use resample::{Resampler, region_above};
 
 /// Generator parameters (the `[sam3]` config table).
 #[derive(Debug, Clone, PartialEq)]
@@ -106,6 +109,7 @@ pub struct GeneratedMask {
     pub crop_box: [u32; 4],
 }
 
+#[cfg(test)]
 /// SAM's `calculate_stability_score`: `#(logit > t + offset) / #(logit > t − offset)` in
 /// `f32`; NaN when nothing is above `t − offset` (0/0, which no threshold keeps).
 pub fn stability_score(logits: &[f32], threshold: f32, offset: f32) -> f32 {

@@ -51,7 +51,9 @@ impl Axis {
 #[derive(Debug, Clone)]
 pub struct Resampler {
     pub(super) side: usize,
+    #[cfg(test)]
     pub(super) width: u32,
+    #[cfg(test)]
     pub(super) height: u32,
     pub(super) cols: Axis,
     pub(super) rows: Axis,
@@ -63,9 +65,18 @@ pub(super) type Region = [usize; 4];
 impl Resampler {
     /// For `side × side` logits and a `width × height` crop.
     pub fn new(side: usize, width: u32, height: u32) -> Self {
-        Self { side, width, height, cols: Axis::new(side, width), rows: Axis::new(side, height) }
+        Self {
+            side,
+            #[cfg(test)]
+            width,
+            #[cfg(test)]
+            height,
+            cols: Axis::new(side, width),
+            rows: Axis::new(side, height),
+        }
     }
 
+    #[cfg(test)]
     /// Every upsampled value, row-major (the reference the other methods agree with).
     pub fn upsample(&self, logits: &[f32]) -> Vec<f32> {
         let s = self.side;
@@ -159,6 +170,7 @@ impl Resampler {
         ((c0.saturating_sub(1), c1), (r0.saturating_sub(1), r1))
     }
 
+    #[cfg(test)]
     /// `(#(> hi), #(> lo))` over the upsampled crop, `lo ≤ hi`; `region` bounds the cells
     /// above `lo`.
     pub fn counts(&self, logits: &[f32], region: Region, hi: f32, lo: f32) -> (u64, u64) {
@@ -343,6 +355,7 @@ impl Resampler {
         if last { xs.rev().find(|&x| found(x)) } else { xs.clone().find(|&x| found(x)) }
     }
 
+    #[cfg(test)]
     /// The upsampled mask `> t` (crop frame) and its inclusive box, `None` when empty;
     /// `region` bounds the cells above `t`. `scratch` is a crop-sized mask left empty.
     pub fn binarise(
@@ -450,6 +463,7 @@ pub(super) struct QuadBuf {
     pub(super) mixed: Vec<(usize, usize)>,
 }
 
+#[cfg(test)]
 /// The cells above `t`, as an inclusive box, `None` when there are none.
 pub fn region_above(logits: &[f32], side: usize, t: f32) -> Option<Region> {
     let mut scan = Scan::default();
