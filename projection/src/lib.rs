@@ -17,6 +17,7 @@ mod grid;
 mod image;
 mod lift;
 mod math;
+mod reproject;
 mod sample;
 mod splat;
 
@@ -30,5 +31,9 @@ pub use lift::{
     points_in_world_from_depth_map, ray_in_camera_at_erp_pos, ray_in_camera_from_erp_px,
 };
 pub use math::{Mat3, Vec3};
+pub use reproject::{
+    DepthView, ErpHit, Occlusion, corresponding_pixels, erp_hit_of_camera_point,
+    erp_hit_of_world_point,
+};
 pub use sample::CropSampler;
 pub use splat::{Coverage, Footprint, SplatMap};

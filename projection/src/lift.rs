@@ -117,6 +117,19 @@ impl RigidTransform {
         [q[0] + self.translation[0], q[1] + self.translation[1], q[2] + self.translation[2]]
     }
 
+    /// `self ∘ inner`: the transform that applies `inner`, then `self`
+    /// (`b_from_c = b_from_a.compose(&a_from_c)`).
+    pub fn compose(&self, inner: &RigidTransform) -> Self {
+        let (a, b) = (&self.rotation.0, &inner.rotation.0);
+        let mut r = [[0.0; 3]; 3];
+        for (i, row) in r.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = (0..3).map(|k| a[i][k] * b[k][j]).sum();
+            }
+        }
+        Self { rotation: Mat3(r), translation: self.apply(inner.translation) }
+    }
+
     /// The inverse transform `p_from = Rᵀ · (p_to − t)`.
     pub fn inverse(&self) -> Self {
         let rt = self.rotation.transpose();
