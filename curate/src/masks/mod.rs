@@ -11,6 +11,30 @@ pub struct BitMask {
     words: Vec<u64>,
 }
 
+/// Where a [`BitMask`] has pixels: its rows and its 64-pixel words, both inclusive (the
+/// words are not seam-aware: a mask across the seam spans every word).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Extent {
+    /// First and last row with a pixel.
+    pub rows: (u32, u32),
+    /// First and last word (64 columns each) with a pixel in any row.
+    pub words: (usize, usize),
+}
+
+impl Extent {
+    /// The smallest extent holding both (of a union of two masks).
+    pub fn union(a: Option<Extent>, b: Option<Extent>) -> Option<Extent> {
+        match (a, b) {
+            (Some(a), Some(b)) => Some(Extent {
+                rows: (a.rows.0.min(b.rows.0), a.rows.1.max(b.rows.1)),
+                words: (a.words.0.min(b.words.0), a.words.1.max(b.words.1)),
+            }),
+            (a, None) => a,
+            (None, b) => b,
+        }
+    }
+}
+
 impl std::fmt::Debug for BitMask {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "BitMask({}x{}, area {})", self.width, self.height, self.area())
@@ -196,6 +220,46 @@ impl BitMask {
         let mut n = 0u64;
         for y in y0..=y1 {
             for (a, b) in self.row(y).iter().zip(other.row(y)) {
+                n += (a & b).count_ones() as u64;
+            }
+        }
+        n
+    }
+
+    /// The rows and 64-pixel words the mask occupies, `None` when it is empty: computed once,
+    /// it lets [`BitMask::intersection_within`] skip everything outside (one scan of the
+    /// mask, like [`BitMask::row_range`]).
+    pub fn extent(&self) -> Option<Extent> {
+        let (y0, y1) = self.row_range()?;
+        let (mut w0, mut w1) = (usize::MAX, 0);
+        for y in y0..=y1 {
+            for (i, &w) in self.row(y).iter().enumerate() {
+                if w != 0 {
+                    w0 = w0.min(i);
+                    w1 = w1.max(i);
+                }
+            }
+        }
+        Some(Extent { rows: (y0, y1), words: (w0, w1) })
+    }
+
+    /// [`BitMask::intersection`] where `a` is this mask's [`Extent`] and `b` the other's (or
+    /// extents that contain them): the same count, over the words both extents cover only.
+    pub fn intersection_within(
+        &self,
+        a: Option<Extent>,
+        other: &BitMask,
+        b: Option<Extent>,
+    ) -> u64 {
+        let (Some(a), Some(b)) = (a, b) else { return 0 };
+        let (y0, y1) = (a.rows.0.max(b.rows.0), a.rows.1.min(b.rows.1));
+        let (w0, w1) = (a.words.0.max(b.words.0), a.words.1.min(b.words.1));
+        if y0 > y1 || w0 > w1 {
+            return 0;
+        }
+        let mut n = 0u64;
+        for y in y0..=y1 {
+            for (a, b) in self.row(y)[w0..=w1].iter().zip(&other.row(y)[w0..=w1]) {
                 n += (a & b).count_ones() as u64;
             }
         }
@@ -401,6 +465,45 @@ pub fn fill_small(mask: &BitMask, min_area: u64, holes: bool) -> (BitMask, bool)
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn intersections_within_extents_count_what_the_full_scan_counts() {
+        let (w, h) = (200, 40);
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 33) as u32
+        };
+        let mut masks = vec![BitMask::new(w, h)];
+        for _ in 0..30 {
+            let mut m = BitMask::new(w, h);
+            let (x0, y0) = (next() % w, next() % h);
+            let (x1, y1) = ((x0 + next() % 90).min(w - 1), (y0 + next() % 20).min(h - 1));
+            for y in y0..=y1 {
+                for x in x0..=x1 {
+                    if next() % 3 != 0 {
+                        m.set(x, y);
+                    }
+                }
+            }
+            // One of them across the seam.
+            if masks.len() == 5 {
+                m.set(0, 3);
+                m.set(w - 1, 3);
+            }
+            masks.push(m);
+        }
+        let ext: Vec<Option<Extent>> = masks.iter().map(BitMask::extent).collect();
+        assert_eq!(ext[0], None);
+        for (i, a) in masks.iter().enumerate() {
+            for (j, b) in masks.iter().enumerate() {
+                assert_eq!(a.intersection_within(ext[i], b, ext[j]), a.intersection(b), "{i} {j}");
+            }
+            let mut u = a.clone();
+            u.union_with(&masks[(i + 1) % masks.len()]);
+            assert_eq!(u.extent(), Extent::union(ext[i], ext[(i + 1) % masks.len()]), "{i}");
+        }
+    }
 
     #[test]
     fn area_bbox_iou_and_roll() {

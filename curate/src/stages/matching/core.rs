@@ -2,7 +2,7 @@
 //! panorama, merged across crops where they agree, IoU affinity against SAM masks, the
 //! strict τ test, and composition. Pure functions over bitsets; no files.
 
-use crate::masks::BitMask;
+use crate::masks::{BitMask, Extent};
 
 /// One crop region `r̃_i` on the ERP.
 #[derive(Debug, Clone)]
@@ -28,6 +28,10 @@ pub struct MergedRegion {
     pub mask: BitMask,
     /// Union of the members' crop footprints.
     pub footprint: BitMask,
+    /// Where `mask` has pixels.
+    pub mask_extent: Option<Extent>,
+    /// Where `footprint` has pixels.
+    pub footprint_extent: Option<Extent>,
 }
 
 /// Merges same-class regions of different crops whose splats agree inside their shared
@@ -38,6 +42,7 @@ pub fn merge_regions(
     footprints: &[BitMask],
     min_overlap: f64,
 ) -> Vec<MergedRegion> {
+    let footprint_extents: Vec<Option<Extent>> = footprints.iter().map(BitMask::extent).collect();
     let mut groups: Vec<MergedRegion> = splats
         .iter()
         .enumerate()
@@ -46,6 +51,8 @@ pub fn merge_regions(
             members: vec![i],
             mask: s.mask.clone(),
             footprint: footprints[s.crop].clone(),
+            mask_extent: s.mask.extent(),
+            footprint_extent: footprint_extents[s.crop],
         })
         .collect();
     loop {
@@ -60,6 +67,8 @@ pub fn merge_regions(
                     let a = &mut groups[i];
                     a.mask.union_with(&g.mask);
                     a.footprint.union_with(&g.footprint);
+                    a.mask_extent = Extent::union(a.mask_extent, g.mask_extent);
+                    a.footprint_extent = Extent::union(a.footprint_extent, g.footprint_extent);
                     a.members.extend(g.members);
                     a.members.sort_unstable();
                     merged_any = true;
@@ -78,13 +87,14 @@ pub fn merge_regions(
 
 fn agree(a: &MergedRegion, b: &MergedRegion, min_overlap: f64) -> bool {
     // The parts of each inside the other's footprint are what both crops could see.
-    let a_in_shared = a.mask.intersection(&b.footprint);
-    let b_in_shared = b.mask.intersection(&a.footprint);
+    let a_in_shared = a.mask.intersection_within(a.mask_extent, &b.footprint, b.footprint_extent);
+    let b_in_shared = b.mask.intersection_within(b.mask_extent, &a.footprint, a.footprint_extent);
     let smaller = a_in_shared.min(b_in_shared);
     if smaller == 0 {
         return false;
     }
-    a.mask.intersection(&b.mask) as f64 / smaller as f64 >= min_overlap
+    let both = a.mask.intersection_within(a.mask_extent, &b.mask, b.mask_extent);
+    both as f64 / smaller as f64 >= min_overlap
 }
 
 /// The best and second-best class of one mask.

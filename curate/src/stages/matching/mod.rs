@@ -21,7 +21,7 @@ use super::sam3::decode_masks;
 use super::{ItemCtx, LoadError, Recorded, StageError, StageId, StageRun, StageSpec, round6};
 use crate::artifacts::IdMap;
 use crate::config::{Affinity, Config, ErpConfig, MatchConfig, ProjectionConfig, RegionMode};
-use crate::masks::BitMask;
+use crate::masks::{BitMask, Extent};
 use crate::store::StageWriter;
 use crate::vocab::Vocabulary;
 use projection::{CropGrid, Erp, Gray8, SplatMap};
@@ -121,7 +121,17 @@ impl MatchStage {
         for (k, labels) in crops.iter().enumerate() {
             let fp = self.splat.footprint(k);
             let mut by_region: BTreeMap<u32, BitMask> = BTreeMap::new();
+            // Neighbouring pixels mostly share a region: the last one's mask is kept at hand
+            // (taken out of the map, put back when the region changes).
+            let mut last: Option<(u32, BitMask)> = None;
+            // The footprint's pixels are in increasing order: the row is followed, not divided.
+            let width = erp.width();
+            let (mut row, mut row_start) = (0u32, 0u32);
             for (&e, &c) in fp.erp_pixels.iter().zip(&fp.crop_pixels) {
+                while e >= row_start + width {
+                    row += 1;
+                    row_start += width;
+                }
                 let region = match components {
                     Some((ids, _)) => ids[k][c as usize] as u32,
                     None => {
@@ -132,10 +142,22 @@ impl MatchStage {
                 if region == 0 {
                     continue;
                 }
-                by_region
-                    .entry(region)
-                    .or_insert_with(|| BitMask::new(erp.width(), erp.height()))
-                    .set(e % erp.width(), e / erp.width());
+                let mask = match &mut last {
+                    Some((r, m)) if *r == region => m,
+                    _ => {
+                        if let Some((r, m)) = last.take() {
+                            by_region.insert(r, m);
+                        }
+                        let m = by_region
+                            .remove(&region)
+                            .unwrap_or_else(|| BitMask::new(erp.width(), erp.height()));
+                        &mut last.insert((region, m)).1
+                    }
+                };
+                mask.set(e - row_start, row);
+            }
+            if let Some((r, m)) = last {
+                by_region.insert(r, m);
             }
             for (region, mask) in by_region {
                 let class = match components {
@@ -159,26 +181,36 @@ impl MatchStage {
     ) -> (Vec<RegionInfo>, Vec<core::MaskMatch>) {
         // IoU inside the footprint the region was seen in: where no crop looked there is no
         // label to disagree with (the poles beyond the grid's coverage, for instance).
-        let iou_in =
-            |m: &BitMask, region: &BitMask, region_area: u64, footprint: &BitMask| -> f64 {
-                let inter = m.intersection(region) as f64;
-                if inter == 0.0 {
-                    return 0.0;
-                }
-                let m_in = m.intersection(footprint) as f64;
-                let union = m_in + region_area as f64 - inter;
-                if union > 0.0 { inter / union } else { 0.0 }
-            };
+        // Each mask's, region's and footprint's extent is found once; the intersections
+        // then skip the rows and words outside both.
+        let iou_in = |(m, me): (&BitMask, Option<Extent>),
+                      (region, re): (&BitMask, Option<Extent>),
+                      region_area: u64,
+                      (footprint, fe): (&BitMask, Option<Extent>)|
+         -> f64 {
+            let inter = m.intersection_within(me, region, re) as f64;
+            if inter == 0.0 {
+                return 0.0;
+            }
+            let m_in = m.intersection_within(me, footprint, fe) as f64;
+            let union = m_in + region_area as f64 - inter;
+            if union > 0.0 { inter / union } else { 0.0 }
+        };
+        let mask_extents: Vec<Option<Extent>> = masks.iter().map(BitMask::extent).collect();
         let (infos, classes, iou): (Vec<RegionInfo>, Vec<u32>, Vec<Vec<f64>>) = if self.merged {
             let merged = merge_regions(splats, &self.footprints, self.merge_overlap);
             let area: Vec<u64> = merged.iter().map(|r| r.mask.area()).collect();
             let iou = masks
                 .iter()
-                .map(|m| {
+                .zip(&mask_extents)
+                .map(|(m, &me)| {
                     merged
                         .iter()
                         .enumerate()
-                        .map(|(j, r)| iou_in(m, &r.mask, area[j], &r.footprint))
+                        .map(|(j, r)| {
+                            let region = (&r.mask, r.mask_extent);
+                            iou_in((m, me), region, area[j], (&r.footprint, r.footprint_extent))
+                        })
                         .collect()
                 })
                 .collect();
@@ -200,13 +232,21 @@ impl MatchStage {
             (infos, merged.iter().map(|r| r.class).collect(), iou)
         } else {
             let area: Vec<u64> = splats.iter().map(|r| r.mask.area()).collect();
+            let splat_extents: Vec<Option<Extent>> =
+                splats.iter().map(|r| r.mask.extent()).collect();
+            let footprint_extents: Vec<Option<Extent>> =
+                self.footprints.iter().map(BitMask::extent).collect();
             let iou = masks
                 .iter()
-                .map(|m| {
+                .zip(&mask_extents)
+                .map(|(m, &me)| {
                     splats
                         .iter()
                         .enumerate()
-                        .map(|(i, r)| iou_in(m, &r.mask, area[i], &self.footprints[r.crop]))
+                        .map(|(i, r)| {
+                            let fp = (&self.footprints[r.crop], footprint_extents[r.crop]);
+                            iou_in((m, me), (&r.mask, splat_extents[i]), area[i], fp)
+                        })
                         .collect()
                 })
                 .collect();
