@@ -24,10 +24,8 @@ impl<const C: usize> std::fmt::Debug for Image<C> {
 impl<const C: usize> Image<C> {
     /// An image filled with one value per channel.
     pub fn filled(width: u32, height: u32, value: [u8; C]) -> Self {
-        let mut data = Vec::with_capacity(width as usize * height as usize * C);
-        for _ in 0..width as usize * height as usize {
-            data.extend_from_slice(&value);
-        }
+        // `repeat` copies in doubling blocks: a memset-like fill, not one push per pixel.
+        let data = value.repeat(width as usize * height as usize);
         Self { width, height, data }
     }
 

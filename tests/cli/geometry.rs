@@ -32,6 +32,14 @@ fn record<'a>(records: &'a [Record], scene: &str, vp: &str) -> &'a Record {
     records.iter().find(|r| r.scene_id == scene && r.image_id == vp).unwrap()
 }
 
+/// Every pixel of a viewpoint's depth map lifted to the world (curate's reading of depth and
+/// pose, the dataset's pixel convention).
+fn lifted(r: &Record) -> Vec<Option<[f64; 3]>> {
+    let d = load_depth(r).unwrap();
+    points_in_world_from_depth_map(&d.metres, d.width, d.height, &d.world_from_camera, d.pixels)
+        .unwrap()
+}
+
 #[test]
 fn synth_realsee3d_scenes_carry_depth_poses_covisibility_and_ground_truth() {
     let t = tmp();
@@ -80,15 +88,7 @@ fn lifting_equals_an_independent_numpy_lifting_to_a_millimetre() {
         let bytes = std::fs::read(&out).unwrap();
         let numpy: Vec<f64> =
             bytes.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect();
-        let d = load_depth(r).unwrap();
-        let ours = points_in_world_from_depth_map(
-            &d.metres,
-            d.width,
-            d.height,
-            &d.world_from_camera,
-            d.pixels,
-        )
-        .unwrap();
+        let ours = lifted(r);
         assert_eq!(numpy.len(), ours.len() * 3);
         let mut worst: f64 = 0.0;
         for (k, p) in ours.iter().enumerate() {
@@ -119,14 +119,7 @@ fn lifted_depth_lies_on_the_rooms_true_surfaces_within_the_depth_step() {
     for vp in &vps {
         let r = record(&disc.records, "scene_0000", &vp.id);
         let d = load_depth(r).unwrap();
-        let pts = points_in_world_from_depth_map(
-            &d.metres,
-            d.width,
-            d.height,
-            &d.world_from_camera,
-            d.pixels,
-        )
-        .unwrap();
+        let pts = lifted(r);
         let view = render_viewpoint(&scene, vp, 128);
         let sem = view.maps.semantic.as_raw();
         let mut on_planes = 0;
