@@ -54,6 +54,17 @@ pub struct GroundTruthArgs {
     pub gt_classes: Option<PathBuf>,
 }
 
+/// The input of `run`, `stage` and `datasets`: the folder, and the adapter that reads it.
+#[derive(Debug, Clone, Args)]
+pub struct InputArgs {
+    /// Input folder: a dataset root or a folder of equirectangular images.
+    #[arg(long, value_name = "DIR")]
+    pub input: PathBuf,
+    /// Use this dataset adapter instead of detecting one.
+    #[arg(long, value_name = "NAME")]
+    pub dataset: Option<String>,
+}
+
 /// Options of `ablate`.
 #[derive(Debug, Args)]
 pub struct AblateArgs {
@@ -90,9 +101,8 @@ pub struct AblateArgs {
 /// Options of `run` and `stage`.
 #[derive(Debug, Clone, Args)]
 pub struct RunArgs {
-    /// Input folder: a dataset root or a folder of equirectangular images.
-    #[arg(long, value_name = "DIR")]
-    pub input: PathBuf,
+    #[command(flatten)]
+    pub source: InputArgs,
     /// Work directory for artifacts, labels, audit and run records.
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
@@ -114,9 +124,6 @@ pub struct RunArgs {
     /// Only items whose `dataset/scene/image` matches this glob.
     #[arg(long, value_name = "GLOB")]
     pub filter: Option<String>,
-    /// Use this dataset adapter instead of detecting one.
-    #[arg(long, value_name = "NAME")]
-    pub dataset: Option<String>,
     /// Skip SAM3 and export the raw splatted PanSt3R labels (the paper's "PanSt3R raw").
     #[arg(long)]
     pub no_sam3: bool,
@@ -295,12 +302,8 @@ pub enum Command {
     },
     /// What an input folder contains, and why.
     Datasets {
-        /// Input folder.
-        #[arg(long, value_name = "DIR")]
-        input: PathBuf,
-        /// Restrict to one adapter.
-        #[arg(long, value_name = "NAME")]
-        dataset: Option<String>,
+        #[command(flatten)]
+        source: InputArgs,
         /// Machine-readable output.
         #[arg(long)]
         json: bool,

@@ -9,7 +9,7 @@ mod run;
 use std::path::PathBuf;
 
 pub use crate::cli::Shard;
-use crate::cli::{Cli, Command, ConfigArgs, ModelsCommand, ReviewCommand};
+use crate::cli::{Cli, Command, ConfigArgs, InputArgs, ModelsCommand, ReviewCommand};
 use crate::config::Config;
 use crate::runner::Selection;
 use crate::workdir::WorkDir;
@@ -94,7 +94,8 @@ impl Request {
             Command::Status { work, config, items, deep, json } => {
                 Request::Status(StatusRequest::new(work, &config, items, deep, json)?)
             }
-            Command::Datasets { input, dataset, json } => {
+            Command::Datasets { source, json } => {
+                let InputArgs { input, dataset } = source;
                 Request::Datasets(DatasetsRequest { input, dataset, json })
             }
             Command::Audit { work, html, gt, dataset, gt_classes, config, json } => {

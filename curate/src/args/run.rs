@@ -79,7 +79,7 @@ impl RunRequest {
             ProgressMode::Auto
         };
         Ok(Self {
-            input: args.input.clone(),
+            input: args.source.input.clone(),
             out: args.out.clone(),
             config,
             selection,
@@ -87,7 +87,7 @@ impl RunRequest {
             shard_origin,
             filter,
             limit: args.limit,
-            dataset: args.dataset.clone(),
+            dataset: args.source.dataset.clone(),
             jobs,
             progress,
             quiet: args.quiet,
