@@ -213,13 +213,23 @@ impl BitMask {
         let (Some((a0, a1)), Some((b0, b1))) = (self.row_range(), other.row_range()) else {
             return 0;
         };
-        let (y0, y1) = (a0.max(b0), a1.min(b1));
-        if y0 > y1 {
+        self.common_pixels(other, (a0.max(b0), a1.min(b1)), (0, self.stride.saturating_sub(1)))
+    }
+
+    /// Pixels set in both within rows `y0..=y1` and words `w0..=w1` (nothing when either
+    /// range is empty).
+    fn common_pixels(
+        &self,
+        other: &BitMask,
+        (y0, y1): (u32, u32),
+        (w0, w1): (usize, usize),
+    ) -> u64 {
+        if y0 > y1 || w0 > w1 {
             return 0;
         }
         let mut n = 0u64;
         for y in y0..=y1 {
-            for (a, b) in self.row(y).iter().zip(other.row(y)) {
+            for (a, b) in self.row(y)[w0..=w1].iter().zip(&other.row(y)[w0..=w1]) {
                 n += (a & b).count_ones() as u64;
             }
         }
@@ -252,18 +262,8 @@ impl BitMask {
         b: Option<Extent>,
     ) -> u64 {
         let (Some(a), Some(b)) = (a, b) else { return 0 };
-        let (y0, y1) = (a.rows.0.max(b.rows.0), a.rows.1.min(b.rows.1));
-        let (w0, w1) = (a.words.0.max(b.words.0), a.words.1.min(b.words.1));
-        if y0 > y1 || w0 > w1 {
-            return 0;
-        }
-        let mut n = 0u64;
-        for y in y0..=y1 {
-            for (a, b) in self.row(y)[w0..=w1].iter().zip(&other.row(y)[w0..=w1]) {
-                n += (a & b).count_ones() as u64;
-            }
-        }
-        n
+        let rows = (a.rows.0.max(b.rows.0), a.rows.1.min(b.rows.1));
+        self.common_pixels(other, rows, (a.words.0.max(b.words.0), a.words.1.min(b.words.1)))
     }
 
     /// Intersection over union (0 when both are empty).

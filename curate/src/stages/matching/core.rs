@@ -40,9 +40,9 @@ pub struct MergedRegion {
 pub fn merge_regions(
     splats: &[SplatRegion],
     footprints: &[BitMask],
+    footprint_extents: &[Option<Extent>],
     min_overlap: f64,
 ) -> Vec<MergedRegion> {
-    let footprint_extents: Vec<Option<Extent>> = footprints.iter().map(BitMask::extent).collect();
     let mut groups: Vec<MergedRegion> = splats
         .iter()
         .enumerate()
@@ -190,7 +190,8 @@ mod tests {
             SplatRegion { crop: 2, region: 2, class: 5, mask: rect(w, h, 17, 18, 0, 1) },
             SplatRegion { crop: 1, region: 2, class: 5, mask: rect(w, h, 19, 22, 2, 4) },
         ];
-        let merged = merge_regions(&splats, &fps, 0.5);
+        let extents: Vec<Option<Extent>> = fps.iter().map(BitMask::extent).collect();
+        let merged = merge_regions(&splats, &fps, &extents, 0.5);
         let wall = merged.iter().find(|m| m.class == 0).unwrap();
         assert_eq!(wall.members, vec![0, 1, 2], "0–1 and 1–2 agree, so 0–2 merge transitively");
         assert_eq!(wall.mask.area(), 120);

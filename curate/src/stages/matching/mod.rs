@@ -62,7 +62,7 @@ pub fn spec(config: &Config, vocab: &Vocabulary) -> Result<StageSpec, LoadError>
     .with_upstream(upstream))
 }
 
-/// The `match` stage, holding the crop footprints (computed once per run).
+/// The `match` stage, holding the crop footprints and their extents (computed once per run).
 pub struct MatchStage {
     tau: f64,
     merged: bool,
@@ -70,6 +70,7 @@ pub struct MatchStage {
     use_sam3: bool,
     splat: Arc<SplatMap>,
     footprints: Vec<BitMask>,
+    footprint_extents: Vec<Option<Extent>>,
     vocab: Vocabulary,
 }
 
@@ -89,7 +90,7 @@ impl MatchStage {
         let grid = CropGrid::new(grid.grid_spec()).map_err(|e| format!("projection: {e}"))?;
         let erp = Erp::new(erp.width).map_err(|e| format!("erp.width: {e}"))?;
         let splat = SplatMap::new(&grid, erp);
-        let footprints = (0..splat.len())
+        let footprints: Vec<BitMask> = (0..splat.len())
             .map(|k| {
                 let mut m = BitMask::new(erp.width(), erp.height());
                 for &e in &splat.footprint(k).erp_pixels {
@@ -98,6 +99,7 @@ impl MatchStage {
                 m
             })
             .collect();
+        let footprint_extents = footprints.iter().map(BitMask::extent).collect();
         Ok(Self {
             tau: m.iou_threshold,
             merged: m.affinity == Affinity::Merged,
@@ -105,6 +107,7 @@ impl MatchStage {
             use_sam3,
             splat: Arc::new(splat),
             footprints,
+            footprint_extents,
             vocab,
         })
     }
@@ -198,7 +201,12 @@ impl MatchStage {
         };
         let mask_extents: Vec<Option<Extent>> = masks.iter().map(BitMask::extent).collect();
         let (infos, classes, iou): (Vec<RegionInfo>, Vec<u32>, Vec<Vec<f64>>) = if self.merged {
-            let merged = merge_regions(splats, &self.footprints, self.merge_overlap);
+            let merged = merge_regions(
+                splats,
+                &self.footprints,
+                &self.footprint_extents,
+                self.merge_overlap,
+            );
             let area: Vec<u64> = merged.iter().map(|r| r.mask.area()).collect();
             let iou = masks
                 .iter()
@@ -234,8 +242,6 @@ impl MatchStage {
             let area: Vec<u64> = splats.iter().map(|r| r.mask.area()).collect();
             let splat_extents: Vec<Option<Extent>> =
                 splats.iter().map(|r| r.mask.extent()).collect();
-            let footprint_extents: Vec<Option<Extent>> =
-                self.footprints.iter().map(BitMask::extent).collect();
             let iou = masks
                 .iter()
                 .zip(&mask_extents)
@@ -244,7 +250,7 @@ impl MatchStage {
                         .iter()
                         .enumerate()
                         .map(|(i, r)| {
-                            let fp = (&self.footprints[r.crop], footprint_extents[r.crop]);
+                            let fp = (&self.footprints[r.crop], self.footprint_extents[r.crop]);
                             iou_in((m, me), (&r.mask, splat_extents[i]), area[i], fp)
                         })
                         .collect()
