@@ -161,6 +161,24 @@ pub fn point_in_world_from_erp_depth(
     world_from_camera.apply([ray[0] * depth_m, ray[1] * depth_m, ray[2] * depth_m])
 }
 
+/// A row-major depth map of `width × height` values, or the size mismatch (its length as the
+/// width of one row).
+pub(crate) fn check_depth_len(
+    depth_m: &[f32],
+    width: u32,
+    height: u32,
+) -> Result<(), GeometryError> {
+    if depth_m.len() == width as usize * height as usize {
+        return Ok(());
+    }
+    Err(GeometryError::SizeMismatch {
+        expected_width: width,
+        expected_height: height,
+        found_width: depth_m.len() as u32,
+        found_height: 1,
+    })
+}
+
 /// Every pixel of a row-major `width`×`height` depth map (metres) lifted to the world, row by
 /// row; pixels with no depth (`≤ 0` or not finite) are `None`.
 pub fn points_in_world_from_depth_map(
@@ -170,14 +188,7 @@ pub fn points_in_world_from_depth_map(
     world_from_camera: &RigidTransform,
     origin: PixelOrigin,
 ) -> Result<Vec<Option<Vec3>>, GeometryError> {
-    if depth_m.len() != width as usize * height as usize {
-        return Err(GeometryError::SizeMismatch {
-            expected_width: width,
-            expected_height: height,
-            found_width: depth_m.len() as u32,
-            found_height: 1,
-        });
-    }
+    check_depth_len(depth_m, width, height)?;
     let mut out = Vec::with_capacity(depth_m.len());
     for iy in 0..height {
         for ix in 0..width {

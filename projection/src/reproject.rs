@@ -4,7 +4,7 @@
 use std::f64::consts::{PI, TAU};
 
 use crate::error::GeometryError;
-use crate::lift::{PixelOrigin, RigidTransform};
+use crate::lift::{PixelOrigin, RigidTransform, check_depth_len};
 use crate::math::Vec3;
 
 /// A world point as a panorama sees it: the ERP pixel its ray falls in and its range
@@ -100,14 +100,7 @@ pub fn corresponding_pixels(
     occlusion: Occlusion,
 ) -> Result<Vec<Option<u32>>, GeometryError> {
     for v in [from, to] {
-        if v.depth_m.len() != v.width as usize * v.height as usize {
-            return Err(GeometryError::SizeMismatch {
-                expected_width: v.width,
-                expected_height: v.height,
-                found_width: v.depth_m.len() as u32,
-                found_height: 1,
-            });
-        }
+        check_depth_len(v.depth_m, v.width, v.height)?;
     }
     // from's camera frame straight to to's: one transform per point.
     let to_from_from = to.world_from_camera.inverse().compose(from.world_from_camera);
