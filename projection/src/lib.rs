@@ -32,8 +32,8 @@ pub use lift::{
 };
 pub use math::{Mat3, Vec3};
 pub use reproject::{
-    DepthView, ErpHit, Occlusion, corresponding_pixels, erp_hit_of_camera_point,
-    erp_hit_of_world_point,
+    DepthView, ErpHit, Occlusion, corresponding_pixels, corresponding_pixels_every,
+    erp_hit_of_camera_point, erp_hit_of_world_point,
 };
 pub use sample::CropSampler;
 pub use splat::{Coverage, Footprint, SplatMap};

@@ -99,15 +99,28 @@ pub fn corresponding_pixels(
     to: &DepthView<'_>,
     occlusion: Occlusion,
 ) -> Result<Vec<Option<u32>>, GeometryError> {
+    corresponding_pixels_every(from, to, occlusion, 1)
+}
+
+/// [`corresponding_pixels`] for every `step`-th pixel of `from` along each axis only
+/// (`ix, iy = 0, step, 2·step, …`): row-major over that grid, `ceil(width / step)` per row.
+/// `step = 1` is [`corresponding_pixels`].
+pub fn corresponding_pixels_every(
+    from: &DepthView<'_>,
+    to: &DepthView<'_>,
+    occlusion: Occlusion,
+    step: u32,
+) -> Result<Vec<Option<u32>>, GeometryError> {
     for v in [from, to] {
         check_depth_len(v.depth_m, v.width, v.height)?;
     }
+    let step = step.max(1);
     // from's camera frame straight to to's: one transform per point.
     let to_from_from = to.world_from_camera.inverse().compose(from.world_from_camera);
     let (fw, fh) = (from.width, from.height);
-    let mut out = Vec::with_capacity(from.depth_m.len());
-    for iy in 0..fh {
-        for ix in 0..fw {
+    let mut out = Vec::with_capacity((fw.div_ceil(step) * fh.div_ceil(step)) as usize);
+    for iy in (0..fh).step_by(step as usize) {
+        for ix in (0..fw).step_by(step as usize) {
             let d = from.depth_m[(iy * fw + ix) as usize] as f64;
             if !(d.is_finite() && d > 0.0) {
                 out.push(None);
@@ -178,6 +191,35 @@ mod tests {
         assert_eq!((hit.ix, hit.iy), (135, 90));
         assert!((hit.range_m - 8f64.sqrt()).abs() < 1e-12);
         assert!(erp_hit_of_camera_point([0.0; 3], w, h, PixelOrigin::Centre).is_none());
+    }
+
+    #[test]
+    fn every_step_th_pixel_is_the_full_map_subsampled() {
+        let (w, h) = (64, 32);
+        let half = [3.0, 1.5, 2.5];
+        let (a, b) = (pose(0.3, [0.4, 0.1, -0.5]), pose(-1.1, [-0.8, -0.2, 0.9]));
+        let (da, db) = (box_depth(&a, w, h, half), box_depth(&b, w, h, half));
+        let from = DepthView {
+            depth_m: &da,
+            width: w,
+            height: h,
+            world_from_camera: &a,
+            origin: PixelOrigin::Centre,
+        };
+        let to = DepthView { depth_m: &db, world_from_camera: &b, ..from };
+        let occ = Occlusion { abs_m: 0.05, rel: 0.02 };
+        let full = corresponding_pixels(&from, &to, occ).unwrap();
+        for step in [2u32, 3, 5] {
+            let every = corresponding_pixels_every(&from, &to, occ, step).unwrap();
+            let sw = w.div_ceil(step);
+            assert_eq!(every.len() as u32, sw * h.div_ceil(step));
+            for (k, got) in every.iter().enumerate() {
+                let (sx, sy) = (k as u32 % sw, k as u32 / sw);
+                assert_eq!(*got, full[((sy * step) * w + sx * step) as usize], "step {step}");
+            }
+        }
+        let found = full.iter().filter(|c| c.is_some()).count();
+        assert!(found > (w * h / 2) as usize, "{found} of {} pixels found", w * h);
     }
 
     /// Range along `ray` from `c` to the walls of the box `[-hx, hx] × [-hy, hy] × [-hz, hz]`
