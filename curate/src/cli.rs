@@ -446,12 +446,13 @@ impl std::fmt::Display for Shard {
     }
 }
 
-/// `--stage` of `pack`: matched or verified.
+/// `--stage` of `pack`: matched, verified or consensus.
 pub(crate) fn parse_pack_stage(s: &str) -> Result<LabelSource, String> {
     match s {
         "matched" => Ok(LabelSource::Matched),
         "verified" => Ok(LabelSource::Verified),
-        _ => Err(format!("`{s}`: expected matched or verified")),
+        "consensus" => Ok(LabelSource::Consensus),
+        _ => Err(format!("`{s}`: expected matched, verified or consensus")),
     }
 }
 

@@ -9,7 +9,7 @@ use crate::datasets::Record;
 use crate::pipeline::Planned;
 use crate::stages::StageId;
 use crate::store::{StageRecord, StageStatus, stage_fingerprint};
-use crate::workdir::{WorkDir, source_hash};
+use crate::workdir::{WorkDir, read_item, source_hash};
 
 /// A stage's inputs for one item and the fingerprint they give.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -176,6 +176,9 @@ pub fn decide(
     for (k, v) in &stage.external {
         map.insert(k.clone(), v.clone());
     }
+    if spec.is_scene_stage() {
+        scene_inputs(spec.scene_stages(), item_dir, &mut map);
+    }
     if spec.uses_overrides() {
         // Only items with overrides get the input: everything else keeps its fingerprint.
         match crate::overrides::ItemOverrides::read(item_dir) {
@@ -208,6 +211,44 @@ pub fn decide(
         }
         Some(_) => Decision::Run { inputs, why: Why::Stale },
     }
+}
+
+/// The inputs a scene stage takes from the item's scene: `geometry` (the item's depth and
+/// pose), and per other panorama of the scene in the work directory (a sibling folder with
+/// an `item.json`) `scene:<image>:geometry` and `scene:<image>:<stage>`, the fingerprint its
+/// `stage` is recorded done with. A sibling whose stage is not done gives no such input
+/// (it is not used): when it gets done, the fingerprint changes and the stage reruns.
+fn scene_inputs(stages: &[StageId], item_dir: &Path, map: &mut BTreeMap<String, String>) {
+    map.insert("geometry".into(), geometry_stamp(read_item(item_dir).as_ref()));
+    for (name, dir) in crate::workdir::scene_siblings(item_dir) {
+        map.insert(format!("scene:{name}:geometry"), geometry_stamp(read_item(&dir).as_ref()));
+        for st in stages {
+            if let Ok(Some(r)) = StageRecord::read(&dir.join(st.name()))
+                && r.status == StageStatus::Done
+                && r.damaged.is_none()
+            {
+                map.insert(format!("scene:{name}:{st}"), r.fingerprint);
+            }
+        }
+    }
+}
+
+/// What a panorama's geometry is for a fingerprint: its pose and depth record, and the depth
+/// file's size and modification time (like the source image, a changed file is a changed
+/// input). `none` for a panorama without both.
+fn geometry_stamp(record: Option<&Record>) -> String {
+    let Some(r) = record else { return "none".into() };
+    let (Some(pose), Some(g)) = (&r.pose, &r.geometry) else { return "none".into() };
+    let meta = std::fs::metadata(&g.depth).ok();
+    let stamp = meta.map(|m| {
+        let mtime = m
+            .modified()
+            .ok()
+            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+            .map(|d| d.as_nanos());
+        (m.len(), mtime)
+    });
+    crate::store::hash_canonical(&(pose, g, stamp)).unwrap_or_else(|_| "none".into())
 }
 
 /// Decides every stage of one item in pipeline order, without writing anything (for

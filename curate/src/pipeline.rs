@@ -5,8 +5,8 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use crate::config::Config;
 use crate::stages::{
-    LoadCtx, LoadError, ModelFile, StageId, StageRun, StageSpec, export, matching, panst3r,
-    project, sam3, verify,
+    LoadCtx, LoadError, ModelFile, StageId, StageRun, StageSpec, consensus, export, matching,
+    panst3r, project, sam3, verify,
 };
 use crate::vocab::Vocabulary;
 use crate::workdir::WorkDir;
@@ -52,6 +52,10 @@ pub fn specs_with(config: &Config, vocab: &Vocabulary) -> Result<Vec<StageSpec>,
     // Without SAM3 masks there is nothing to verify.
     if config.verify.enabled && config.sam3.enabled {
         specs.push(verify::spec(config)?);
+    }
+    // Consensus decides SAM3 masks.
+    if config.consensus.enabled && config.sam3.enabled {
+        specs.push(consensus::spec(config)?);
     }
     specs.push(export::spec(config)?);
     Ok(specs)
@@ -137,8 +141,13 @@ mod tests {
 
     #[test]
     fn the_pipeline_follows_the_configuration() {
-        let all = Config::load(None, &[]).unwrap();
+        let all = Config::load(None, &["consensus.enabled=true".into()]).unwrap();
         assert_eq!(ids(&all), StageId::ALL.to_vec());
+        // Consensus is off by default (the paper labels each panorama alone).
+        let paper = Config::load(None, &[]).unwrap();
+        let without: Vec<StageId> =
+            StageId::ALL.into_iter().filter(|&s| s != StageId::Consensus).collect();
+        assert_eq!(ids(&paper), without);
         let no_verify = Config::load(None, &["verify.enabled=false".into()]).unwrap();
         assert!(!ids(&no_verify).contains(&StageId::Verify));
         // Without SAM3 there are no masks to verify, whatever verify.enabled says.
@@ -151,9 +160,19 @@ mod tests {
 
     #[test]
     fn upstream_stages_come_first_and_follow_the_label_source() {
-        for sets in
-            [vec![], vec!["verify.enabled=false".to_string()], vec!["sam3.enabled=false".into()]]
-        {
+        let consensus = |more: &[&str]| -> Vec<String> {
+            std::iter::once("consensus.enabled=true")
+                .chain(more.iter().copied())
+                .map(String::from)
+                .collect()
+        };
+        for sets in [
+            vec![],
+            vec!["verify.enabled=false".to_string()],
+            vec!["sam3.enabled=false".into()],
+            consensus(&[]),
+            consensus(&["verify.enabled=false"]),
+        ] {
             let config = Config::load(None, &sets).unwrap();
             let specs = specs(&config).unwrap();
             let order: Vec<StageId> = specs.iter().map(StageSpec::id).collect();
@@ -166,11 +185,13 @@ mod tests {
                     assert!(i.is_some() && i < j, "{sets:?}: {} needs {up} before it", s.id());
                 }
             }
+            // Export reads the last map: consensus where it runs, else verified, else matched.
             let export = specs.iter().find(|s| s.id() == StageId::Export).unwrap();
-            assert_eq!(
-                export.upstream().contains(&StageId::Verify),
-                order.contains(&StageId::Verify)
-            );
+            let last = [StageId::Consensus, StageId::Verify, StageId::Match]
+                .into_iter()
+                .find(|s| order.contains(s))
+                .unwrap();
+            assert!(export.upstream().contains(&last), "{sets:?}");
         }
     }
 

@@ -41,6 +41,8 @@ stage_ids! {
     Match = "match",
     /// VLM verification.
     Verify = "verify",
+    /// The panoramas of a scene checking each other through depth and poses.
+    Consensus = "consensus",
     /// Training labels.
     Export = "export",
 }

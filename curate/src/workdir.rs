@@ -180,6 +180,22 @@ impl WorkDir {
     }
 }
 
+/// The other panoramas of `item_dir`'s scene in the work directory: `(image folder name,
+/// folder)`, sorted, each with an `item.json`.
+pub fn scene_siblings(item_dir: &Path) -> Vec<(String, std::path::PathBuf)> {
+    let Some(scene) = item_dir.parent() else { return Vec::new() };
+    let mut out: Vec<(String, std::path::PathBuf)> = std::fs::read_dir(scene)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p != item_dir && p.join(ITEM_RECORD).is_file())
+        .filter_map(|p| Some((p.file_name()?.to_str()?.to_string(), p)))
+        .collect();
+    out.sort();
+    out
+}
+
 /// The record an item directory was made for (its `item.json`).
 pub fn read_item(dir: &Path) -> Option<Record> {
     let bytes = std::fs::read(dir.join(ITEM_RECORD)).ok()?;

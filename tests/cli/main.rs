@@ -17,6 +17,7 @@ mod profiles;
 
 mod ablate;
 mod audit;
+mod consensus;
 mod datasets;
 mod geometry;
 mod hardening;

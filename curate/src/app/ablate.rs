@@ -41,6 +41,9 @@ fn maps(config: &Config) -> Vec<LabelSource> {
         if config.verify.enabled {
             m.push(LabelSource::Verified);
         }
+        if config.consensus.enabled {
+            m.push(LabelSource::Consensus);
+        }
     }
     m
 }

@@ -21,7 +21,10 @@ fn select(records: Vec<Record>, req: &RunRequest) -> Vec<Record> {
     let mut out: Vec<Record> = records
         .into_iter()
         .filter(|r| req.filter.as_ref().is_none_or(|f| f.is_match(r.key().as_path())))
-        .filter(|r| shard.count <= 1 || shard_of(r, shard.count) == shard.index)
+        .filter(|r| {
+            shard.count <= 1
+                || shard_of(r, shard.count, req.config.consensus.enabled) == shard.index
+        })
         .collect();
     if let Some(n) = req.limit {
         out.truncate(n);
@@ -260,7 +263,9 @@ fn finalize_labels(
         let n = crate::stages::export::write_manifest(&ctx.work, vocab, &items)?;
         // Items another running shard owns may be exported right now: theirs to sweep.
         let others = crate::lock::others_running(ctx.work.root());
-        let owned_elsewhere = |r: &Record| others.iter().any(|&(i, count)| shard_of(r, count) == i);
+        let owned_elsewhere = |r: &Record| {
+            others.iter().any(|&(i, count)| shard_of(r, count, ctx.config.consensus.enabled) == i)
+        };
         for (record, _) in stale.iter().filter(|(r, _)| !owned_elsewhere(r)) {
             crate::stages::export::remove_labels(&ctx.work, record);
         }

@@ -13,8 +13,8 @@ use serde::{Deserialize, Serialize};
 
 pub use error::ConfigError;
 pub use modes::{
-    Affinity, AnswerMode, ExportFormat, ImageFormat, OnIncorrect, Provider, RegionMode,
-    SamplingPreset, Seam, Server, Unparsed,
+    Affinity, AnswerMode, ExportFormat, ImageFormat, OnDisagreement, OnIncorrect, Provider,
+    RegionMode, SamplingPreset, Seam, Server, Unparsed,
 };
 pub use verify::VerifyConfig;
 
@@ -249,6 +249,57 @@ impl Default for MatchConfig {
     }
 }
 
+/// `[consensus]`: the panoramas of a scene checking each other through depth and poses
+/// (docs/consensus.md). Off by default: the paper labels each panorama alone.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ConsensusConfig {
+    /// Run the stage (after `verify`, or after `match` without the verifier).
+    pub enabled: bool,
+    /// Every `sample_step`-th pixel of a mask along each axis casts a vote.
+    pub sample_step: u32,
+    /// A vote counts where the other panorama's depth agrees with the point's range to
+    /// within `occlusion_abs_m + occlusion_rel · range`.
+    pub occlusion_abs_m: f64,
+    /// See `occlusion_abs_m`.
+    pub occlusion_rel: f64,
+    /// A mask is decided only when at least this share of its sampled pixels was seen by
+    /// another panorama with a label there.
+    pub min_seen: f64,
+    /// A mask's label is confirmed when at least this share of its votes agree with it (or
+    /// when one other panorama's majority there is its label).
+    pub confirm: f64,
+    /// `flag` (keep the label) or `relabel` (take the class the other views agree on).
+    pub on_disagreement: OnDisagreement,
+    /// A mask takes another class when at least this share of its votes name that class…
+    pub relabel: f64,
+    /// … and at least this many other panoramas each see that class as their majority there.
+    pub relabel_views: u32,
+    /// Unlabelled masks take a class when at least `relabel` of their votes name it.
+    pub fill_unlabelled: bool,
+    /// Pixels still unlabelled after that take the class every other panorama that sees them
+    /// labelled agrees on.
+    pub fill_pixels: bool,
+}
+
+impl Default for ConsensusConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            sample_step: 2,
+            occlusion_abs_m: 0.05,
+            occlusion_rel: 0.02,
+            min_seen: 0.2,
+            confirm: 0.5,
+            on_disagreement: OnDisagreement::Flag,
+            relabel: 0.6,
+            relabel_views: 2,
+            fill_unlabelled: true,
+            fill_pixels: true,
+        }
+    }
+}
+
 /// `[runtime]`: ONNX Runtime.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -349,6 +400,8 @@ pub struct Config {
     pub matching: MatchConfig,
     /// `[verify]`
     pub verify: VerifyConfig,
+    /// `[consensus]`
+    pub consensus: ConsensusConfig,
     /// `[runtime]`
     pub runtime: RuntimeConfig,
     /// `[export]`

@@ -97,6 +97,17 @@ mode! {
 }
 
 mode! {
+    /// `consensus.on_disagreement`: what a labelled mask becomes when the other panoramas
+    /// disagree with its label.
+    OnDisagreement {
+        /// Keep the label; the mask is flagged in `consensus.json` and the audit.
+        Flag = "flag",
+        /// Take the class the other panoramas agree on (`relabel`, `relabel_views`), else flag.
+        Relabel = "relabel",
+    }
+}
+
+mode! {
     /// `verify.image_format`: how the crop is encoded in the request.
     ImageFormat {
         /// JPEG, quality 92.

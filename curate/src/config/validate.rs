@@ -15,8 +15,54 @@ impl Config {
         self.panst3r.validate()?;
         self.matching.validate()?;
         self.verify.validate()?;
+        self.consensus.validate()?;
         self.audit.validate()?;
         self.runtime.validate()
+    }
+}
+
+impl super::ConsensusConfig {
+    /// `[consensus]`: shares in 0–1, a sampling step, non-negative tolerances.
+    fn validate(&self) -> Result<(), ConfigError> {
+        if self.sample_step == 0 || self.sample_step > 64 {
+            return Err(range(
+                "consensus.sample_step",
+                self.sample_step.to_string(),
+                "must be between 1 and 64",
+            ));
+        }
+        for (key, v) in [
+            ("consensus.occlusion_abs_m", self.occlusion_abs_m),
+            ("consensus.occlusion_rel", self.occlusion_rel),
+        ] {
+            if !(v.is_finite() && (0.0..=10.0).contains(&v)) {
+                return Err(range(key, v.to_string(), "must be between 0 and 10"));
+            }
+        }
+        for (key, v) in [
+            ("consensus.min_seen", self.min_seen),
+            ("consensus.confirm", self.confirm),
+            ("consensus.relabel", self.relabel),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v <= 1.0) {
+                return Err(range(key, v.to_string(), "must be a share above 0 and at most 1"));
+            }
+        }
+        if self.relabel_views == 0 {
+            return Err(range(
+                "consensus.relabel_views",
+                self.relabel_views.to_string(),
+                "must be at least 1",
+            ));
+        }
+        if self.relabel <= 0.5 {
+            return Err(range(
+                "consensus.relabel",
+                self.relabel.to_string(),
+                "must be above 0.5, so that one class at most can win a mask",
+            ));
+        }
+        Ok(())
     }
 }
 

@@ -2,6 +2,7 @@
 //! dataset's class space, and the verifier's removal statistics (docs/curation.md, "`curate eval`").
 
 pub mod gt;
+mod scene;
 mod verifier;
 
 use std::collections::BTreeMap;
@@ -18,6 +19,7 @@ use crate::pipeline::plan;
 use crate::stages::export::{LabelSource, label_source};
 use crate::vocab::Vocabulary;
 use crate::workdir::WorkDir;
+pub use scene::MultiView;
 pub use verifier::VerifierStats;
 
 /// Options of `curate eval`.
@@ -69,6 +71,9 @@ pub struct EvalReport {
     pub per_class: BTreeMap<String, ClassScore>,
     /// Verifier statistics, when the verifier ran.
     pub verifier: Option<VerifierStats>,
+    /// Cross-view consistency and the 3D figures, where panoramas have depth and poses.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub multi_view: Option<MultiView>,
     /// Items with ground truth whose scored stage is not fresh under the work directory's
     /// configuration (stale, failed or missing): left out of the figures.
     pub not_fresh: usize,
@@ -130,7 +135,7 @@ pub fn evaluate(opts: &EvalOptions, config: &Config) -> Result<EvalReport, EvalE
         Some(s) => s,
         // The map this configuration exports, else the last one present.
         None => std::iter::once(label_source(config))
-            .chain([LabelSource::Verified, LabelSource::Matched, LabelSource::Raw])
+            .chain(LabelSource::ALL.into_iter().rev())
             .find(|&s| items.iter().any(|i| fresh(i, s)))
             .unwrap_or(LabelSource::Raw),
     };
@@ -143,6 +148,7 @@ pub fn evaluate(opts: &EvalOptions, config: &Config) -> Result<EvalReport, EvalE
     let mut verifier_seen = false;
     let is_selected: Vec<bool> = (0..n).map(|c| selected.contains(&c)).collect();
     let (w, h) = (config.erp.width, config.erp.width / 2);
+    let mut scored: Vec<&ItemStates> = Vec::new();
     for item in &items {
         let key = item.record.key();
         let Some(gt_rec) = gt_by_key.get(&key) else { continue };
@@ -154,6 +160,7 @@ pub fn evaluate(opts: &EvalOptions, config: &Config) -> Result<EvalReport, EvalE
         let gt = decode_gt(gt_rec, &space, w, h)
             .map_err(|detail| EvalError::Gt { item: key.as_path(), detail })?;
         images += 1;
+        scored.push(item);
         for (&g, &p) in gt.iter().zip(pred.as_raw()) {
             if g == 255 || !is_selected[g as usize] {
                 continue;
@@ -184,6 +191,7 @@ pub fn evaluate(opts: &EvalOptions, config: &Config) -> Result<EvalReport, EvalE
             }
         )));
     }
+    let multi_view = scene::multi_view(&scored, &gt_by_key, stage, &space, &selected, (w, h))?;
     let (per_class, ious, accs) = class_scores(&conf, &selected, &space);
     let mean = |v: &[f64]| if v.is_empty() { 0.0 } else { v.iter().sum::<f64>() / v.len() as f64 };
     let frac = |a: u64, b: u64| (b > 0).then(|| a as f64 / b as f64);
@@ -198,6 +206,7 @@ pub fn evaluate(opts: &EvalOptions, config: &Config) -> Result<EvalReport, EvalE
         macc: mean(&accs),
         per_class,
         verifier: verifier_seen.then_some(verifier),
+        multi_view,
         not_fresh,
     })
 }
@@ -283,6 +292,18 @@ pub fn table(r: &EvalReport) -> String {
         s.push_str(&format!(
             "  ({} item(s) with ground truth left out: their {} map is not fresh; run `curate run`)\n",
             r.not_fresh, r.stage
+        ));
+    }
+    if let Some(m) = &r.multi_view {
+        s.push_str(&format!(
+            "\n  3D ({} scene(s), {} panorama(s) with depth and pose, {} m voxels): mIoU {:6.2}   mAcc {:6.2}\n  cross-view consistency {} of {} voxels seen by two or more panoramas\n",
+            m.scenes,
+            m.panoramas,
+            m.voxel_m,
+            100.0 * m.miou_3d,
+            100.0 * m.macc_3d,
+            m.consistency.map_or("-".into(), |c| format!("{:.2}%", 100.0 * c)),
+            m.voxels_multi_view
         ));
     }
     if let Some(v) = &r.verifier {

@@ -65,6 +65,13 @@ pub(super) fn source(
                 .into(),
         ));
     }
+    if source == LabelSource::Consensus && !stages.iter().any(|s| s.id() == StageId::Consensus) {
+        return Err(PackError::Usage(
+            "--stage consensus: consensus is not part of this work directory's configuration \
+             (consensus.enabled = false, or no SAM3); use --stage verified or matched"
+                .into(),
+        ));
+    }
     if source == LabelSource::Matched && !config.sam3.enabled {
         return Err(PackError::Usage(
             "--stage matched: this work directory runs without SAM3, so it has no matched map"

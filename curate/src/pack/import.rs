@@ -12,7 +12,6 @@ use crate::config::Config;
 use crate::freshness::ItemStates;
 use crate::overrides::{ItemOverrides, KEEP, PixelPatch, Provenance};
 use crate::pipeline::plan;
-use crate::stages::StageId;
 use crate::stages::export::{LabelSource, label_source};
 use crate::store::{hash_bytes, write_atomic};
 use crate::workdir::WorkDir;
@@ -128,7 +127,7 @@ pub(super) fn import_maps<T: Send>(
 ) -> Result<Imported, PackError> {
     let stages = plan(config, work)?;
     let source = label_source(config);
-    let needed = if source == LabelSource::Verified { StageId::Verify } else { StageId::Match };
+    let needed = source.stage();
     let (w, h) = (config.erp.width, config.erp.width / 2);
     let states: Vec<ItemStates> = work
         .known_items()

@@ -282,10 +282,7 @@ pub fn pack(work: &WorkDir, config: &Config, opts: &PackOptions) -> Result<PackR
     let stuff = stuff_classes(opts, &vocab)?;
     let stages = plan(config, work)?;
     let source = opts.stage.unwrap_or_else(|| label_source(config));
-    let needed = match source {
-        LabelSource::Verified => StageId::Verify,
-        _ => StageId::Match,
-    };
+    let needed = source.stage();
     checks::source(config, &stages, source)?;
     let states: Vec<ItemStates> = work
         .known_items()

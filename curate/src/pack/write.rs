@@ -66,6 +66,9 @@ fn read_maps(
             LabelSource::Verified => {
                 crate::stages::verify::INSTANCES_VERIFIED.read(&item.states, w, h)?
             }
+            LabelSource::Consensus => {
+                crate::stages::consensus::INSTANCES_CONSENSUS.read(&item.states, w, h)?
+            }
         })
     } else {
         None

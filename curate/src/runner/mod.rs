@@ -129,9 +129,12 @@ pub fn run(
         .enumerate()
         .take_while(|_| !stop.requested())
         .map(|(i, r)| Flow::new(&ctx.work, i, r));
-    let busy = crate::pool::run_pipeline(
+    // A scene stage reads the other panoramas of the scene: every item passes the stages
+    // before it first (a barrier), then all go on from it.
+    let split = ctx.stages.iter().position(|p| p.spec.is_scene_stage()).unwrap_or(workers.len());
+    let mut busy = crate::pool::run_pipeline(
         flows,
-        &workers,
+        &workers[..split],
         &|si, flow: &mut Flow<'_>| step(ctx, si, flow, abort, stop, &progress),
         |mut flow| {
             // A finished item keeps only its outcomes: memory stays bounded by the queues,
@@ -140,6 +143,19 @@ pub fn run(
             results.push(flow);
         },
     );
+    if split < workers.len() {
+        results.sort_by_key(|f| f.index);
+        let first = std::mem::take(&mut results);
+        busy.extend(crate::pool::run_pipeline(
+            first.into_iter(),
+            &workers[split..],
+            &|si, flow: &mut Flow<'_>| step(ctx, split + si, flow, abort, stop, &progress),
+            |mut flow| {
+                drop(flow.erp.take());
+                results.push(flow);
+            },
+        ));
+    }
     progress.finish();
     results.sort_by_key(|f| f.index);
     // Stages an `--only` run passes through without running are not reported.
@@ -220,9 +236,14 @@ fn unlabelled(steps: &[Step]) -> Option<Unlabelled> {
 }
 
 /// Stable shard of an item: a hash of (dataset, scene, image), never a listing position
-/// ([`crate::stablehash::stable_hash64`], the rule `pack` splits scenes by).
-pub fn shard_of(record: &Record, count: u32) -> u32 {
-    let h =
-        crate::stablehash::stable_hash64(&[&record.dataset, &record.scene_id, &record.image_id]);
+/// ([`crate::stablehash::stable_hash64`], the rule `pack` splits scenes by). With
+/// `by_scene` (a pipeline with a scene stage) a hash of (dataset, scene) only, so that every
+/// panorama of a scene is in one shard and its scene stage never waits for another shard.
+pub fn shard_of(record: &Record, count: u32, by_scene: bool) -> u32 {
+    let h = if by_scene {
+        crate::stablehash::stable_hash64(&[&record.dataset, &record.scene_id])
+    } else {
+        crate::stablehash::stable_hash64(&[&record.dataset, &record.scene_id, &record.image_id])
+    };
     (h % count.max(1) as u64) as u32
 }

@@ -21,6 +21,7 @@ use crate::workdir::WorkDir;
 pub use crate::stage_id::StageId;
 pub use crate::store::{RecordDecl, RecordError, Recorded};
 
+pub mod consensus;
 pub mod export;
 pub mod matching;
 pub mod panst3r;
@@ -320,6 +321,7 @@ pub struct StageSpec {
     upstream: Vec<StageId>,
     uses_source: bool,
     uses_overrides: bool,
+    scene: Vec<StageId>,
     params_fp: String,
     models: Vec<ModelFile>,
     workers: Workers,
@@ -342,6 +344,7 @@ impl StageSpec {
             upstream: Vec::new(),
             uses_source: false,
             uses_overrides: false,
+            scene: Vec::new(),
             params_fp,
             models: Vec::new(),
             workers: Workers::Jobs,
@@ -366,6 +369,25 @@ impl StageSpec {
     pub fn with_overrides(mut self) -> Self {
         self.uses_overrides = true;
         self
+    }
+
+    /// A scene stage: besides the item's own upstream stages, the results of `stages` in every
+    /// other panorama of its scene, and each panorama's depth and pose, are inputs (their
+    /// fingerprints join this stage's). The runner runs it once every item has passed the
+    /// stages before it.
+    pub fn with_scene(mut self, stages: Vec<StageId>) -> Self {
+        self.scene = stages;
+        self
+    }
+
+    /// The stages of the other panoramas of the scene this stage reads (empty: an item stage).
+    pub fn scene_stages(&self) -> &[StageId] {
+        &self.scene
+    }
+
+    /// Whether this stage reads the other panoramas of its scene.
+    pub fn is_scene_stage(&self) -> bool {
+        !self.scene.is_empty()
     }
 
     /// Whether the item's overrides are an input.

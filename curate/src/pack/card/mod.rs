@@ -139,6 +139,10 @@ fn how_made(
         ctx.source,
         match ctx.source {
             LabelSource::Verified => "SAM3 masks with matched PanSt3R labels, after the verifier",
+            LabelSource::Consensus => {
+                "SAM3 masks with matched PanSt3R labels, checked across the scene's panoramas \
+                 through depth and poses (consensus)"
+            }
             LabelSource::Matched => "SAM3 masks with matched PanSt3R labels, before any verifier",
             LabelSource::Raw => "PanSt3R crop labels splatted onto the panorama, without SAM3",
         }

@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::artifacts::{Artifact, GrayPng};
 use crate::config::Config;
+use crate::stages::consensus::SEMANTIC_CONSENSUS;
 use crate::stages::matching::{SEMANTIC_MATCHED, SEMANTIC_RAW};
 use crate::stages::verify::SEMANTIC_VERIFIED;
 use crate::vocab::Vocabulary;
@@ -19,12 +20,14 @@ pub enum LabelSource {
     Matched,
     /// After VLM verification.
     Verified,
+    /// After the scene's panoramas checked each other (`consensus`).
+    Consensus,
 }
 
 impl LabelSource {
     /// Every map, in pipeline order.
-    pub const ALL: [LabelSource; 3] =
-        [LabelSource::Raw, LabelSource::Matched, LabelSource::Verified];
+    pub const ALL: [LabelSource; 4] =
+        [LabelSource::Raw, LabelSource::Matched, LabelSource::Verified, LabelSource::Consensus];
 
     /// Its name (`raw`, `matched`, `verified`).
     pub fn name(self) -> &'static str {
@@ -32,7 +35,13 @@ impl LabelSource {
             LabelSource::Raw => "raw",
             LabelSource::Matched => "matched",
             LabelSource::Verified => "verified",
+            LabelSource::Consensus => "consensus",
         }
+    }
+
+    /// The stage that writes this map.
+    pub fn stage(self) -> crate::stage_id::StageId {
+        self.artifact().stage()
     }
 
     /// The artifact holding this map.
@@ -41,6 +50,7 @@ impl LabelSource {
             LabelSource::Raw => &SEMANTIC_RAW,
             LabelSource::Matched => &SEMANTIC_MATCHED,
             LabelSource::Verified => &SEMANTIC_VERIFIED,
+            LabelSource::Consensus => &SEMANTIC_CONSENSUS,
         }
     }
 }
@@ -58,7 +68,7 @@ impl std::str::FromStr for LabelSource {
         LabelSource::ALL
             .into_iter()
             .find(|l| l.name() == s)
-            .ok_or_else(|| format!("`{s}`: expected raw, matched or verified"))
+            .ok_or_else(|| format!("`{s}`: expected raw, matched, verified or consensus"))
     }
 }
 
@@ -102,7 +112,9 @@ pub fn classes_json(vocab: &Vocabulary) -> Result<Vec<u8>, serde_json::Error> {
 
 /// Which map `export` writes under this configuration.
 pub fn label_source(config: &Config) -> LabelSource {
-    if config.sam3.enabled && config.verify.enabled {
+    if config.sam3.enabled && config.consensus.enabled {
+        LabelSource::Consensus
+    } else if config.sam3.enabled && config.verify.enabled {
         LabelSource::Verified
     } else if config.sam3.enabled {
         LabelSource::Matched

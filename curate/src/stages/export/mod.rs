@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 pub use self::labels::{LabelSource, class_color, classes_json, label_source};
 pub use self::manifest::{ManifestError, remove_labels, write_manifest};
+use super::consensus::{INSTANCES_CONSENSUS, SEMANTIC_CONSENSUS};
 use super::matching::{INSTANCES_MATCHED, MATCHES, SEMANTIC_MATCHED, SEMANTIC_RAW};
 use super::sam3::MASKS;
 use super::verify::{INSTANCES_VERIFIED, SEMANTIC_VERIFIED};
@@ -88,6 +89,7 @@ pub fn spec(config: &Config) -> Result<StageSpec, LoadError> {
     };
     let upstream = match source {
         LabelSource::Verified => vec![StageId::Match, StageId::Verify],
+        LabelSource::Consensus => vec![StageId::Match, StageId::Consensus],
         _ => vec![StageId::Match],
     };
     Ok(StageSpec::new(StageId::Export, params, |p, _| {
@@ -124,6 +126,7 @@ impl StageRun for ExportStage {
             LabelSource::Raw => (&SEMANTIC_RAW, None),
             LabelSource::Matched => (&SEMANTIC_MATCHED, Some(&INSTANCES_MATCHED)),
             LabelSource::Verified => (&SEMANTIC_VERIFIED, Some(&INSTANCES_VERIFIED)),
+            LabelSource::Consensus => (&SEMANTIC_CONSENSUS, Some(&INSTANCES_CONSENSUS)),
         };
         let overrides = crate::overrides::ItemOverrides::read(&item.dir)
             .map_err(|e| StageError::item_from("reading the item's overrides", e))?;

@@ -1,0 +1,449 @@
+//! Stage `consensus` (docs/consensus.md): the panoramas of a scene check each other. Each
+//! mask's pixels are lifted through the panorama's depth and pose and looked up in every
+//! other panorama of the scene that sees them (occlusion tested against that panorama's
+//! depth); the labels found there vote, and the mask is confirmed, relabelled to the class
+//! the other views agree on, or flagged, and unlabelled masks take a class where the views
+//! agree. A scene stage: the other panoramas' label maps, depths and poses are its inputs.
+
+mod records;
+mod votes;
+
+use std::path::PathBuf;
+
+use serde::Serialize;
+
+pub use self::records::{
+    CONSENSUS, ConsensusFile, ConsensusRecord, INSTANCES_CONSENSUS, MaskConsensus, NeighbourInfo,
+    RECORD, SEMANTIC_CONSENSUS,
+};
+pub use self::votes::{Decision, Tally, Thresholds, decide};
+use super::matching::{INSTANCES_MATCHED, SEMANTIC_MATCHED};
+use super::sam3::{MASKS, decode_masks};
+use super::verify::{INSTANCES_VERIFIED, SEMANTIC_VERIFIED};
+use super::{ItemCtx, LoadError, Recorded, StageError, StageId, StageRun, StageSpec};
+use crate::artifacts::{Artifact, Gray16Png, GrayPng, IdMap, ItemView};
+use crate::config::{Config, ConsensusConfig, OnDisagreement};
+use crate::datasets::{DepthError, DepthMap, load_depth};
+use crate::masks::BitMask;
+use crate::store::{StageRecord, StageStatus, StageWriter};
+use crate::workdir::read_item;
+use projection::{DepthView, Occlusion};
+
+/// What decides `consensus`: its keys, and which map the votes come from.
+#[derive(Debug, Clone, Serialize)]
+struct ConsensusParams {
+    consensus: ConsensusConfig,
+    /// `verified` or `matched`: the map every panorama starts from and votes with.
+    from: &'static str,
+    width: u32,
+}
+
+/// Which stage's maps consensus starts from and reads in the other panoramas.
+fn from_stage(config: &Config) -> StageId {
+    if config.verify.enabled { StageId::Verify } else { StageId::Match }
+}
+
+/// The `consensus` stage's spec.
+pub fn spec(config: &Config) -> Result<StageSpec, LoadError> {
+    let from = from_stage(config);
+    let params = ConsensusParams {
+        consensus: config.consensus.clone(),
+        from: if from == StageId::Verify { "verified" } else { "matched" },
+        width: config.erp.width,
+    };
+    let mut upstream = vec![StageId::Sam3, StageId::Match];
+    if from == StageId::Verify {
+        upstream.push(StageId::Verify);
+    }
+    Ok(StageSpec::new(StageId::Consensus, params, |p, _| {
+        let c = &p.consensus;
+        let stage = ConsensusStage {
+            from: if p.from == "verified" { StageId::Verify } else { StageId::Match },
+            width: p.width,
+            step: c.sample_step,
+            occlusion: Occlusion { abs_m: c.occlusion_abs_m, rel: c.occlusion_rel },
+            thresholds: Thresholds {
+                min_seen: c.min_seen,
+                confirm: c.confirm,
+                relabel: c.relabel,
+                relabel_views: c.relabel_views,
+                relabel_labelled: c.on_disagreement == OnDisagreement::Relabel,
+                fill: c.fill_unlabelled,
+            },
+            fill_pixels: c.fill_pixels,
+        };
+        Ok(Box::new(stage) as Box<dyn StageRun>)
+    })?
+    .with_overrides()
+    .with_upstream(upstream)
+    .with_scene(vec![from]))
+}
+
+/// The `consensus` stage.
+pub struct ConsensusStage {
+    from: StageId,
+    width: u32,
+    step: u32,
+    occlusion: Occlusion,
+    thresholds: Thresholds,
+    fill_pixels: bool,
+}
+
+/// The maps of the stage consensus starts from.
+fn maps(from: StageId) -> (&'static Artifact<GrayPng>, &'static Artifact<Gray16Png>) {
+    if from == StageId::Verify {
+        (&SEMANTIC_VERIFIED, &INSTANCES_VERIFIED)
+    } else {
+        (&SEMANTIC_MATCHED, &INSTANCES_MATCHED)
+    }
+}
+
+/// Another panorama of the scene, as a reader of its artifacts: a stage counts as fresh
+/// there when it is recorded done (the fingerprint it is done with is this stage's input).
+struct Sibling {
+    name: String,
+    dir: PathBuf,
+}
+
+impl ItemView for Sibling {
+    fn item_dir(&self) -> &std::path::Path {
+        &self.dir
+    }
+
+    fn item_name(&self) -> String {
+        self.name.clone()
+    }
+
+    fn state_of(&self, stage: StageId) -> Option<String> {
+        match StageRecord::read(&self.dir.join(stage.name())) {
+            Ok(Some(r)) if r.status == StageStatus::Done && r.damaged.is_none() => None,
+            _ => Some("not done".into()),
+        }
+    }
+}
+
+/// A panorama ready to be looked into: its label map and its depth.
+struct View {
+    labels: Vec<u8>,
+    depth: DepthMap,
+}
+
+impl View {
+    fn depth_view(&self) -> DepthView<'_> {
+        DepthView {
+            depth_m: &self.depth.metres,
+            width: self.depth.width,
+            height: self.depth.height,
+            world_from_camera: &self.depth.world_from_camera,
+            origin: self.depth.pixels,
+        }
+    }
+}
+
+/// Why a panorama's depth cannot be used, in a line.
+fn depth_reason(e: &DepthError) -> String {
+    e.to_string()
+}
+
+impl ConsensusStage {
+    fn size(&self) -> (u32, u32) {
+        (self.width, self.width / 2)
+    }
+
+    /// Loads another panorama: its map and depth, or why it cannot be used.
+    fn sibling(&self, s: &Sibling) -> Result<View, String> {
+        let record = read_item(&s.dir).ok_or("no item.json")?;
+        let depth = load_depth(&record).map_err(|e| depth_reason(&e))?;
+        let (w, h) = self.size();
+        let labels = maps(self.from)
+            .0
+            .read(s, w, h)
+            .map_err(|e| format!("its labels cannot be read: {e}"))?
+            .into_raw();
+        Ok(View { labels, depth })
+    }
+
+    /// Passes the item's labels on unchanged, saying why.
+    fn unchanged(
+        &self,
+        out: &mut StageWriter,
+        sem: projection::Gray8,
+        inst: &[u16],
+        why: String,
+        neighbours: Vec<NeighbourInfo>,
+        mut record: ConsensusRecord,
+    ) -> Result<Recorded, StageError> {
+        let (w, h) = self.size();
+        out.put(&SEMANTIC_CONSENSUS, &sem)?;
+        out.put(&INSTANCES_CONSENSUS, &IdMap { width: w, height: h, ids: inst })?;
+        record.neighbours_skipped = neighbours.iter().filter(|n| !n.used).count() as u64;
+        let file = ConsensusFile { passed_unchanged: Some(why), neighbours, masks: Vec::new() };
+        out.put(&CONSENSUS, &file)?;
+        Ok(RECORD.record(&record)?)
+    }
+}
+
+/// Per other panorama used (its index in `neighbours`), for every sampled label pixel of this
+/// one: the label it sees there (255: seen, unlabelled), or nothing where it does not see it.
+type Looked = Vec<(u32, Vec<Option<u8>>)>;
+
+/// What deciding an item's masks gives: the masks, their labels after, and the entries of
+/// `consensus.json`.
+struct Decided {
+    masks: Vec<BitMask>,
+    after: Vec<Option<u32>>,
+    entries: Vec<MaskConsensus>,
+}
+
+impl StageRun for ConsensusStage {
+    fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Recorded, StageError> {
+        let (w, h) = self.size();
+        let (sem_art, inst_art) = maps(self.from);
+        let sem = sem_art.read(item, w, h)?;
+        let inst = inst_art.read(item, w, h)?;
+        let mut record = ConsensusRecord::default();
+        let own = match load_depth(item.record) {
+            Ok(d) => d,
+            Err(e) => {
+                record.without_geometry = 1;
+                return self.unchanged(out, sem, &inst, depth_reason(&e), Vec::new(), record);
+            }
+        };
+        let (mut neighbours, views) = self.neighbours(item);
+        if views.is_empty() {
+            let why = if neighbours.is_empty() {
+                "the only panorama of its scene".to_string()
+            } else {
+                "no other panorama of its scene can be used".to_string()
+            };
+            return self.unchanged(out, sem, &inst, why, neighbours, record);
+        }
+        let looked = self.look_up(&own, &views, &mut neighbours)?;
+        record.neighbours = views.len() as u64;
+        record.neighbours_skipped = neighbours.iter().filter(|n| !n.used).count() as u64;
+        drop(views);
+        let Decided { masks, after, entries } =
+            self.decide_masks(item, sem.as_raw(), &inst, &looked, &mut record)?;
+        let refs: Vec<&BitMask> = masks.iter().collect();
+        let (mut class_map, inst_map) = super::matching::core::compose(&refs, &after, w, h);
+        if self.fill_pixels {
+            let step = self.step.max(1);
+            record.filled_pixels =
+                fill_pixels(&mut class_map, &looked, (w, h), (w.div_ceil(step), step));
+        }
+        let sem = projection::Gray8::from_raw(w, h, class_map)
+            .map_err(|e| StageError::item_from("the consensus label map", e))?;
+        out.put(&SEMANTIC_CONSENSUS, &sem)?;
+        out.put(&INSTANCES_CONSENSUS, &IdMap { width: w, height: h, ids: &inst_map })?;
+        out.put(&CONSENSUS, &ConsensusFile { passed_unchanged: None, neighbours, masks: entries })?;
+        Ok(RECORD.record(&record)?)
+    }
+}
+
+impl ConsensusStage {
+    /// The other panoramas of the item's scene: each one's entry, and the views of those that
+    /// can be used (with their entry's index).
+    fn neighbours(&self, item: &ItemCtx<'_>) -> (Vec<NeighbourInfo>, Vec<(usize, View)>) {
+        let mut neighbours = Vec::new();
+        let mut views = Vec::new();
+        for (name, dir) in crate::workdir::scene_siblings(&item.dir) {
+            let s = Sibling { name: name.clone(), dir };
+            let (used, skipped) = match self.sibling(&s) {
+                Ok(v) => {
+                    views.push((neighbours.len(), v));
+                    (true, None)
+                }
+                Err(why) => (false, Some(why)),
+            };
+            neighbours.push(NeighbourInfo { image: name, used, skipped, overlap: None });
+        }
+        (neighbours, views)
+    }
+
+    /// Looks every sampled label pixel up in each view ([`Looked`]), and notes in `neighbours`
+    /// the share of this panorama's sampled pixels with depth that each view sees.
+    fn look_up(
+        &self,
+        own: &DepthMap,
+        views: &[(usize, View)],
+        neighbours: &mut [NeighbourInfo],
+    ) -> Result<Looked, StageError> {
+        let (w, h) = self.size();
+        let step = self.step.max(1);
+        let (sw, sh) = (w.div_ceil(step), h.div_ceil(step));
+        let own_view = DepthView {
+            depth_m: &own.metres,
+            width: own.width,
+            height: own.height,
+            world_from_camera: &own.world_from_camera,
+            origin: own.pixels,
+        };
+        // The sampled label pixels fall on every `dstep`-th depth pixel when the sizes allow
+        // (the depth as large as the labels, or an integer fraction of them); else every depth
+        // pixel is looked up.
+        let dstep =
+            if (step * own.width).is_multiple_of(w) { (step * own.width / w).max(1) } else { 1 };
+        let dgrid_w = own.width.div_ceil(dstep);
+        let mut looked = Vec::with_capacity(views.len());
+        for (ni, v) in views {
+            let corr = projection::corresponding_pixels_every(
+                &own_view,
+                &v.depth_view(),
+                self.occlusion,
+                dstep,
+            )
+            .map_err(|e| StageError::item_from("looking this panorama up in another", e))?;
+            let (vw, vh) = (v.depth.width, v.depth.height);
+            let mut labels = Vec::with_capacity((sw * sh) as usize);
+            let (mut with_depth, mut seen) = (0u64, 0u64);
+            for sy in 0..sh {
+                for sx in 0..sw {
+                    // This label pixel's depth pixel (sizes may differ by an integer factor).
+                    let (dx, dy) = (sx * step * own.width / w, sy * step * own.height / h);
+                    let d = own.metres[(dy * own.width + dx) as usize];
+                    with_depth += u64::from(d.is_finite() && d > 0.0);
+                    let hit = corr[((dy / dstep) * dgrid_w + dx / dstep) as usize].map(|k| {
+                        let (qx, qy) = (k % vw, k / vw);
+                        let (lx, ly) = ((2 * qx + 1) * w / (2 * vw), (2 * qy + 1) * h / (2 * vh));
+                        v.labels[(ly.min(h - 1) * w + lx.min(w - 1)) as usize]
+                    });
+                    seen += u64::from(hit.is_some());
+                    labels.push(hit);
+                }
+            }
+            if with_depth > 0 {
+                neighbours[*ni].overlap = Some(super::round6(seen as f64 / with_depth as f64));
+            }
+            looked.push((*ni as u32, labels));
+        }
+        Ok(looked)
+    }
+
+    /// Decides every mask of the item from its votes: the masks, their labels after, and the
+    /// entries of `consensus.json`; counts the decisions in `record`.
+    fn decide_masks(
+        &self,
+        item: &ItemCtx<'_>,
+        sem: &[u8],
+        inst: &[u16],
+        looked: &Looked,
+        record: &mut ConsensusRecord,
+    ) -> Result<Decided, StageError> {
+        let step = self.step.max(1);
+        let sw = self.width.div_ceil(step);
+        let records = MASKS.read(item)?;
+        let masks = decode_masks(&records)?;
+        // Each mask's label now: the class under its visible pixels.
+        let mut before: Vec<Option<u32>> = vec![None; masks.len()];
+        for (i, &id) in inst.iter().enumerate() {
+            if id > 0 && before[id as usize - 1].is_none() && sem[i] != 255 {
+                before[id as usize - 1] = Some(sem[i] as u32);
+            }
+        }
+        let curated: std::collections::BTreeSet<u32> =
+            crate::overrides::ItemOverrides::read(&item.dir)
+                .map_err(|e| StageError::item_from("reading the item's overrides", e))?
+                .map(|ov| ov.masks.keys().copied().collect())
+                .unwrap_or_default();
+        let mut after = before.clone();
+        let mut decided = Vec::new();
+        for (k, mask) in masks.iter().enumerate() {
+            let mid = records[k].id;
+            let (decision, label, tally) = if curated.contains(&mid) {
+                (Decision::Curated, before[k], Tally::default())
+            } else {
+                let tally = self.tally(mask, k, before[k], inst, sem, looked, (sw, step));
+                let (decision, label) = decide(before[k], &tally, &self.thresholds);
+                (decision, label, tally)
+            };
+            match decision {
+                Decision::Confirmed => record.confirmed += 1,
+                Decision::Relabelled => record.relabelled += 1,
+                Decision::Filled => record.filled += 1,
+                Decision::Flagged => record.flagged += 1,
+                Decision::Unseen => record.unseen += 1,
+                Decision::Undecided | Decision::Curated => {}
+            }
+            after[k] = label;
+            if decision != Decision::Undecided {
+                let entry =
+                    MaskConsensus { mask: mid, before: before[k], after: label, decision, tally };
+                decided.push(entry);
+            }
+        }
+        Ok(Decided { masks, after, entries: decided })
+    }
+}
+
+/// Gives the pixels no mask labels the class every other panorama that sees them labelled
+/// agrees on (one sampled pixel fills its `step × step` block where it is still unlabelled);
+/// returns the pixels filled.
+fn fill_pixels(
+    class_map: &mut [u8],
+    looked: &Looked,
+    (w, h): (u32, u32),
+    (sw, step): (u32, u32),
+) -> u64 {
+    let mut filled = 0;
+    for sy in 0..h.div_ceil(step) {
+        for sx in 0..sw {
+            let s = (sy * sw + sx) as usize;
+            let mut class = None;
+            let mut agree = true;
+            for (_, l) in looked {
+                match (l[s], class) {
+                    (None | Some(255), _) => {}
+                    (Some(c), None) => class = Some(c),
+                    (Some(c), Some(k)) => agree &= c == k,
+                }
+            }
+            let (Some(c), true) = (class, agree) else { continue };
+            for y in sy * step..((sy + 1) * step).min(h) {
+                for x in sx * step..((sx + 1) * step).min(w) {
+                    let i = (y * w + x) as usize;
+                    if class_map[i] == 255 {
+                        class_map[i] = c;
+                        filled += 1;
+                    }
+                }
+            }
+        }
+    }
+    filled
+}
+
+impl ConsensusStage {
+    /// The votes of mask `k`: over its sampled pixels that show it (a labelled mask: where the
+    /// instance map has it; an unlabelled one: where the map has no label), the labels the
+    /// other panoramas see there.
+    #[allow(clippy::too_many_arguments)]
+    fn tally(
+        &self,
+        mask: &BitMask,
+        k: usize,
+        label: Option<u32>,
+        inst: &[u16],
+        sem: &[u8],
+        looked: &Looked,
+        (sw, step): (u32, u32),
+    ) -> Tally {
+        let (w, _) = self.size();
+        let mut t = Tally::default();
+        for (x, y) in mask.pixels() {
+            if x % step != 0 || y % step != 0 {
+                continue;
+            }
+            let i = (y * w + x) as usize;
+            let shows = match label {
+                Some(_) => inst[i] as usize == k + 1,
+                None => sem[i] == 255,
+            };
+            if !shows {
+                continue;
+            }
+            let s = ((y / step) * sw + x / step) as usize;
+            t.add_pixel(looked.iter().filter_map(|(v, l)| l[s].map(|label| (*v, label))));
+        }
+        t
+    }
+}

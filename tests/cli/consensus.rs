@@ -1,0 +1,158 @@
+//! Stage `consensus` on `curate synth --layout realsee3d` scenes with the test VLM server: it
+//! beats the verified map on 2D mIoU and cross-view consistency, a scene of one panorama and
+//! a panorama without depth pass unchanged (said in `consensus.json`), a changed panorama
+//! reruns its own scene's consensus only, and kill -9 during consensus loses nothing.
+
+use std::path::{Path, PathBuf};
+
+use crate::util::*;
+use testkit::TestServer;
+
+/// Three Realsee3D scenes of three viewpoints at 512×256: `scene_0001` is cut down to its
+/// first viewpoint (a scene of one panorama) and `scene_0002`'s viewpoint 2 loses its depth.
+fn scenes(dir: &Path) -> PathBuf {
+    let input = dir.join("in");
+    Curate::new("synth")
+        .args(["--layout", "realsee3d", "--scenes", "3", "--panos", "3", "--width", "512"])
+        .out(&input)
+        .expect(0);
+    let one = input.join("scene_0001");
+    for vp in ["1", "2"] {
+        std::fs::remove_dir_all(one.join("viewpoints").join(vp)).unwrap();
+    }
+    std::fs::write(one.join("viewpoints.txt"), "0\n").unwrap();
+    std::fs::write(one.join("covisibility.txt"), "1.000000\n").unwrap();
+    std::fs::remove_file(input.join("scene_0002/viewpoints/2/depth_image.png")).unwrap();
+    input
+}
+
+fn run(input: &Path, w: &Path, srv: &TestServer) -> Curate {
+    Curate::fixtures_run(input, w)
+        .vlm(&srv.base_url())
+        .set("consensus.enabled=true")
+        .set("erp.width=512")
+}
+
+fn consensus_file(w: &Path, scene: &str, vp: &str) -> serde_json::Value {
+    json(&w.join(format!("work/realsee3d/{scene}/{vp}/consensus/consensus.json")))
+}
+
+fn ran(w: &Path, stage: &str) -> u64 {
+    latest_run(w)["totals"][stage]["ran"].as_u64().unwrap_or(0)
+}
+
+fn eval(w: &Path, gt: &Path, stage: &str) -> serde_json::Value {
+    Curate::new("eval")
+        .out(w)
+        .arg("--gt")
+        .arg(gt)
+        .args(["--dataset", "synth", "--stage", stage, "--json"])
+        .expect(0)
+        .json()
+}
+
+#[test]
+fn consensus_beats_the_verified_map_and_reruns_only_the_scene_that_changed() {
+    let srv = TestServer::start(0, "curate-test-vlm").unwrap();
+    let t = tmp();
+    let input = scenes(t.path());
+    let w = t.path().join("W");
+    run(&input, &w, &srv).expect(0);
+    assert_eq!(ran(&w, "consensus"), 7);
+
+    // Alone in its scene, or without depth: the labels pass unchanged, and the file says why.
+    let alone = consensus_file(&w, "scene_0001", "0");
+    assert!(alone["passed_unchanged"].as_str().unwrap().contains("only panorama"), "{alone}");
+    let no_depth = consensus_file(&w, "scene_0002", "2");
+    assert!(no_depth["passed_unchanged"].as_str().unwrap().contains("no depth"), "{no_depth}");
+    let verified = |scene: &str, vp: &str, file: &str| {
+        std::fs::read(w.join(format!("work/realsee3d/{scene}/{vp}/{file}"))).unwrap()
+    };
+    assert_eq!(
+        verified("scene_0001", "0", "consensus/semantic_consensus.png"),
+        verified("scene_0001", "0", "verify/semantic_verified.png")
+    );
+    // Its neighbours leave it out, saying why.
+    let beside = consensus_file(&w, "scene_0002", "0");
+    let skipped: Vec<&serde_json::Value> =
+        beside["neighbours"].as_array().unwrap().iter().filter(|n| n["used"] == false).collect();
+    assert_eq!(skipped.len(), 1, "{beside}");
+    assert_eq!(skipped[0]["image"], "2");
+    assert!(skipped[0]["skipped"].as_str().unwrap().contains("no depth"), "{beside}");
+    assert_eq!(beside["neighbours"][0]["used"], true);
+
+    // Better than the verified map it started from, on both figures.
+    let (v, c) = (eval(&w, &input, "verified"), eval(&w, &input, "consensus"));
+    let f = |r: &serde_json::Value, k: &str| r.pointer(k).and_then(|x| x.as_f64()).unwrap();
+    eprintln!(
+        "mIoU verified {} consensus {}; consistency verified {} consensus {}",
+        f(&v, "/miou"),
+        f(&c, "/miou"),
+        f(&v, "/multi_view/consistency"),
+        f(&c, "/multi_view/consistency")
+    );
+    assert!(f(&c, "/miou") > f(&v, "/miou") + 0.02, "consensus mIoU must beat verified");
+    assert!(
+        f(&c, "/multi_view/consistency") > f(&v, "/multi_view/consistency") + 0.05,
+        "consensus must make the views agree more"
+    );
+    assert_eq!(c["multi_view"]["scenes"], 3);
+    assert_eq!(c["multi_view"]["panoramas"], 6, "the panorama without depth is not lifted");
+
+    // Nothing changed: nothing runs.
+    run(&input, &w, &srv).expect(0);
+    assert_eq!(ran(&w, "consensus"), 0);
+    // One panorama's depth changes: that scene's consensus reruns, for each of its panoramas,
+    // and nothing else does.
+    let depth = input.join("scene_0000/viewpoints/1/depth_image.png");
+    let f = std::fs::File::options().write(true).open(&depth).unwrap();
+    f.set_modified(std::time::SystemTime::now() + std::time::Duration::from_secs(5)).unwrap();
+    drop(f);
+    run(&input, &w, &srv).expect(0);
+    assert_eq!(ran(&w, "consensus"), 3);
+    for stage in ["project", "sam3", "panst3r", "match", "verify"] {
+        assert_eq!(ran(&w, stage), 0, "{stage} must not rerun for a depth change");
+    }
+    // Export follows its consensus (its input's fingerprint changed, not necessarily its map).
+    assert_eq!(ran(&w, "export"), 3);
+}
+
+#[test]
+fn kill_9_during_consensus_then_rerun_gives_the_outputs_of_an_uninterrupted_run() {
+    let srv = TestServer::start(0, "curate-test-vlm").unwrap();
+    let t = tmp();
+    let input = scenes(t.path());
+    let clean = t.path().join("clean");
+    run(&input, &clean, &srv).expect(0);
+    let w = t.path().join("W");
+    run(&input, &w, &srv).expect(0);
+    // Time a forced consensus rerun, then kill such reruns at random moments.
+    let started = std::time::Instant::now();
+    run(&input, &w, &srv).args(["--from", "consensus", "--force"]).expect(0);
+    let full = started.elapsed();
+    let kills = crash_kills(4);
+    let moments = kill_moments(0x2545_f491_4f6c_dd1d, full, kills);
+    for &at in &moments {
+        let mut child =
+            run(&input, &w, &srv).args(["--from", "consensus", "--force", "--quiet"]).spawn();
+        std::thread::sleep(at);
+        let _ = child.kill();
+        let _ = child.wait();
+    }
+    run(&input, &w, &srv).expect(0);
+    eprintln!("{kills} kills at {moments:?} of a {full:?} consensus rerun");
+    let keep = |k: &String| {
+        (k.contains("/consensus/") || k.starts_with("labels/")) && !k.ends_with("stage.json")
+    };
+    let a: Vec<(String, Vec<u8>)> = tree(&clean).into_iter().filter(|(k, _)| keep(k)).collect();
+    let b: Vec<(String, Vec<u8>)> = tree(&w).into_iter().filter(|(k, _)| keep(k)).collect();
+    assert_eq!(
+        a.iter().map(|x| &x.0).collect::<Vec<_>>(),
+        b.iter().map(|x| &x.0).collect::<Vec<_>>(),
+        "the same files as an uninterrupted run"
+    );
+    for ((k, x), (_, y)) in a.iter().zip(&b) {
+        assert!(x == y, "{k} differs from the uninterrupted run");
+    }
+    assert!(!tree(&w).keys().any(|k| k.ends_with(".tmp")), "no temporary file is left");
+}
