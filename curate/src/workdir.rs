@@ -180,20 +180,29 @@ impl WorkDir {
     }
 }
 
-/// The other panoramas of `item_dir`'s scene in the work directory: `(image folder name,
-/// folder)`, sorted, each with an `item.json`.
-pub fn scene_siblings(item_dir: &Path) -> Vec<(String, std::path::PathBuf)> {
-    let Some(scene) = item_dir.parent() else { return Vec::new() };
-    let mut out: Vec<(String, std::path::PathBuf)> = std::fs::read_dir(scene)
+/// Every panorama of the scene folder `scene` in the work directory (folders with an
+/// `item.json`), sorted.
+pub fn scene_dirs(scene: &Path) -> Vec<PathBuf> {
+    let mut out: Vec<PathBuf> = std::fs::read_dir(scene)
         .into_iter()
         .flatten()
         .flatten()
         .map(|e| e.path())
-        .filter(|p| p != item_dir && p.join(ITEM_RECORD).is_file())
-        .filter_map(|p| Some((p.file_name()?.to_str()?.to_string(), p)))
+        .filter(|p| p.join(ITEM_RECORD).is_file())
         .collect();
     out.sort();
     out
+}
+
+/// The other panoramas of `item_dir`'s scene in the work directory: `(image folder name,
+/// folder)`, sorted, each with an `item.json`.
+pub fn scene_siblings(item_dir: &Path) -> Vec<(String, PathBuf)> {
+    let Some(scene) = item_dir.parent() else { return Vec::new() };
+    scene_dirs(scene)
+        .into_iter()
+        .filter(|p| p != item_dir)
+        .filter_map(|p| Some((p.file_name()?.to_str()?.to_string(), p)))
+        .collect()
 }
 
 /// The record an item directory was made for (its `item.json`).

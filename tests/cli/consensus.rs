@@ -128,13 +128,12 @@ fn kill_9_during_consensus_then_rerun_gives_the_outputs_of_an_uninterrupted_run(
     run(&input, &w, &srv).expect(0);
     // Time a forced consensus rerun, then kill such reruns at random moments.
     let started = std::time::Instant::now();
-    run(&input, &w, &srv).args(["--from", "consensus", "--force"]).expect(0);
+    run(&input, &w, &srv).args(["--from", "consensus"]).expect(0);
     let full = started.elapsed();
     let kills = crash_kills(4);
     let moments = kill_moments(0x2545_f491_4f6c_dd1d, full, kills);
     for &at in &moments {
-        let mut child =
-            run(&input, &w, &srv).args(["--from", "consensus", "--force", "--quiet"]).spawn();
+        let mut child = run(&input, &w, &srv).args(["--from", "consensus", "--quiet"]).spawn();
         std::thread::sleep(at);
         let _ = child.kill();
         let _ = child.wait();
@@ -155,4 +154,96 @@ fn kill_9_during_consensus_then_rerun_gives_the_outputs_of_an_uninterrupted_run(
         assert!(x == y, "{k} differs from the uninterrupted run");
     }
     assert!(!tree(&w).keys().any(|k| k.ends_with(".tmp")), "no temporary file is left");
+}
+
+/// The points of a binary PLY as `curate` writes it: `(xyz, class, view)` each.
+fn read_ply(path: &Path) -> Vec<([f32; 3], u8, u16)> {
+    let bytes = std::fs::read(path).unwrap();
+    let end = bytes.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
+    let header = String::from_utf8_lossy(&bytes[..end]).to_string();
+    assert!(header.contains("format binary_little_endian 1.0"), "{header}");
+    let n: usize =
+        header.lines().find_map(|l| l.strip_prefix("element vertex ")).unwrap().parse().unwrap();
+    let body = &bytes[end..];
+    assert_eq!(body.len(), n * 20, "20 bytes a point");
+    body.chunks_exact(20)
+        .map(|c| {
+            let f = |i: usize| f32::from_le_bytes(c[i..i + 4].try_into().unwrap());
+            ([f(0), f(4), f(8)], c[15], u16::from_le_bytes([c[18], c[19]]))
+        })
+        .collect()
+}
+
+#[test]
+fn the_scene_point_cloud_equals_numpys_lifting_to_a_millimetre_and_carries_the_labels() {
+    let srv = TestServer::start(0, "curate-test-vlm").unwrap();
+    let t = tmp();
+    let input = t.path().join("in");
+    Curate::new("synth")
+        .args(["--layout", "realsee3d", "--scenes", "1", "--panos", "2", "--width", "512"])
+        .out(&input)
+        .expect(0);
+    let w = t.path().join("W");
+    run(&input, &w, &srv).set("consensus.voxel_m=0").expect(0);
+    let ply = w.join("scenes/realsee3d/scene_0000/points.ply");
+    let points = read_ply(&ply);
+    let mut at = 0;
+    for (view, vp) in ["0", "1"].iter().enumerate() {
+        let vp_dir = input.join("scene_0000/viewpoints").join(vp);
+        let out = t.path().join(format!("numpy_{vp}.f64"));
+        let o = crate::util::run(
+            python().arg(root().join("tools/reference/lift_realsee.py")).arg(&vp_dir).arg(&out),
+        );
+        assert_eq!(code(&o), 0, "{}", text(&o.stderr));
+        let numpy: Vec<f64> = std::fs::read(&out)
+            .unwrap()
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
+            .collect();
+        let labels = image::open(
+            w.join(format!("work/realsee3d/scene_0000/{vp}/consensus/semantic_consensus.png")),
+        )
+        .unwrap()
+        .to_luma8();
+        let mut worst: f64 = 0.0;
+        for (k, q) in numpy.chunks_exact(3).enumerate() {
+            if q[0].is_nan() {
+                continue;
+            }
+            let (xyz, class, v) = points[at];
+            at += 1;
+            assert_eq!(v as usize, view, "points come view by view");
+            for i in 0..3 {
+                worst = worst.max((xyz[i] as f64 - q[i]).abs());
+            }
+            // Depth and labels are both 512×256 here: the point's class is its pixel's.
+            let (x, y) = (k as u32 % 512, k as u32 / 512);
+            assert_eq!(class, labels.get_pixel(x, y).0[0], "view {vp} pixel ({x}, {y})");
+        }
+        assert!(worst < 1e-3, "view {vp}: worst difference {worst} m");
+    }
+    assert_eq!(at, points.len(), "no point the numpy lifting does not have");
+    // A real reader (plyfile) sees the same points and properties.
+    let script = "import sys, plyfile\n\
+        v = plyfile.PlyData.read(sys.argv[1])['vertex']\n\
+        print(len(v), sorted(p.name for p in v.properties), int(v['class'].astype(int).sum()), \
+        format(float(v['x'][0]), '.4f'))";
+    let o = crate::util::run(python().args(["-c", script]).arg(&ply));
+    assert_eq!(code(&o), 0, "{}", text(&o.stderr));
+    let classes: u64 = points.iter().map(|p| p.1 as u64).sum();
+    let want = format!(
+        "{} ['blue', 'class', 'green', 'instance', 'red', 'view', 'x', 'y', 'z'] {classes} {:.4}",
+        points.len(),
+        points[0].0[0]
+    );
+    assert_eq!(text(&o.stdout).trim(), want);
+    // Voxel-downsampled by default: far fewer points, one per 5 cm voxel.
+    let w2 = t.path().join("W2");
+    run(&input, &w2, &srv).expect(0);
+    let coarse = read_ply(&w2.join("scenes/realsee3d/scene_0000/points.ply"));
+    assert!(coarse.len() * 4 < points.len(), "{} of {}", coarse.len(), points.len());
+    // A rerun with nothing changed leaves the cloud as it is.
+    let before = std::fs::metadata(&ply).unwrap().modified().unwrap();
+    run(&input, &w, &srv).set("consensus.voxel_m=0").expect(0);
+    assert_eq!(std::fs::metadata(&ply).unwrap().modified().unwrap(), before);
 }

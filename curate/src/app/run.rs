@@ -164,6 +164,9 @@ pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
         }
         fresh[i] = Some(std::mem::take(&mut triage[i].fresh));
     }
+    if summary.stages.contains(&StageId::Consensus) {
+        scene_points(&ctx, &records, &fresh);
+    }
     if summary.stages.contains(&StageId::Export)
         && let Err(e) = finalize_labels(&ctx, &vocab, &mut summary, &records, &fresh)
     {
@@ -173,6 +176,60 @@ pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
         summary.fatal.get_or_insert(e);
     }
     Ok(finish(&work, &summary, started_ms, req.quiet, &stop))
+}
+
+/// Writes the labelled point cloud of every scene of this run whose panoramas — all of the
+/// scene's in the work directory, not only this run's — have a fresh consensus
+/// (`stages::consensus::points`); a scene that fails is a warning, its labels are not touched.
+fn scene_points(ctx: &RunCtx<'_>, records: &[Record], fresh: &[Option<BTreeMap<StageId, String>>]) {
+    use rayon::prelude::*;
+    let mine: HashMap<PathBuf, (&Record, Option<&String>)> = records
+        .iter()
+        .zip(fresh)
+        .map(|(r, f)| {
+            let fp = f.as_ref().and_then(|f| f.get(&StageId::Consensus));
+            (ctx.work.item_dir(&r.key()), (r, fp))
+        })
+        .collect();
+    let scenes: std::collections::BTreeSet<PathBuf> =
+        mine.keys().filter_map(|d| d.parent().map(Path::to_path_buf)).collect();
+    let c = &ctx.config.consensus;
+    let results: Vec<Option<String>> = scenes
+        .into_par_iter()
+        .map(|scene| {
+            let mut members: Vec<(Record, PathBuf, String)> = Vec::new();
+            for dir in crate::workdir::scene_dirs(&scene) {
+                let (record, fp) = match mine.get(&dir) {
+                    Some((r, fp)) => ((*r).clone(), fp.cloned()),
+                    None => {
+                        let record = read_item(&dir)?;
+                        let states = ItemStates::evaluate(&ctx.stages, &ctx.work, record);
+                        let fp = states.fresh().remove(&StageId::Consensus);
+                        (states.record, fp)
+                    }
+                };
+                // A panorama of the scene without a fresh consensus: the cloud waits.
+                members.push((record, dir, fp?));
+            }
+            let fps: Vec<&String> = members.iter().map(|m| &m.2).collect();
+            let stamp = crate::store::hash_canonical(&(&fps, c.voxel_m, ctx.config.erp.width))
+                .unwrap_or_default();
+            let items: Vec<(&Record, PathBuf)> =
+                members.iter().map(|(r, d, _)| (r, d.clone())).collect();
+            crate::stages::consensus::points::write_scene(
+                ctx.work.root(),
+                &items,
+                ctx.config.erp.width,
+                c.voxel_m,
+                &stamp,
+            )
+            .err()
+            .map(|e| format!("{}: the scene's point cloud was not written: {e}", scene.display()))
+        })
+        .collect();
+    for warning in results.into_iter().flatten() {
+        crate::say!("warning: {warning}");
+    }
 }
 
 /// What this run is about to do.

@@ -280,6 +280,10 @@ pub struct ConsensusConfig {
     /// Pixels still unlabelled after that take the class every other panorama that sees them
     /// labelled agrees on.
     pub fill_pixels: bool,
+    /// The voxel edge of the scene point clouds `scenes/<dataset>/<scene>/points.ply`, metres
+    /// (0: every pixel with depth). Not a parameter of the stage: the clouds are written after
+    /// the run.
+    pub voxel_m: f64,
 }
 
 impl Default for ConsensusConfig {
@@ -296,6 +300,7 @@ impl Default for ConsensusConfig {
             relabel_views: 2,
             fill_unlabelled: true,
             fill_pixels: true,
+            voxel_m: 0.05,
         }
     }
 }

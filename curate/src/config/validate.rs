@@ -34,6 +34,7 @@ impl super::ConsensusConfig {
         for (key, v) in [
             ("consensus.occlusion_abs_m", self.occlusion_abs_m),
             ("consensus.occlusion_rel", self.occlusion_rel),
+            ("consensus.voxel_m", self.voxel_m),
         ] {
             if !(v.is_finite() && (0.0..=10.0).contains(&v)) {
                 return Err(range(key, v.to_string(), "must be between 0 and 10"));

@@ -5,6 +5,7 @@
 //! the other views agree on, or flagged, and unlabelled masks take a class where the views
 //! agree. A scene stage: the other panoramas' label maps, depths and poses are its inputs.
 
+pub mod points;
 mod records;
 mod votes;
 
@@ -47,7 +48,8 @@ fn from_stage(config: &Config) -> StageId {
 pub fn spec(config: &Config) -> Result<StageSpec, LoadError> {
     let from = from_stage(config);
     let params = ConsensusParams {
-        consensus: config.consensus.clone(),
+        // The point clouds' voxel is not the stage's: they are written after the run.
+        consensus: ConsensusConfig { voxel_m: 0.0, ..config.consensus.clone() },
         from: if from == StageId::Verify { "verified" } else { "matched" },
         width: config.erp.width,
     };
