@@ -115,6 +115,15 @@ fn consensus_beats_the_verified_map_and_reruns_only_the_scene_that_changed() {
     }
     // Export follows its consensus (its input's fingerprint changed, not necessarily its map).
     assert_eq!(ran(&w, "export"), 3);
+    // One panorama's image changes: its own stages rerun, and in the same run the consensus
+    // of every panorama of its scene (the others' inputs changed during the run).
+    let vps = input.join("scene_0000/viewpoints");
+    std::fs::copy(vps.join("0/panoImage_512.jpg"), vps.join("2/panoImage_512.jpg")).unwrap();
+    run(&input, &w, &srv).expect(0);
+    assert_eq!(ran(&w, "verify"), 1);
+    assert_eq!(ran(&w, "consensus"), 3);
+    run(&input, &w, &srv).expect(0);
+    assert_eq!(ran(&w, "consensus"), 0, "one run was enough");
 }
 
 #[test]

@@ -130,6 +130,7 @@ pub(super) fn run(req: RunRequest) -> Result<u8, AppError> {
     };
     let started_ms = crate::timefmt::now_unix_ms();
     let mut triage = crate::runner::triage(&ctx, &records);
+    crate::runner::widen_to_scenes(&ctx, &records, &mut triage);
     let sorted = sort(&triage);
     if !sorted.needed.is_empty() {
         // Every model (and the VLM server) a stage with work needs, checked before any work.

@@ -12,7 +12,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use self::step::{Flow, Step, step};
-pub use self::triage::{Triage, triage};
+pub use self::triage::{Triage, triage, widen_to_scenes};
 use crate::config::Config;
 use crate::datasets::Record;
 use crate::freshness;

@@ -61,6 +61,30 @@ pub fn triage(ctx: &RunCtx<'_>, records: &[Record]) -> Vec<Triage> {
         .collect()
 }
 
+/// With a scene stage in the plan: every item of a scene in which some item has work before
+/// that stage gets the scene stage and the stages after it as work too. Their freshness is
+/// decided when they are reached, after the barrier, against what the scene's other panoramas
+/// have then: the triage, which sees those panoramas' results from before this run, cannot
+/// tell (a panorama whose image changed reruns its stages, so its scene's consensus must be
+/// decided again in the same run).
+pub fn widen_to_scenes(ctx: &RunCtx<'_>, records: &[Record], triage: &mut [Triage]) {
+    let Some(k) = ctx.stages.iter().position(|p| p.spec.is_scene_stage()) else { return };
+    let before: BTreeSet<StageId> = ctx.stages[..k].iter().map(|p| p.id()).collect();
+    let from_scene: Vec<StageId> =
+        ctx.stages[k..].iter().map(|p| p.id()).filter(|&id| ctx.selection.selected(id)).collect();
+    let busy: BTreeSet<(&str, &str)> = records
+        .iter()
+        .zip(triage.iter())
+        .filter(|(_, t)| t.work.iter().any(|s| before.contains(s)))
+        .map(|(r, _)| (r.dataset.as_str(), r.scene_id.as_str()))
+        .collect();
+    for (r, t) in records.iter().zip(triage.iter_mut()) {
+        if busy.contains(&(r.dataset.as_str(), r.scene_id.as_str())) {
+            t.work.extend(from_scene.iter().copied());
+        }
+    }
+}
+
 /// The triage with a shared store: every item is decided (a new one too: its image is
 /// hashed here), and a stage the store has a result for counts as done for the stages after
 /// it, so what can be adopted all along the pipeline needs no model.
