@@ -99,9 +99,11 @@ fn consensus_beats_the_verified_map_and_reruns_only_the_scene_that_changed() {
     assert_eq!(c["multi_view"]["scenes"], 3);
     assert_eq!(c["multi_view"]["panoramas"], 6, "the panorama without depth is not lifted");
 
-    // Nothing changed: nothing runs.
+    // Nothing changed: nothing runs, and no item even enters the pipeline (its record, poses
+    // included, reads back equal to what discovery finds).
     run(&input, &w, &srv).expect(0);
     assert_eq!(ran(&w, "consensus"), 0);
+    assert_eq!(latest_run(&w)["already_done"], 7);
     // One panorama's depth changes: that scene's consensus reruns, for each of its panoramas,
     // and nothing else does.
     let depth = input.join("scene_0000/viewpoints/1/depth_image.png");
@@ -162,7 +164,24 @@ fn kill_9_during_consensus_then_rerun_gives_the_outputs_of_an_uninterrupted_run(
     for ((k, x), (_, y)) in a.iter().zip(&b) {
         assert!(x == y, "{k} differs from the uninterrupted run");
     }
-    assert!(!tree(&w).keys().any(|k| k.ends_with(".tmp")), "no temporary file is left");
+    let left: Vec<String> = tree(&w).into_keys().filter(|k| k.ends_with(".tmp")).collect();
+    assert!(left.is_empty(), "no temporary file is left: {left:?}");
+    // What a kill can leave at any moment, planted where no stage runs again to clear it: in
+    // a panorama that is done, and beside a point cloud that is up to date.
+    let staging = w.join("work/realsee3d/scene_0000/1/.consensus.staging");
+    std::fs::create_dir_all(&staging).unwrap();
+    for p in [
+        w.join("work/realsee3d/scene_0000/0/.item.json.99999.tmp"),
+        w.join("scenes/realsee3d/scene_0000/.points.ply.99999.tmp"),
+        staging.join(".semantic_consensus.png.99999.tmp"),
+    ] {
+        std::fs::write(p, b"partial").unwrap();
+    }
+    run(&input, &w, &srv).expect(0);
+    assert_eq!(ran(&w, "consensus"), 0, "everything was done");
+    let left: Vec<String> = tree(&w).into_keys().filter(|k| k.ends_with(".tmp")).collect();
+    assert!(left.is_empty(), "a rerun clears what a kill left: {left:?}");
+    assert!(!staging.exists(), "and the staging directory of a stage that is done");
 }
 
 /// The points of a binary PLY as `curate` writes it: `(xyz, class, view)` each.

@@ -39,6 +39,12 @@ pub fn triage(ctx: &RunCtx<'_>, records: &[Record]) -> Vec<Triage> {
         .par_iter()
         .map(|record| {
             let dir = ctx.work.item_dir(&record.key());
+            // What a killed run left (an `item.json` being rewritten, a stage's staging
+            // directory, a half-done swap): an item that is done never reaches the pipeline,
+            // which would clear it. A failure here is the pipeline's to report, if it goes on.
+            let _ = crate::store::recover_item_dir(&dir);
+            crate::store::remove_leftover_staging(&dir);
+            crate::store::remove_leftover_tmp(&dir);
             if let Some(share) = &ctx.share {
                 return triage_shared(ctx, share, record, &selected);
             }

@@ -18,7 +18,7 @@ pub use hash::{
 };
 pub use record::{FileEntry, Place, StageRecord, StageStatus, Timings};
 pub use typed::{RecordDecl, RecordError, Recorded};
-pub use writer::{PutError, StageWriter, recover_item_dir};
+pub use writer::{PutError, StageWriter, recover_item_dir, remove_leftover_staging};
 
 /// The tool version written into every record.
 pub const TOOL_VERSION: &str = env!("CARGO_PKG_VERSION");

@@ -81,6 +81,19 @@ pub fn recover_item_dir(item_dir: &Path) -> Result<(), StoreError> {
     Ok(())
 }
 
+/// Removes the staging directories (`.<stage>.staging/`) a killed process left in an item
+/// directory. Only a running stage writes one, so outside a run's pipeline each is garbage:
+/// its stage's result is the one in place (a half-done swap is [`recover_item_dir`]'s).
+pub fn remove_leftover_staging(item_dir: &Path) {
+    let Ok(entries) = fs::read_dir(item_dir) else { return };
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if name.starts_with('.') && name.ends_with(".staging") && entry.path().is_dir() {
+            let _ = fs::remove_dir_all(entry.path());
+        }
+    }
+}
+
 fn remove_dir_if_there(dir: &Path) -> Result<(), StoreError> {
     match fs::remove_dir_all(dir) {
         Ok(()) => Ok(()),

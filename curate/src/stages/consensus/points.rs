@@ -193,6 +193,8 @@ pub fn write_scene(
         "panoramas": members.iter().map(|(r, _)| r.image_id.clone()).collect::<Vec<_>>(),
     }))
     .map_err(|e| e.to_string())?;
+    // A run killed while writing left its temporaries here.
+    crate::store::remove_leftover_tmp(&dir);
     if ply.is_file() && std::fs::read(&meta).ok().as_deref() == Some(&meta_bytes[..]) {
         return Ok((ply, false));
     }
