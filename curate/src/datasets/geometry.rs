@@ -5,7 +5,7 @@
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
-use projection::{PixelOrigin, RigidTransform};
+use projection::{DepthView, GeometryError, PixelOrigin, RigidTransform};
 use serde::{Deserialize, Serialize};
 
 use super::{Pose, PoseFrame, Record, Skipped};
@@ -119,6 +119,38 @@ pub struct DepthMap {
     pub world_from_camera: RigidTransform,
     /// The pixel convention of the rays.
     pub pixels: PixelOrigin,
+}
+
+impl DepthMap {
+    /// The map as the reprojection reads it.
+    pub fn view(&self) -> DepthView<'_> {
+        DepthView {
+            depth_m: &self.metres,
+            width: self.width,
+            height: self.height,
+            world_from_camera: &self.world_from_camera,
+            origin: self.pixels,
+        }
+    }
+
+    /// Every depth pixel lifted into the world (row-major; `None` where there is no depth).
+    pub fn world_points(&self) -> Result<Vec<Option<[f64; 3]>>, GeometryError> {
+        projection::points_in_world_from_depth_map(
+            &self.metres,
+            self.width,
+            self.height,
+            &self.world_from_camera,
+            self.pixels,
+        )
+    }
+
+    /// The pixel of a `w × h` map (labels, colour) at the centre of depth pixel `k`
+    /// (row-major): the sizes may differ by an integer factor.
+    pub fn map_pixel(&self, k: u32, w: u32, h: u32) -> (u32, u32) {
+        let (dx, dy) = (k % self.width, k / self.width);
+        let (x, y) = ((2 * dx + 1) * w / (2 * self.width), (2 * dy + 1) * h / (2 * self.height));
+        (x.min(w - 1), y.min(h - 1))
+    }
 }
 
 /// The camera-to-world transform of a pose, refused unless rigid.

@@ -239,7 +239,7 @@ mod walk;
 
 use walk::walk;
 
-pub use geometry::{DepthError, DepthMap, Geometry, SceneCovisibility, load_depth};
+pub use geometry::{DepthMap, Geometry, SceneCovisibility, load_depth};
 
 use layouts::{
     folder_records, matterport_records, omniscenes_records, realsee_records, stanford_records,

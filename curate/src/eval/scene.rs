@@ -65,21 +65,11 @@ fn lift_view(
     acc: &mut SceneVoxels,
 ) -> bool {
     let Ok(d) = load_depth(record) else { return false };
-    let Ok(points) = projection::points_in_world_from_depth_map(
-        &d.metres,
-        d.width,
-        d.height,
-        &d.world_from_camera,
-        d.pixels,
-    ) else {
-        return false;
-    };
+    let Ok(points) = d.world_points() else { return false };
     for (k, p) in points.iter().enumerate() {
         let Some(p) = p else { continue };
-        let (dx, dy) = (k as u32 % d.width, k as u32 / d.width);
-        // The label pixel at the depth pixel's centre (sizes may differ by an integer factor).
-        let (lx, ly) = ((2 * dx + 1) * w / (2 * d.width), (2 * dy + 1) * h / (2 * d.height));
-        let i = (ly.min(h - 1) * w + lx.min(w - 1)) as usize;
+        let (lx, ly) = d.map_pixel(k as u32, w, h);
+        let i = (ly * w + lx) as usize;
         let v = (
             (p[0] / VOXEL_M).floor() as i64,
             (p[1] / VOXEL_M).floor() as i64,

@@ -24,11 +24,11 @@ use super::verify::{INSTANCES_VERIFIED, SEMANTIC_VERIFIED};
 use super::{ItemCtx, LoadError, Recorded, StageError, StageId, StageRun, StageSpec};
 use crate::artifacts::{Artifact, Gray16Png, GrayPng, IdMap, ItemView};
 use crate::config::{Config, ConsensusConfig, OnDisagreement};
-use crate::datasets::{DepthError, DepthMap, load_depth};
+use crate::datasets::{DepthMap, load_depth};
 use crate::masks::BitMask;
 use crate::store::{StageRecord, StageStatus, StageWriter};
 use crate::workdir::read_item;
-use projection::{DepthView, Occlusion};
+use projection::Occlusion;
 
 /// What decides `consensus`: its keys, and which map the votes come from.
 #[derive(Debug, Clone, Serialize)]
@@ -102,9 +102,9 @@ fn maps(from: StageId) -> (&'static Artifact<GrayPng>, &'static Artifact<Gray16P
 
 /// Another panorama of the scene, as a reader of its artifacts: a stage counts as fresh
 /// there when it is recorded done (the fingerprint it is done with is this stage's input).
-struct Sibling {
-    name: String,
-    dir: PathBuf,
+pub(super) struct Sibling {
+    pub(super) name: String,
+    pub(super) dir: PathBuf,
 }
 
 impl ItemView for Sibling {
@@ -130,23 +130,6 @@ struct View {
     depth: DepthMap,
 }
 
-impl View {
-    fn depth_view(&self) -> DepthView<'_> {
-        DepthView {
-            depth_m: &self.depth.metres,
-            width: self.depth.width,
-            height: self.depth.height,
-            world_from_camera: &self.depth.world_from_camera,
-            origin: self.depth.pixels,
-        }
-    }
-}
-
-/// Why a panorama's depth cannot be used, in a line.
-fn depth_reason(e: &DepthError) -> String {
-    e.to_string()
-}
-
 impl ConsensusStage {
     fn size(&self) -> (u32, u32) {
         (self.width, self.width / 2)
@@ -155,7 +138,7 @@ impl ConsensusStage {
     /// Loads another panorama: its map and depth, or why it cannot be used.
     fn sibling(&self, s: &Sibling) -> Result<View, String> {
         let record = read_item(&s.dir).ok_or("no item.json")?;
-        let depth = load_depth(&record).map_err(|e| depth_reason(&e))?;
+        let depth = load_depth(&record).map_err(|e| e.to_string())?;
         let (w, h) = self.size();
         let labels = maps(self.from)
             .0
@@ -208,7 +191,7 @@ impl StageRun for ConsensusStage {
             Ok(d) => d,
             Err(e) => {
                 record.without_geometry = 1;
-                return self.unchanged(out, sem, &inst, depth_reason(&e), Vec::new(), record);
+                return self.unchanged(out, sem, &inst, e.to_string(), Vec::new(), record);
             }
         };
         let (mut neighbours, views) = self.neighbours(item);
@@ -273,13 +256,7 @@ impl ConsensusStage {
         let (w, h) = self.size();
         let step = self.step.max(1);
         let (sw, sh) = (w.div_ceil(step), h.div_ceil(step));
-        let own_view = DepthView {
-            depth_m: &own.metres,
-            width: own.width,
-            height: own.height,
-            world_from_camera: &own.world_from_camera,
-            origin: own.pixels,
-        };
+        let own_view = own.view();
         // The sampled label pixels fall on every `dstep`-th depth pixel when the sizes allow
         // (the depth as large as the labels, or an integer fraction of them); else every depth
         // pixel is looked up.
@@ -290,12 +267,11 @@ impl ConsensusStage {
         for (ni, v) in views {
             let corr = projection::corresponding_pixels_every(
                 &own_view,
-                &v.depth_view(),
+                &v.depth.view(),
                 self.occlusion,
                 dstep,
             )
             .map_err(|e| StageError::item_from("looking this panorama up in another", e))?;
-            let (vw, vh) = (v.depth.width, v.depth.height);
             let mut labels = Vec::with_capacity((sw * sh) as usize);
             let (mut with_depth, mut seen) = (0u64, 0u64);
             for sy in 0..sh {
@@ -305,9 +281,8 @@ impl ConsensusStage {
                     let d = own.metres[(dy * own.width + dx) as usize];
                     with_depth += u64::from(d.is_finite() && d > 0.0);
                     let hit = corr[((dy / dstep) * dgrid_w + dx / dstep) as usize].map(|k| {
-                        let (qx, qy) = (k % vw, k / vw);
-                        let (lx, ly) = ((2 * qx + 1) * w / (2 * vw), (2 * qy + 1) * h / (2 * vh));
-                        v.labels[(ly.min(h - 1) * w + lx.min(w - 1)) as usize]
+                        let (lx, ly) = v.depth.map_pixel(k, w, h);
+                        v.labels[(ly * w + lx) as usize]
                     });
                     seen += u64::from(hit.is_some());
                     labels.push(hit);

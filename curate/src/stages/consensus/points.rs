@@ -8,7 +8,6 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use super::{INSTANCES_CONSENSUS, SEMANTIC_CONSENSUS};
-use crate::artifacts::ItemView;
 use crate::datasets::{Record, load_depth};
 use crate::store::{StoreError, write_atomic};
 
@@ -30,26 +29,6 @@ pub struct Point {
     pub view: u16,
 }
 
-/// A panorama of the scene whose consensus is read as fresh (the caller checked it).
-struct Member<'a> {
-    dir: &'a Path,
-    name: String,
-}
-
-impl ItemView for Member<'_> {
-    fn item_dir(&self) -> &Path {
-        self.dir
-    }
-
-    fn item_name(&self) -> String {
-        self.name.clone()
-    }
-
-    fn state_of(&self, _stage: crate::stage_id::StageId) -> Option<String> {
-        None
-    }
-}
-
 /// The points of one panorama: every depth pixel with a point, with the label, mask and colour
 /// of the label pixel at its centre (`width × width/2` maps). Empty without depth.
 fn panorama_points(
@@ -60,25 +39,16 @@ fn panorama_points(
 ) -> Result<Vec<Point>, String> {
     let Ok(d) = load_depth(record) else { return Ok(Vec::new()) };
     let (w, h) = (width, width / 2);
-    let member = Member { dir, name: record.key().as_path() };
+    let member = super::Sibling { dir: dir.to_path_buf(), name: record.key().as_path() };
     let labels = SEMANTIC_CONSENSUS.read(&member, w, h).map_err(|e| e.to_string())?;
     let inst = INSTANCES_CONSENSUS.read(&member, w, h).map_err(|e| e.to_string())?;
     let erp = projection::Erp::new(width).map_err(|e| e.to_string())?;
     let rgb = crate::imageio::load_erp(&record.rgb, erp, 0).map_err(|e| e.to_string())?.rgb;
-    let world = projection::points_in_world_from_depth_map(
-        &d.metres,
-        d.width,
-        d.height,
-        &d.world_from_camera,
-        d.pixels,
-    )
-    .map_err(|e| e.to_string())?;
+    let world = d.world_points().map_err(|e| e.to_string())?;
     let mut out = Vec::new();
     for (k, p) in world.iter().enumerate() {
         let Some(p) = p else { continue };
-        let (dx, dy) = (k as u32 % d.width, k as u32 / d.width);
-        let (lx, ly) = ((2 * dx + 1) * w / (2 * d.width), (2 * dy + 1) * h / (2 * d.height));
-        let (lx, ly) = (lx.min(w - 1), ly.min(h - 1));
+        let (lx, ly) = d.map_pixel(k as u32, w, h);
         let i = (ly * w + lx) as usize;
         let c = rgb.pixel(lx, ly);
         out.push(Point {
