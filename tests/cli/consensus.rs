@@ -275,3 +275,82 @@ fn the_scene_point_cloud_equals_numpys_lifting_to_a_millimetre_and_carries_the_l
     run(&input, &w, &srv).set("consensus.voxel_m=0").expect(0);
     assert_eq!(std::fs::metadata(&ply).unwrap().modified().unwrap(), before);
 }
+
+fn verify_stat(w: &Path, key: &str) -> u64 {
+    latest_run(w)["totals"]["verify"]["stats"][key].as_f64().unwrap_or(0.0) as u64
+}
+
+#[test]
+fn shared_verdicts_save_requests_and_consensus_gives_each_shared_mask_its_objects_verdict() {
+    let srv = TestServer::start(0, "curate-test-vlm").unwrap();
+    let t = tmp();
+    let input = scenes(t.path());
+    let (alone, w) = (t.path().join("alone"), t.path().join("W"));
+    run(&input, &alone, &srv).expect(0);
+    let share = |w: &Path| run(&input, w, &srv).set("verify.share_across_views=true");
+    let out = share(&w).expect(0);
+    // Every labelled mask is asked or shared, and each shared one is a request saved.
+    let (asked, shared) = (verify_stat(&w, "asked"), verify_stat(&w, "shared"));
+    assert_eq!(verify_stat(&alone, "shared"), 0);
+    assert_eq!(asked + shared, verify_stat(&alone, "asked"), "the same labelled masks");
+    assert!(
+        shared * 5 >= asked,
+        "the views of these rooms overlap: {shared} shared, {asked} asked"
+    );
+    assert!(
+        out.stderr().contains(&format!("{shared} mask(s) took the verdict")),
+        "{}",
+        out.stderr()
+    );
+    assert_eq!(
+        latest_run(&w)["totals"]["consensus"]["stats"]["shared"].as_f64(),
+        Some(shared as f64)
+    );
+
+    // A mask takes the verdict of another panorama's mask of the same object (the view of it
+    // with the most pixels asks), and consensus gives it what that mask's verdict made of it.
+    let item = |scene: &str, vp: &str| w.join(format!("work/realsee3d/{scene}/{vp}"));
+    let mut outcomes = std::collections::BTreeMap::<String, u32>::new();
+    for scene in ["scene_0000", "scene_0002"] {
+        for vp in ["0", "1", "2"] {
+            let file = consensus_file(&w, scene, vp);
+            let listed = json(&item(scene, vp).join("verify/shared.json"));
+            let n = listed["masks"].as_array().map_or(0, Vec::len);
+            assert_eq!(file["shared"].as_array().map_or(0, Vec::len), n, "{scene}/{vp}");
+            for e in file["shared"].as_array().into_iter().flatten() {
+                let (from, mask) = (e["from_image"].as_str().unwrap(), e["from_mask"].as_u64());
+                assert_ne!(from, vp, "{scene}/{vp} shares with another panorama: {e}");
+                let verdicts =
+                    std::fs::read_to_string(item(scene, from).join("verify/verdicts.jsonl"))
+                        .unwrap();
+                let v: serde_json::Value = verdicts
+                    .lines()
+                    .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+                    .find(|v| v["mask"].as_u64() == mask)
+                    .unwrap_or_else(|| panic!("{e}: the end of the chain was asked"));
+                let outcome = e["outcome"].as_str().unwrap();
+                assert_eq!(outcome == "removed", v["removed"] == true, "{e} against {v}");
+                assert_eq!(e["label"].is_null(), outcome == "removed", "{e}");
+                *outcomes.entry(outcome.to_string()).or_default() += 1;
+            }
+        }
+    }
+    assert!(outcomes.get("kept").copied().unwrap_or(0) > 0, "{outcomes:?}");
+    // And the labels stay as good as with every mask asked.
+    let (a, b) = (eval(&alone, &input, "consensus"), eval(&w, &input, "consensus"));
+    let miou = |r: &serde_json::Value| r["miou"].as_f64().unwrap();
+    eprintln!("consensus mIoU every mask asked {} shared {}; {outcomes:?}", miou(&a), miou(&b));
+    assert!(miou(&b) > miou(&a) - 0.02, "sharing costs at most 2 points here");
+
+    // Sharing is a scene stage's input: nothing changed, nothing runs.
+    share(&w).expect(0);
+    assert_eq!(ran(&w, "verify"), 0);
+    assert_eq!(latest_run(&w)["already_done"], 7);
+    // Without consensus nothing would apply the shared verdicts: refused, naming the key.
+    let refused = Curate::fixtures_run(&input, &t.path().join("X"))
+        .vlm(&srv.base_url())
+        .set("verify.share_across_views=true")
+        .expect(1);
+    assert!(refused.stderr().contains("verify.share_across_views"), "{}", refused.stderr());
+    assert!(refused.stderr().contains("consensus.enabled"), "{}", refused.stderr());
+}

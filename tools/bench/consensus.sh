@@ -2,7 +2,8 @@
 # Scene consensus on synthetic multi-view scenes: the table of docs/consensus.md. Per seed,
 # `curate synth --layout realsee3d` (SCENES scenes of PANOS viewpoints at 1024x512), one run
 # with the test VLM server and consensus on, then `curate eval --json` of each map: 2D mIoU,
-# 3D mIoU and cross-view consistency, and the consensus decisions from the run record.
+# 3D mIoU and cross-view consistency, and the consensus decisions from the run record; then
+# the same with verify.share_across_views (one verdict per 3D object): the requests saved.
 # Usage: tools/bench/consensus.sh [OUT] [SEED...] (release build first; default seeds 7 11 23).
 # Prints a Markdown table.
 set -euo pipefail
@@ -34,6 +35,12 @@ for seed in "${seeds[@]}"; do
       > "$out/$seed-$stage.json"
   done
   cp "$(ls -d "$w"/runs/*.json | tail -1)" "$out/$seed-run.json"
+  "$bin" run --input "$in" --out "$w-share" --config configs/fixtures.toml \
+    --set verify.base_url="$url" --set consensus.enabled=true \
+    --set verify.share_across_views=true --quiet
+  "$bin" eval --out "$w-share" --gt "$in" --dataset synth --stage consensus --json \
+    > "$out/$seed-shared.json"
+  cp "$(ls -d "$w-share"/runs/*.json | tail -1)" "$out/$seed-shared-run.json"
 done
 
 python3 - "$out" "$scenes" "$panos" "${seeds[@]}" <<'PY'
@@ -55,4 +62,23 @@ for seed in seeds:
     s = t["stats"]
     print(f"| {seed} | {s['confirmed']:.0f} | {s['flagged']:.0f} | {s['unseen']:.0f} | "
           f"{s['filled']:.0f} | {s['filled_pixels']:.0f} | {t['busy_ms']} | {s['neighbours']:.0f} |")
+print()
+print("| seed | verdict requests, every mask asked | with share_across_views | saved | "
+      "shared masks removed | consensus 2D mIoU | 3D mIoU | consistency |")
+print("|---|---|---|---|---|---|---|---|")
+for seed in seeds:
+    a = json.load(open(f"{out}/{seed}-run.json"))["totals"]
+    b = json.load(open(f"{out}/{seed}-shared-run.json"))["totals"]
+    need = a["verify"]["stats"]["asked"] + a["verify"]["stats"]["cached"]
+    got = b["verify"]["stats"]["asked"] + b["verify"]["stats"]["cached"]
+    shared = b["verify"]["stats"].get("shared", 0)
+    removed = b["consensus"]["stats"].get("shared_removed", 0)
+    c = json.load(open(f"{out}/{seed}-consensus.json"))
+    r = json.load(open(f"{out}/{seed}-shared.json"))
+    def figs(x):
+        return (f"{100 * x['miou']:.2f}", f"{100 * x['multi_view']['miou_3d']:.2f}",
+                f"{100 * x['multi_view']['consistency']:.2f}%")
+    (m0, d0, c0), (m1, d1, c1) = figs(c), figs(r)
+    print(f"| {seed} | {need:.0f} | {got:.0f} | {shared:.0f} ({100 * shared / need:.1f}%) | "
+          f"{removed:.0f} | {m0} → {m1} | {d0} → {d1} | {c0} → {c1} |")
 PY

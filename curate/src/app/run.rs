@@ -365,6 +365,19 @@ fn print_summary(summary: &RunSummary, record: Option<&Path>, quiet: bool) {
             if t.aborted > 0 { format!("  not reached {}", t.aborted) } else { String::new() }
         );
     }
+    if let Some(t) = summary.totals.get(&StageId::Verify).filter(|_| !quiet) {
+        let n = |k: &str| t.stats.get(k).copied().unwrap_or(0.0) as u64;
+        if n("shared") > 0 {
+            let _ = writeln!(
+                err,
+                "verify: {} question(s) asked, {} answered from the cache, {} mask(s) took the \
+                 verdict of the same object in another panorama (requests saved)",
+                n("asked"),
+                n("cached"),
+                n("shared")
+            );
+        }
+    }
     if !summary.unlabelled.is_empty() && !quiet {
         let n = |k| summary.unlabelled_counts.get(&k).copied().unwrap_or(0);
         let _ = writeln!(

@@ -17,7 +17,23 @@ impl Config {
         self.verify.validate()?;
         self.consensus.validate()?;
         self.audit.validate()?;
-        self.runtime.validate()
+        self.runtime.validate()?;
+        self.check_sharing()
+    }
+
+    /// `verify.share_across_views`: the shared verdicts are applied by `consensus`, so it
+    /// must run, and the verifier with it.
+    fn check_sharing(&self) -> Result<(), ConfigError> {
+        let v = &self.verify;
+        unit("verify.share_overlap", v.share_overlap)?;
+        if v.share_across_views && !(v.enabled && self.consensus.enabled) {
+            return Err(range(
+                "verify.share_across_views",
+                "true".into(),
+                "needs verify.enabled and consensus.enabled (consensus applies the shared verdicts)",
+            ));
+        }
+        Ok(())
     }
 }
 

@@ -70,6 +70,14 @@ pub struct VerifyConfig {
     pub on_incorrect: OnIncorrect,
     /// Also ask the class question about unlabelled masks that have candidates.
     pub label_unlabelled: bool,
+    /// One verdict per 3D object: a mask that another panorama of its scene shows larger as
+    /// the same object with the same label takes that mask's verdict instead of a request of
+    /// its own; `consensus` applies it (docs/consensus.md). Needs depth and poses and
+    /// `consensus.enabled`.
+    pub share_across_views: bool,
+    /// The share of a mask's sampled pixels seen in the other panorama that must fall on the
+    /// other mask, and of the other's seen here on it, for the two to be one object.
+    pub share_overlap: f64,
 }
 
 impl Default for VerifyConfig {
@@ -104,6 +112,8 @@ impl Default for VerifyConfig {
             sampling: SamplingPreset::Greedy,
             on_incorrect: OnIncorrect::Remove,
             label_unlabelled: false,
+            share_across_views: false,
+            share_overlap: 0.6,
         }
     }
 }

@@ -151,6 +151,53 @@ impl DepthMap {
         let (x, y) = ((2 * dx + 1) * w / (2 * self.width), (2 * dy + 1) * h / (2 * self.height));
         (x.min(w - 1), y.min(h - 1))
     }
+
+    /// Where every `step`-th pixel (along each axis) of this panorama's `w × h` map lands in
+    /// `other`'s map of the same size, through both depths and poses, occlusion-tested against
+    /// `other`'s depth ([`SampledHits`]).
+    pub fn sampled_hits(
+        &self,
+        other: &DepthMap,
+        (w, h): (u32, u32),
+        step: u32,
+        occlusion: projection::Occlusion,
+    ) -> Result<SampledHits, GeometryError> {
+        let step = step.max(1);
+        let (sw, sh) = (w.div_ceil(step), h.div_ceil(step));
+        // The sampled map pixels fall on every `dstep`-th depth pixel when the sizes allow
+        // (the depth as large as the map, or an integer fraction of it); else every depth
+        // pixel is looked up.
+        let dstep =
+            if (step * self.width).is_multiple_of(w) { (step * self.width / w).max(1) } else { 1 };
+        let dgrid_w = self.width.div_ceil(dstep);
+        let corr =
+            projection::corresponding_pixels_every(&self.view(), &other.view(), occlusion, dstep)?;
+        let mut hits = Vec::with_capacity((sw * sh) as usize);
+        let mut with_depth = 0u64;
+        for sy in 0..sh {
+            for sx in 0..sw {
+                // This map pixel's depth pixel (sizes may differ by an integer factor).
+                let (dx, dy) = (sx * step * self.width / w, sy * step * self.height / h);
+                let d = self.metres[(dy * self.width + dx) as usize];
+                with_depth += u64::from(d.is_finite() && d > 0.0);
+                hits.push(corr[((dy / dstep) * dgrid_w + dx / dstep) as usize].map(|k| {
+                    let (lx, ly) = other.map_pixel(k, w, h);
+                    ly * w + lx
+                }));
+            }
+        }
+        Ok(SampledHits { hits, with_depth })
+    }
+}
+
+/// [`DepthMap::sampled_hits`]: per sampled pixel (row-major over the sampled grid,
+/// `ceil(w / step)` per row) the pixel of the other panorama's map that sees it, or `None`.
+#[derive(Debug, Clone)]
+pub struct SampledHits {
+    /// Row-major index into the other panorama's `w × h` map.
+    pub hits: Vec<Option<u32>>,
+    /// Sampled pixels with depth in this panorama.
+    pub with_depth: u64,
 }
 
 /// The camera-to-world transform of a pose, refused unless rigid.

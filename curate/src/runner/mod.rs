@@ -130,11 +130,18 @@ pub fn run(
         .take_while(|_| !stop.requested())
         .map(|(i, r)| Flow::new(&ctx.work, i, r));
     // A scene stage reads the other panoramas of the scene: every item passes the stages
-    // before it first (a barrier), then all go on from it.
-    let split = ctx.stages.iter().position(|p| p.spec.is_scene_stage()).unwrap_or(workers.len());
+    // before it first (a barrier), then all go on from it; one barrier per scene stage.
+    let mut bounds: Vec<usize> = ctx
+        .stages
+        .iter()
+        .enumerate()
+        .filter(|(i, p)| *i > 0 && p.spec.is_scene_stage())
+        .map(|(i, _)| i)
+        .collect();
+    bounds.push(workers.len());
     let mut busy = crate::pool::run_pipeline(
         flows,
-        &workers[..split],
+        &workers[..bounds[0]],
         &|si, flow: &mut Flow<'_>| step(ctx, si, flow, abort, stop, &progress),
         |mut flow| {
             // A finished item keeps only its outcomes: memory stays bounded by the queues,
@@ -143,13 +150,14 @@ pub fn run(
             results.push(flow);
         },
     );
-    if split < workers.len() {
+    for segment in bounds.windows(2) {
+        let (from, to) = (segment[0], segment[1]);
         results.sort_by_key(|f| f.index);
         let first = std::mem::take(&mut results);
         busy.extend(crate::pool::run_pipeline(
             first.into_iter(),
-            &workers[split..],
-            &|si, flow: &mut Flow<'_>| step(ctx, split + si, flow, abort, stop, &progress),
+            &workers[from..to],
+            &|si, flow: &mut Flow<'_>| step(ctx, from + si, flow, abort, stop, &progress),
             |mut flow| {
                 drop(flow.erp.take());
                 results.push(flow);

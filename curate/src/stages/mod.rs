@@ -447,3 +447,29 @@ impl StageSpec {
 pub fn round6(v: f64) -> f64 {
     (v * 1e6).round() / 1e6
 }
+
+/// Another panorama of the scene, as a reader of its artifacts: a stage counts as fresh
+/// there when it is recorded done (the fingerprint it is done with is this stage's input).
+pub(crate) struct Sibling {
+    pub(crate) name: String,
+    pub(crate) dir: PathBuf,
+}
+
+impl crate::artifacts::ItemView for Sibling {
+    fn item_dir(&self) -> &Path {
+        &self.dir
+    }
+
+    fn item_name(&self) -> String {
+        self.name.clone()
+    }
+
+    fn state_of(&self, stage: StageId) -> Option<String> {
+        match crate::store::StageRecord::read(&self.dir.join(stage.name())) {
+            Ok(Some(r)) if r.status == crate::store::StageStatus::Done && r.damaged.is_none() => {
+                None
+            }
+            _ => Some("not done".into()),
+        }
+    }
+}

@@ -7,9 +7,8 @@
 
 pub mod points;
 mod records;
+mod shared;
 mod votes;
-
-use std::path::PathBuf;
 
 use serde::Serialize;
 
@@ -21,12 +20,12 @@ pub use self::votes::{Decision, Tally, Thresholds, decide};
 use super::matching::{INSTANCES_MATCHED, SEMANTIC_MATCHED};
 use super::sam3::{MASKS, decode_masks};
 use super::verify::{INSTANCES_VERIFIED, SEMANTIC_VERIFIED};
-use super::{ItemCtx, LoadError, Recorded, StageError, StageId, StageRun, StageSpec};
-use crate::artifacts::{Artifact, Gray16Png, GrayPng, IdMap, ItemView};
+use super::{ItemCtx, LoadError, Recorded, Sibling, StageError, StageId, StageRun, StageSpec};
+use crate::artifacts::{Artifact, Gray16Png, GrayPng, IdMap};
 use crate::config::{Config, ConsensusConfig, OnDisagreement};
 use crate::datasets::{DepthMap, load_depth};
 use crate::masks::BitMask;
-use crate::store::{StageRecord, StageStatus, StageWriter};
+use crate::store::StageWriter;
 use crate::workdir::read_item;
 use projection::Occlusion;
 
@@ -37,6 +36,9 @@ struct ConsensusParams {
     /// `verified` or `matched`: the map every panorama starts from and votes with.
     from: &'static str,
     width: u32,
+    /// `verify.share_across_views`: the shared verdicts are applied first (left out when off).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    shared_verdicts: bool,
 }
 
 /// Which stage's maps consensus starts from and reads in the other panoramas.
@@ -52,6 +54,7 @@ pub fn spec(config: &Config) -> Result<StageSpec, LoadError> {
         consensus: ConsensusConfig { voxel_m: 0.0, ..config.consensus.clone() },
         from: if from == StageId::Verify { "verified" } else { "matched" },
         width: config.erp.width,
+        shared_verdicts: from == StageId::Verify && config.verify.share_across_views,
     };
     let mut upstream = vec![StageId::Sam3, StageId::Match];
     if from == StageId::Verify {
@@ -73,6 +76,7 @@ pub fn spec(config: &Config) -> Result<StageSpec, LoadError> {
                 fill: c.fill_unlabelled,
             },
             fill_pixels: c.fill_pixels,
+            shared_verdicts: p.shared_verdicts,
         };
         Ok(Box::new(stage) as Box<dyn StageRun>)
     })?
@@ -89,6 +93,7 @@ pub struct ConsensusStage {
     occlusion: Occlusion,
     thresholds: Thresholds,
     fill_pixels: bool,
+    shared_verdicts: bool,
 }
 
 /// The maps of the stage consensus starts from.
@@ -97,30 +102,6 @@ fn maps(from: StageId) -> (&'static Artifact<GrayPng>, &'static Artifact<Gray16P
         (&SEMANTIC_VERIFIED, &INSTANCES_VERIFIED)
     } else {
         (&SEMANTIC_MATCHED, &INSTANCES_MATCHED)
-    }
-}
-
-/// Another panorama of the scene, as a reader of its artifacts: a stage counts as fresh
-/// there when it is recorded done (the fingerprint it is done with is this stage's input).
-pub(super) struct Sibling {
-    pub(super) name: String,
-    pub(super) dir: PathBuf,
-}
-
-impl ItemView for Sibling {
-    fn item_dir(&self) -> &std::path::Path {
-        &self.dir
-    }
-
-    fn item_name(&self) -> String {
-        self.name.clone()
-    }
-
-    fn state_of(&self, stage: StageId) -> Option<String> {
-        match StageRecord::read(&self.dir.join(stage.name())) {
-            Ok(Some(r)) if r.status == StageStatus::Done && r.damaged.is_none() => None,
-            _ => Some("not done".into()),
-        }
     }
 }
 
@@ -140,12 +121,14 @@ impl ConsensusStage {
         let record = read_item(&s.dir).ok_or("no item.json")?;
         let depth = load_depth(&record).map_err(|e| e.to_string())?;
         let (w, h) = self.size();
-        let labels = maps(self.from)
-            .0
-            .read(s, w, h)
-            .map_err(|e| format!("its labels cannot be read: {e}"))?
-            .into_raw();
-        Ok(View { labels, depth })
+        let (sem_art, inst_art) = maps(self.from);
+        let cannot = |e: &dyn std::fmt::Display| format!("its labels cannot be read: {e}");
+        let mut sem = sem_art.read(s, w, h).map_err(|e| cannot(&e))?;
+        if self.shared_verdicts {
+            let inst = inst_art.read(s, w, h).map_err(|e| cannot(&e))?;
+            sem = shared::apply(s, sem, inst).map_err(|e| cannot(&e))?.0;
+        }
+        Ok(View { labels: sem.into_raw(), depth })
     }
 
     /// Passes the item's labels on unchanged, saying why.
@@ -154,15 +137,13 @@ impl ConsensusStage {
         out: &mut StageWriter,
         sem: projection::Gray8,
         inst: &[u16],
-        why: String,
-        neighbours: Vec<NeighbourInfo>,
+        file: ConsensusFile,
         mut record: ConsensusRecord,
     ) -> Result<Recorded, StageError> {
         let (w, h) = self.size();
         out.put(&SEMANTIC_CONSENSUS, &sem)?;
         out.put(&INSTANCES_CONSENSUS, &IdMap { width: w, height: h, ids: inst })?;
-        record.neighbours_skipped = neighbours.iter().filter(|n| !n.used).count() as u64;
-        let file = ConsensusFile { passed_unchanged: Some(why), neighbours, masks: Vec::new() };
+        record.neighbours_skipped = file.neighbours.iter().filter(|n| !n.used).count() as u64;
         out.put(&CONSENSUS, &file)?;
         Ok(RECORD.record(&record)?)
     }
@@ -184,14 +165,19 @@ impl StageRun for ConsensusStage {
     fn run(&self, item: &ItemCtx<'_>, out: &mut StageWriter) -> Result<Recorded, StageError> {
         let (w, h) = self.size();
         let (sem_art, inst_art) = maps(self.from);
-        let sem = sem_art.read(item, w, h)?;
-        let inst = inst_art.read(item, w, h)?;
+        let (mut sem, mut inst) = (sem_art.read(item, w, h)?, inst_art.read(item, w, h)?);
         let mut record = ConsensusRecord::default();
+        let mut shared = Vec::new();
+        if self.shared_verdicts {
+            (sem, inst, shared) = shared::apply(item, sem, inst)?;
+            record.count_shared(&shared);
+        }
         let own = match load_depth(item.record) {
             Ok(d) => d,
             Err(e) => {
                 record.without_geometry = 1;
-                return self.unchanged(out, sem, &inst, e.to_string(), Vec::new(), record);
+                let file = ConsensusFile::unchanged(e.to_string(), Vec::new(), shared);
+                return self.unchanged(out, sem, &inst, file, record);
             }
         };
         let (mut neighbours, views) = self.neighbours(item);
@@ -201,7 +187,8 @@ impl StageRun for ConsensusStage {
             } else {
                 "no other panorama of its scene can be used".to_string()
             };
-            return self.unchanged(out, sem, &inst, why, neighbours, record);
+            let file = ConsensusFile::unchanged(why, neighbours, shared);
+            return self.unchanged(out, sem, &inst, file, record);
         }
         let looked = self.look_up(&own, &views, &mut neighbours)?;
         record.neighbours = views.len() as u64;
@@ -220,7 +207,8 @@ impl StageRun for ConsensusStage {
             .map_err(|e| StageError::item_from("the consensus label map", e))?;
         out.put(&SEMANTIC_CONSENSUS, &sem)?;
         out.put(&INSTANCES_CONSENSUS, &IdMap { width: w, height: h, ids: &inst_map })?;
-        out.put(&CONSENSUS, &ConsensusFile { passed_unchanged: None, neighbours, masks: entries })?;
+        let file = ConsensusFile { passed_unchanged: None, neighbours, shared, masks: entries };
+        out.put(&CONSENSUS, &file)?;
         Ok(RECORD.record(&record)?)
     }
 }
@@ -253,43 +241,17 @@ impl ConsensusStage {
         views: &[(usize, View)],
         neighbours: &mut [NeighbourInfo],
     ) -> Result<Looked, StageError> {
-        let (w, h) = self.size();
-        let step = self.step.max(1);
-        let (sw, sh) = (w.div_ceil(step), h.div_ceil(step));
-        let own_view = own.view();
-        // The sampled label pixels fall on every `dstep`-th depth pixel when the sizes allow
-        // (the depth as large as the labels, or an integer fraction of them); else every depth
-        // pixel is looked up.
-        let dstep =
-            if (step * own.width).is_multiple_of(w) { (step * own.width / w).max(1) } else { 1 };
-        let dgrid_w = own.width.div_ceil(dstep);
         let mut looked = Vec::with_capacity(views.len());
         for (ni, v) in views {
-            let corr = projection::corresponding_pixels_every(
-                &own_view,
-                &v.depth.view(),
-                self.occlusion,
-                dstep,
-            )
-            .map_err(|e| StageError::item_from("looking this panorama up in another", e))?;
-            let mut labels = Vec::with_capacity((sw * sh) as usize);
-            let (mut with_depth, mut seen) = (0u64, 0u64);
-            for sy in 0..sh {
-                for sx in 0..sw {
-                    // This label pixel's depth pixel (sizes may differ by an integer factor).
-                    let (dx, dy) = (sx * step * own.width / w, sy * step * own.height / h);
-                    let d = own.metres[(dy * own.width + dx) as usize];
-                    with_depth += u64::from(d.is_finite() && d > 0.0);
-                    let hit = corr[((dy / dstep) * dgrid_w + dx / dstep) as usize].map(|k| {
-                        let (lx, ly) = v.depth.map_pixel(k, w, h);
-                        v.labels[(ly * w + lx) as usize]
-                    });
-                    seen += u64::from(hit.is_some());
-                    labels.push(hit);
-                }
-            }
-            if with_depth > 0 {
-                neighbours[*ni].overlap = Some(super::round6(seen as f64 / with_depth as f64));
+            let sampled = own
+                .sampled_hits(&v.depth, self.size(), self.step, self.occlusion)
+                .map_err(|e| StageError::item_from("looking this panorama up in another", e))?;
+            let labels: Vec<Option<u8>> =
+                sampled.hits.iter().map(|hit| hit.map(|i| v.labels[i as usize])).collect();
+            let seen = labels.iter().filter(|l| l.is_some()).count();
+            if sampled.with_depth > 0 {
+                neighbours[*ni].overlap =
+                    Some(super::round6(seen as f64 / sampled.with_depth as f64));
             }
             looked.push((*ni as u32, labels));
         }
@@ -322,6 +284,7 @@ impl ConsensusStage {
                 .map_err(|e| StageError::item_from("reading the item's overrides", e))?
                 .map(|ov| ov.masks.keys().copied().collect())
                 .unwrap_or_default();
+        let areas: Vec<u64> = masks.iter().map(BitMask::area).collect();
         let mut after = before.clone();
         let mut decided = Vec::new();
         for (k, mask) in masks.iter().enumerate() {
@@ -329,7 +292,7 @@ impl ConsensusStage {
             let (decision, label, tally) = if curated.contains(&mid) {
                 (Decision::Curated, before[k], Tally::default())
             } else {
-                let tally = self.tally(mask, k, before[k], inst, sem, looked, (sw, step));
+                let tally = self.tally(mask, k, before[k], inst, &areas, looked, (sw, step));
                 let (decision, label) = decide(before[k], &tally, &self.thresholds);
                 (decision, label, tally)
             };
@@ -391,8 +354,9 @@ fn fill_pixels(
 
 impl ConsensusStage {
     /// The votes of mask `k`: over its sampled pixels that show it (a labelled mask: where the
-    /// instance map has it; an unlabelled one: where the map has no label), the labels the
-    /// other panoramas see there.
+    /// instance map has it; an unlabelled one: where it would show once labelled — no label
+    /// there, or only a mask painted under it, a larger one), the labels the other panoramas
+    /// see there.
     #[allow(clippy::too_many_arguments)]
     fn tally(
         &self,
@@ -400,7 +364,7 @@ impl ConsensusStage {
         k: usize,
         label: Option<u32>,
         inst: &[u16],
-        sem: &[u8],
+        areas: &[u64],
         looked: &Looked,
         (sw, step): (u32, u32),
     ) -> Tally {
@@ -411,9 +375,11 @@ impl ConsensusStage {
                 continue;
             }
             let i = (y * w + x) as usize;
-            let shows = match label {
-                Some(_) => inst[i] as usize == k + 1,
-                None => sem[i] == 255,
+            let shows = match (label, inst[i] as usize) {
+                (Some(_), j) => j == k + 1,
+                (None, 0) => true,
+                // `compose` paints the larger first (file order on a tie): it lies under k.
+                (None, j) => areas[j - 1] > areas[k] || (areas[j - 1] == areas[k] && j - 1 < k),
             };
             if !shows {
                 continue;

@@ -39,7 +39,7 @@ fn panorama_points(
 ) -> Result<Vec<Point>, String> {
     let Ok(d) = load_depth(record) else { return Ok(Vec::new()) };
     let (w, h) = (width, width / 2);
-    let member = super::Sibling { dir: dir.to_path_buf(), name: record.key().as_path() };
+    let member = crate::stages::Sibling { dir: dir.to_path_buf(), name: record.key().as_path() };
     let labels = SEMANTIC_CONSENSUS.read(&member, w, h).map_err(|e| e.to_string())?;
     let inst = INSTANCES_CONSENSUS.read(&member, w, h).map_err(|e| e.to_string())?;
     let erp = projection::Erp::new(width).map_err(|e| e.to_string())?;

@@ -3,6 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::shared::{SharedEntry, SharedOutcome};
 use super::votes::{Decision, Tally};
 use crate::artifacts::{Artifact, Gray16Png, GrayPng, Json};
 use crate::stage_id::StageId;
@@ -43,6 +44,29 @@ pub struct ConsensusRecord {
     /// Pixels outside any labelled mask given the class the other views agree on
     /// (`consensus.fill_pixels`).
     pub filled_pixels: u64,
+    /// Masks that took another panorama's verdict (`verify.share_across_views`).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub shared: u64,
+    /// Of those, the ones removed by it.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub shared_removed: u64,
+    /// Of those, the ones whose verdict could not be found (label kept).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub shared_unresolved: u64,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
+}
+
+impl ConsensusRecord {
+    /// Counts what the shared masks became.
+    pub(super) fn count_shared(&mut self, shared: &[SharedEntry]) {
+        self.shared = shared.len() as u64;
+        let count = |o| shared.iter().filter(|e| e.outcome == o).count() as u64;
+        self.shared_removed = count(SharedOutcome::Removed);
+        self.shared_unresolved = count(SharedOutcome::Unresolved);
+    }
 }
 
 /// `consensus.json`.
@@ -53,8 +77,23 @@ pub struct ConsensusFile {
     pub passed_unchanged: Option<String>,
     /// The other panoramas of the scene.
     pub neighbours: Vec<NeighbourInfo>,
+    /// The masks that took another panorama's verdict (`verify.share_across_views`), applied
+    /// before the votes.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub shared: Vec<SharedEntry>,
     /// One entry per mask with a decision other than `undecided`, in `masks.json` order.
     pub masks: Vec<MaskConsensus>,
+}
+
+impl ConsensusFile {
+    /// The file of a panorama whose labels pass unchanged, saying why.
+    pub(super) fn unchanged(
+        why: String,
+        neighbours: Vec<NeighbourInfo>,
+        shared: Vec<SharedEntry>,
+    ) -> Self {
+        Self { passed_unchanged: Some(why), neighbours, shared, masks: Vec::new() }
+    }
 }
 
 /// One other panorama of the scene.

@@ -7,6 +7,7 @@ mod classes;
 mod client;
 pub mod crop;
 mod records;
+mod share;
 mod verdicts;
 
 use std::collections::BTreeMap;
@@ -18,6 +19,8 @@ use serde::{Deserialize, Serialize};
 use self::classes::{Choices, ClassJob};
 pub use self::client::Verifier;
 use self::client::sampling;
+use self::share::ShareParams;
+pub use self::share::{SHARED, SharedFile, SharedMask};
 use self::verdicts::{Asked, Job, read_cache};
 use super::matching::MATCHES;
 use super::sam3::{MASKS, MaskRecord, decode_masks};
@@ -120,6 +123,9 @@ struct VerifyParams {
     /// Left out when no class question is asked (the paper's setting keeps its fingerprint).
     #[serde(skip_serializing_if = "Option::is_none")]
     class_question: Option<u32>,
+    /// `share_across_views` (left out when off, so the fingerprint stays).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    share: Option<ShareParams>,
 }
 
 fn is_free(a: &AnswerMode) -> bool {
@@ -155,9 +161,17 @@ pub fn spec(config: &Config) -> Result<StageSpec, LoadError> {
         label_unlabelled: v.label_unlabelled,
         class_question: (v.on_incorrect == OnIncorrect::Relabel || v.label_unlabelled)
             .then_some(CLASS_QUESTION_VERSION),
+        share: v.share_across_views.then_some(ShareParams {
+            overlap: v.share_overlap,
+            min_seen: config.consensus.min_seen,
+            step: config.consensus.sample_step,
+            occlusion_abs_m: config.consensus.occlusion_abs_m,
+            occlusion_rel: config.consensus.occlusion_rel,
+        }),
     };
+    let share = params.share.is_some();
     let workers = (v.concurrency as usize / 8).clamp(2, 32);
-    Ok(StageSpec::new(StageId::Verify, params, |p, ctx| {
+    let spec = StageSpec::new(StageId::Verify, params, |p, ctx| {
         let verifier = Verifier::connect(ctx.config).map_err(LoadError::Unavailable)?;
         Ok(Box::new(VerifyStage { p: p.clone(), verifier, counters: Arc::default() })
             as Box<dyn StageRun>)
@@ -165,7 +179,9 @@ pub fn spec(config: &Config) -> Result<StageSpec, LoadError> {
     .with_source()
     .with_overrides()
     .with_upstream(vec![StageId::Sam3, StageId::Match])
-    .with_workers(Workers::Fixed(workers)))
+    .with_workers(Workers::Fixed(workers));
+    // Sharing reads the earlier panoramas' matched masks: a scene stage then.
+    Ok(if share { spec.with_scene(vec![StageId::Match]) } else { spec })
 }
 
 /// The `verify` stage, connected to its server.
@@ -213,8 +229,10 @@ impl StageRun for VerifyStage {
         // The item's verdict cache survives reruns of the stage.
         let cache_path = item.dir.join(CACHE_FILE);
         let mut cache = read_cache(&cache_path, |e: &CacheEntry| &e.key);
-        // Render every labelled mask's crop (CPU), then ask what the cache does not know.
-        let jobs = self.verdict_jobs(erp, &matches, &masks, out)?;
+        // Masks an earlier panorama of the scene shows take its verdict (`consensus` gives it).
+        let shared = self.shared_masks(item, &matches, (w, h))?;
+        // Render every other labelled mask's crop (CPU), then ask what the cache does not know.
+        let jobs = self.verdict_jobs(erp, &matches, &masks, &shared, out)?;
         let asked = self.ask_verdicts(&jobs, &cache);
         // Whatever was answered is kept in the cache, also for the rerun after a fatal error.
         self.save_cache(&cache_path, &mut cache, &jobs, &asked.answers)?;
@@ -229,7 +247,7 @@ impl StageRun for VerifyStage {
         let choices = self.ask_classes(item, &matches, &class_jobs)?;
         let mut keep: Vec<Option<u32>> = vec![None; masks.len()];
         let mut counts = VerifyRecord {
-            labelled: jobs.len() as u64,
+            labelled: (jobs.len() + shared.len()) as u64,
             kept: 0,
             removed: 0,
             unparsed: 0,
@@ -243,10 +261,15 @@ impl StageRun for VerifyStage {
             reconfirmed: 0,
             class_cached: choices.cached,
             newly_labelled: 0,
+            shared: shared.len() as u64,
         };
         let tally = Tally { jobs: &jobs, asked: &asked, cache: &cache, class_jobs: &class_jobs };
         let verdicts = self.verdicts(&tally, &choices, &records, &mut keep, &mut counts);
+        counts.kept += counts.shared;
         out.put(&VERDICTS, &verdicts[..])?;
+        for (&k, m) in &shared {
+            keep[k] = Some(m.label_id);
+        }
         if self.p.label_unlabelled {
             let mut labelled = Vec::new();
             for cj in class_jobs.iter().filter(|cj| cj.crop_rel.is_some()) {
@@ -268,6 +291,10 @@ impl StageRun for VerifyStage {
             let matched: Vec<Option<u32>> = matches.masks.iter().map(|m| m.label).collect();
             ov.apply(&ids, &matched, &mut keep);
         }
+        if self.p.share.is_some() {
+            let file = SharedFile { labels: keep.clone(), masks: shared.into_values().collect() };
+            out.put(&SHARED, &file)?;
+        }
         let refs: Vec<&BitMask> = masks.iter().collect();
         let (class_map, inst_map) = super::matching::core::compose(&refs, &keep, w, h);
         let sem = projection::Gray8::from_raw(w, h, class_map)
@@ -282,6 +309,7 @@ impl StageRun for VerifyStage {
             relabelled: counts.relabelled,
             reconfirmed: counts.reconfirmed,
             newly_labelled: counts.newly_labelled,
+            shared: counts.shared,
         };
         out.put(&VERIFY_SUMMARY, &summary)?;
         let (failed, labelled) = (counts.failed, counts.labelled);

@@ -70,6 +70,10 @@ pub struct VerifyRecord {
     /// Unlabelled masks that took a class.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub newly_labelled: u64,
+    /// Labelled masks not asked: they take an earlier panorama's verdict
+    /// (`share_across_views`; the requests saved).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub shared: u64,
 }
 
 /// One line of `verdicts.jsonl`.
@@ -168,6 +172,10 @@ pub struct VerifySummary {
     /// Unlabelled masks that took a class (`label_unlabelled`).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub newly_labelled: u64,
+    /// Masks that take an earlier panorama's verdict (`share_across_views`): kept here,
+    /// decided by `consensus`.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub shared: u64,
 }
 
 fn is_zero(n: &u64) -> bool {

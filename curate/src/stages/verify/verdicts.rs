@@ -36,11 +36,15 @@ impl VerifyStage {
         erp: &projection::Rgb8,
         matches: &Matches,
         masks: &[BitMask],
+        shared: &BTreeMap<usize, super::SharedMask>,
         out: &mut StageWriter,
     ) -> Result<Vec<(Job, Vec<u8>)>, StageError> {
         let mut jobs = Vec::new();
         for (k, m) in matches.masks.iter().enumerate() {
             let (Some(label_id), Some(label)) = (m.label, m.class.clone()) else { continue };
+            if shared.contains_key(&k) {
+                continue;
+            }
             let img = crop::render(erp, &masks[k], self.p.margin, self.p.max_side);
             let (bytes, ext) = encode_crop(&img, self.png())?;
             let crop = verify_crop(m.mask, ext);
