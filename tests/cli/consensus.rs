@@ -274,6 +274,25 @@ fn the_scene_point_cloud_equals_numpys_lifting_to_a_millimetre_and_carries_the_l
     let before = std::fs::metadata(&ply).unwrap().modified().unwrap();
     run(&input, &w, &srv).set("consensus.voxel_m=0").expect(0);
     assert_eq!(std::fs::metadata(&ply).unwrap().modified().unwrap(), before);
+
+    // `curate pack` of the consensus map carries the scene's cloud, byte for byte.
+    let pack = |to: &Path| {
+        Curate::new("pack").out(&w).arg("--to").arg(to).args(["--format", "hf", "--json"])
+    };
+    let to = t.path().join("pack");
+    let report = pack(&to).expect(0).json();
+    assert_eq!(report["label_source"], "consensus", "{report}");
+    assert_eq!(report["point_clouds"], 1, "{report}");
+    let packed = to.join("scenes/realsee3d/scene_0000/points.ply");
+    assert!(std::fs::read(&packed).unwrap() == std::fs::read(&ply).unwrap());
+    // A cloud not made from the packed consensus results is left out, and counted.
+    let meta = ply.with_file_name("points.json");
+    let text = std::fs::read_to_string(&meta).unwrap();
+    std::fs::write(&meta, text.replace("\"made_from\": \"", "\"made_from\": \"stale")).unwrap();
+    let report = pack(&to).expect(0).json();
+    assert_eq!(report["point_clouds_missing"], 1, "{report}");
+    assert!(report.get("point_clouds").is_none(), "{report}");
+    assert!(!packed.exists(), "a stale cloud is not packed");
 }
 
 fn verify_stat(w: &Path, key: &str) -> u64 {

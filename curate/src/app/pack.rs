@@ -37,6 +37,20 @@ pub(super) fn pack(req: &PackRequest) -> Result<u8, AppError> {
         let list: Vec<String> = report.shards.iter().map(|(k, n)| format!("{k} {n}")).collect();
         crate::say!("parquet shards: {}", list.join(", "));
     }
+    if report.point_clouds + report.point_clouds_missing > 0 {
+        crate::say!(
+            "scene point clouds: {} packed under scenes/{}",
+            report.point_clouds,
+            if report.point_clouds_missing == 0 {
+                String::new()
+            } else {
+                format!(
+                    "; {} scene(s) without a current one (rerun `curate run` to write them)",
+                    report.point_clouds_missing
+                )
+            }
+        );
+    }
     if let Some(note) = &report.confirm {
         crate::say!("{note}");
     }

@@ -213,8 +213,11 @@ fn scene_points(ctx: &RunCtx<'_>, records: &[Record], fresh: &[Option<BTreeMap<S
                 members.push((record, dir, fp?));
             }
             let fps: Vec<&String> = members.iter().map(|m| &m.2).collect();
-            let stamp = crate::store::hash_canonical(&(&fps, c.voxel_m, ctx.config.erp.width))
-                .unwrap_or_default();
+            let stamp = crate::stages::consensus::points::scene_stamp(
+                &fps,
+                c.voxel_m,
+                ctx.config.erp.width,
+            );
             let items: Vec<(&Record, PathBuf)> =
                 members.iter().map(|(r, d, _)| (r, d.clone())).collect();
             crate::stages::consensus::points::write_scene(

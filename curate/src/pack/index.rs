@@ -146,5 +146,7 @@ pub(super) fn write_index(
             .map(|s| s.splits.iter().map(|(k, v)| (k.name(), v.len())).collect())
             .unwrap_or_default(),
         confirm,
+        point_clouds: 0,
+        point_clouds_missing: 0,
     })
 }

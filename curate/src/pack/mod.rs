@@ -7,6 +7,7 @@
 
 mod card;
 mod checks;
+mod clouds;
 mod error;
 pub mod import;
 mod index;
@@ -140,6 +141,16 @@ pub struct PackReport {
     /// What the user must confirm before publishing the pack (the licence), if anything.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub confirm: Option<String>,
+    /// Scene point clouds packed (`scenes/<dataset>/<scene>/points.ply`; the consensus map).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub point_clouds: usize,
+    /// Packed scenes whose point cloud is missing or not made from the packed results.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub point_clouds_missing: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 /// How one item's image gets into the pack.
@@ -301,7 +312,15 @@ pub fn pack(work: &WorkDir, config: &Config, opts: &PackOptions) -> Result<PackR
     let staging = sibling(&opts.to, "partial");
     let _ = std::fs::remove_dir_all(&staging);
     std::fs::create_dir_all(&staging).map_err(io_err("creating directory", &staging))?;
-    let report = match build(&staging, &built, config, opts, &left_out) {
+    let built_and_clouds = build(&staging, &built, config, opts, &left_out).and_then(|mut r| {
+        // The consensus map's scenes carry their labelled point clouds.
+        if source == LabelSource::Consensus {
+            let c = clouds::copy_clouds(work, &staging, &items, config)?;
+            (r.point_clouds, r.point_clouds_missing) = (c.packed.len(), c.missing);
+        }
+        Ok(r)
+    });
+    let report = match built_and_clouds {
         Ok(r) => r,
         Err(e) => {
             let _ = std::fs::remove_dir_all(&staging);

@@ -141,6 +141,21 @@ pub fn ply_bytes(points: &[Point]) -> Vec<u8> {
     out
 }
 
+/// What a scene's cloud is made from: its panoramas' consensus fingerprints (image-folder
+/// order), the voxel and the map width.
+pub fn scene_stamp(fingerprints: &[&String], voxel_m: f64, width: u32) -> String {
+    crate::store::hash_canonical(&(fingerprints, voxel_m, width)).unwrap_or_default()
+}
+
+/// A scene's `points.ply`, where its `points.json` says it was made from `stamp`.
+pub fn current_cloud(root: &Path, dataset: &str, scene: &str, stamp: &str) -> Option<PathBuf> {
+    let dir = root.join(SCENES_DIR).join(dataset).join(scene);
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("points.json")).ok()?).ok()?;
+    let ply = dir.join("points.ply");
+    (meta["made_from"] == stamp && ply.is_file()).then_some(ply)
+}
+
 /// Writes `scenes/<dataset>/<scene>/points.ply` for a scene's panoramas (`(record, item
 /// dir)`, in image-folder order) and a `points.json` naming what it was made from; a scene
 /// whose `points.json` already says `stamp` is left as it is. Returns the file, and whether
