@@ -278,7 +278,8 @@ pub enum Command {
     },
     /// The paper's ablation tables in one command: a work directory per setting (crop grids,
     /// `--set key=a,b,c` sweeps) under OUT/ablate/, stages shared by fingerprint, each scored
-    /// raw / matched / verified; a Markdown table, `--json`, and OUT/ablate/ablation.png.
+    /// raw / matched / verified (/ consensus); a Markdown table, `--json`, and
+    /// OUT/ablate/ablation.png.
     Ablate(AblateArgs),
     /// A curator's decisions back into a work directory (they win over the verifier).
     Review {

@@ -373,3 +373,47 @@ fn shared_verdicts_save_requests_and_consensus_gives_each_shared_mask_its_object
     assert!(refused.stderr().contains("verify.share_across_views"), "{}", refused.stderr());
     assert!(refused.stderr().contains("consensus.enabled"), "{}", refused.stderr());
 }
+
+#[test]
+fn ablate_sweeps_a_consensus_key_and_scores_the_consensus_map_as_eval_does() {
+    let srv = TestServer::start(0, "curate-test-vlm").unwrap();
+    let t = tmp();
+    let input = scenes(t.path());
+    let out = t.path().join("A");
+    let a = Curate::new("ablate")
+        .input(&input)
+        .arg("--gt")
+        .arg(&input)
+        .args(["--dataset", "synth", "--json", "--quiet"])
+        .out(&out)
+        .config(&root().join("configs/fixtures.toml"))
+        .set(&format!("verify.base_url={}", srv.base_url()))
+        .set("consensus.enabled=true")
+        .set("erp.width=512")
+        .set("consensus.min_seen=0.2,0.95")
+        .expect(0)
+        .json();
+    // The upstream stages run once for both settings (7 panoramas): only consensus differs.
+    let work = |what: &str, stage: &str| -> u64 {
+        a["work"].as_object().unwrap().values().map(|w| w[what][stage].as_u64().unwrap_or(0)).sum()
+    };
+    assert_eq!(work("ran", "verify"), 7, "{}", a["work"]);
+    assert_eq!(work("ran", "consensus"), 14, "{}", a["work"]);
+    let mut mious = Vec::new();
+    for setting in ["consensus.min_seen_0.2", "consensus.min_seen_0.95"] {
+        let s = a["scores"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|s| s["setting"] == setting && s["stage"] == "consensus")
+            .unwrap_or_else(|| panic!("no consensus score for {setting}: {}", a["scores"]));
+        let e = eval(&out.join("ablate").join(setting), &input, "consensus");
+        assert_eq!(s["miou"], e["miou"], "{setting}");
+        assert_eq!(s["consistency"], e["multi_view"]["consistency"], "{setting}");
+        assert_eq!(s["miou_3d"], e["multi_view"]["miou_3d"], "{setting}");
+        mious.push(e["miou"].as_f64().unwrap());
+    }
+    assert_ne!(mious[0], mious[1], "the swept key changes the consensus map");
+    let md = std::fs::read_to_string(out.join("ablate/ablation.md")).unwrap();
+    assert!(md.contains("consensus mIoU") && md.contains("### Across views"), "{md}");
+}

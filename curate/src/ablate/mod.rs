@@ -182,7 +182,7 @@ pub fn settings(grids: Option<&str>, sets: &[String]) -> Result<Vec<Setting>, Ab
 pub struct Score {
     /// Setting name.
     pub setting: String,
-    /// `raw`, `matched` or `verified`.
+    /// `raw`, `matched`, `verified` or `consensus`.
     pub stage: String,
     /// mIoU in [0, 1].
     pub miou: f64,
@@ -192,6 +192,12 @@ pub struct Score {
     pub images: usize,
     /// With the verified map: the verifier's removals.
     pub verifier: Option<VerifierStats>,
+    /// Where panoramas have depth and poses: cross-view consistency in [0, 1].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub consistency: Option<f64>,
+    /// Where panoramas have depth and poses: 3D mIoU in [0, 1].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub miou_3d: Option<f64>,
 }
 
 /// Resource figures of a setting's runs (from their run records).

@@ -76,6 +76,7 @@ pub fn plot(a: &Ablation, path: &Path) -> Result<bool, AblateError> {
         ("raw", RGBColor(200, 120, 0)),
         ("matched", RGBColor(30, 110, 200)),
         ("verified", RGBColor(30, 160, 60)),
+        ("consensus", RGBColor(170, 40, 150)),
     ] {
         let families = families(a, stage);
         let n_families = families.len();

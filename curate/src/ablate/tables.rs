@@ -47,8 +47,11 @@ fn pct(v: f64) -> String {
 /// The two tables as Markdown: per setting × stage (mIoU / mAcc, the paper's beside where
 /// it reports the dataset), and the curation steps with the verifier's removals.
 pub fn markdown(a: &Ablation) -> String {
-    let stages = ["raw", "matched", "verified"];
     let score = |s: &str, st: &str| a.scores.iter().find(|x| x.setting == s && x.stage == st);
+    let stages: Vec<&str> = ["raw", "matched", "verified", "consensus"]
+        .into_iter()
+        .filter(|st| *st != "consensus" || a.scores.iter().any(|x| x.stage == *st))
+        .collect();
     let paper_grid = |g: &Option<String>| -> Option<[f64; 2]> {
         let p = a.paper.as_ref()?;
         let v = p.get("crop_grid")?.get(g.as_ref()?)?;
@@ -58,7 +61,7 @@ pub fn markdown(a: &Ablation) -> String {
     let mut md =
         format!("### Settings ({}, classes {}; mIoU / mAcc in %)\n\n", a.dataset, a.classes);
     md.push_str("| setting | crops |");
-    for st in stages {
+    for st in &stages {
         md.push_str(&format!(" {st} mIoU | {st} mAcc |"));
     }
     if has_grids && a.paper.is_some() {
@@ -66,7 +69,7 @@ pub fn markdown(a: &Ablation) -> String {
     }
     md.push('\n');
     md.push_str("|---|---|");
-    for _ in stages {
+    for _ in &stages {
         md.push_str("---|---|");
     }
     if has_grids && a.paper.is_some() {
@@ -75,7 +78,7 @@ pub fn markdown(a: &Ablation) -> String {
     md.push('\n');
     for s in &a.settings {
         md.push_str(&format!("| {} | {} |", s.name, s.crops.map_or("-".into(), |c| c.to_string())));
-        for st in stages {
+        for st in &stages {
             match score(&s.name, st) {
                 Some(x) => md.push_str(&format!(" {} | {} |", pct(x.miou), pct(x.macc))),
                 None => md.push_str(" - | - |"),
@@ -95,6 +98,7 @@ pub fn markdown(a: &Ablation) -> String {
     {
         md.push_str(&format!("\nPaper: {src}.\n"));
     }
+    md.push_str(&across_views(a, &stages));
     // Relabelling settings (`verify.on_incorrect = "relabel"`) add what the class question did.
     let relabels = a
         .scores
@@ -158,6 +162,32 @@ pub fn markdown(a: &Ablation) -> String {
         {
             md.push_str(&format!("\nPaper: {src}.\n"));
         }
+    }
+    md
+}
+
+/// Where the panoramas have depth and poses: cross-view consistency and 3D mIoU per setting ×
+/// map (docs/consensus.md, "Scoring in 3D"); nothing otherwise.
+fn across_views(a: &Ablation, stages: &[&str]) -> String {
+    if a.scores.iter().all(|x| x.miou_3d.is_none()) {
+        return String::new();
+    }
+    let mut md = String::from("\n### Across views (consistency / 3D mIoU in %)\n\n| setting |");
+    for st in stages {
+        md.push_str(&format!(" {st} consistency | {st} 3D mIoU |"));
+    }
+    md.push_str("\n|---|");
+    md.push_str(&"---|---|".repeat(stages.len()));
+    md.push('\n');
+    for s in &a.settings {
+        md.push_str(&format!("| {} |", s.name));
+        for st in stages {
+            let x = a.scores.iter().find(|x| x.setting == s.name && x.stage == *st);
+            let f = |v: Option<f64>| v.map_or("-".into(), pct);
+            let (c, m) = x.map_or(("-".into(), "-".into()), |x| (f(x.consistency), f(x.miou_3d)));
+            md.push_str(&format!(" {c} | {m} |"));
+        }
+        md.push('\n');
     }
     md
 }

@@ -99,6 +99,8 @@ pub(super) fn ablate(o: &AblateRequest) -> Result<u8, AppError> {
                 macc: r.macc,
                 images: r.images,
                 verifier: (map == LabelSource::Verified).then_some(r.verifier).flatten(),
+                consistency: r.multi_view.as_ref().and_then(|m| m.consistency),
+                miou_3d: r.multi_view.as_ref().map(|m| m.miou_3d),
             });
         }
     }
