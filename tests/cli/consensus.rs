@@ -361,6 +361,27 @@ fn shared_verdicts_save_requests_and_consensus_gives_each_shared_mask_its_object
     eprintln!("consensus mIoU every mask asked {} shared {}; {outcomes:?}", miou(&a), miou(&b));
     assert!(miou(&b) > miou(&a) - 0.02, "sharing costs at most 2 points here");
 
+    // The audit shows consensus beside each verdict, and lists a mask a shared verdict
+    // removed with the verifier's removals, saying whose verdict it was.
+    let audit = Curate::new("audit").out(&w).arg("--json").expect(0).json();
+    assert_eq!(audit["consensus"]["shared verdicts applied"], shared, "{}", audit["consensus"]);
+    assert!(audit["consensus"]["confirmed"].as_u64().unwrap() > 0, "{}", audit["consensus"]);
+    let rows: Vec<&serde_json::Value> =
+        audit["lists"].as_object().unwrap().values().flat_map(|l| l.as_array().unwrap()).collect();
+    let voted = rows.iter().find(|r| r["consensus"]["decision"] == "confirmed").unwrap();
+    assert!(!voted["consensus"]["votes"].as_array().unwrap().is_empty(), "{voted}");
+    let removed: Vec<_> =
+        rows.iter().filter(|r| r["verdict"] == "shared" && r["removed"] == true).collect();
+    assert_eq!(removed.len() as u32, outcomes.get("removed").copied().unwrap_or(0), "{removed:?}");
+    for r in &removed {
+        assert_eq!(r["list"], "removed", "{r}");
+        assert!(r["consensus"]["shared"].as_str().unwrap().contains("the verdict of"), "{r}");
+    }
+    Curate::new("audit").out(&w).expect(0);
+    let page = std::fs::read_to_string(w.join("audit/lists/removed.html")).unwrap_or_default()
+        + &std::fs::read_to_string(w.join("audit/index.html")).unwrap();
+    assert!(page.contains("consensus decisions"), "the index counts consensus's decisions");
+
     // Sharing is a scene stage's input: nothing changed, nothing runs.
     share(&w).expect(0);
     assert_eq!(ran(&w, "verify"), 0);

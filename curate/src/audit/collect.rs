@@ -101,10 +101,30 @@ pub struct MaskRow {
     pub gt: Option<String>,
     /// With `--gt`: the verifier removed a correct label or kept a wrong one.
     pub verifier_wrong: Option<bool>,
+    /// What `consensus` did with it, where that stage is fresh.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub consensus: Option<ConsensusCell>,
     /// The list it is shown in.
     pub list: List,
     /// The crop, relative to the report folder.
     pub crop: String,
+}
+
+/// What `consensus` did with one mask (docs/consensus.md), beside the verifier's verdict.
+#[derive(Debug, Clone, Serialize)]
+pub struct ConsensusCell {
+    /// confirmed, relabelled, filled, flagged, unseen, curated.
+    pub decision: String,
+    /// Its class after consensus (none: unlabelled).
+    pub after: Option<String>,
+    /// The other panoramas' votes, most first: (class, votes).
+    pub votes: Vec<(String, u64)>,
+    /// With shared verdicts: the panorama and mask whose verdict it took, and what it made.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shared: Option<String>,
+    /// That shared verdict removed it (it is listed with the verifier's removals).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub shared_removed: bool,
 }
 
 /// Per-class counts (vocabulary classes).
@@ -208,6 +228,8 @@ pub struct Report {
     pub confusion: Option<Confusion>,
     /// Panorama pages written.
     pub panorama_pages: usize,
+    /// With a fresh `consensus`: its decisions over all masks, by decision.
+    pub consensus: BTreeMap<String, u64>,
 }
 
 /// A stable pseudo-random rank of a mask for the seeded sample.
@@ -300,6 +322,9 @@ pub fn collect(
                 continue;
             };
             r.sam3_masks += p.masks;
+            for (d, n) in &p.consensus {
+                *r.consensus.entry(d.clone()).or_default() += n;
+            }
             r.verified_items += usize::from(p.verified);
             r.panorama_pages += usize::from(sink.is_some());
             for (c, n) in p.pixels.iter().enumerate() {

@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 
 use super::AuditError;
-use super::collect::{Gt, List, MaskRow, PanoMask, Panorama, Sink, slug};
+use super::collect::{ConsensusCell, Gt, List, MaskRow, PanoMask, Panorama, Sink, slug};
 use crate::artifacts::ItemView;
 use crate::datasets::Record;
 use crate::eval::gt::decode_gt;
@@ -27,6 +27,7 @@ pub(super) struct ItemPart {
     pub(super) rows: Vec<MaskRow>,
     pub(super) pixels: Vec<u64>,
     pub(super) confusion: Vec<Vec<u64>>,
+    pub(super) consensus: BTreeMap<String, u64>,
 }
 
 /// Reads a failed verify stage's verdicts: they are kept for exactly this report although
@@ -96,8 +97,10 @@ pub(super) fn item_part(
         (Some(g), Some(gm), Some(fm)) => confusion(g, gm, fm.as_raw()),
         _ => Vec::new(),
     };
+    let (cells, decisions) = consensus_cells(item, vocab)?;
     let at = MaskCtx {
         key: &key,
+        cells: &cells,
         masks_fp: &masks_fp,
         gt,
         gt_map: gt_map.as_ref(),
@@ -110,6 +113,7 @@ pub(super) fn item_part(
         ("raw", &crate::stages::matching::SEMANTIC_RAW),
         ("matched", &crate::stages::matching::SEMANTIC_MATCHED),
         ("verified", &crate::stages::verify::SEMANTIC_VERIFIED),
+        ("consensus", &crate::stages::consensus::SEMANTIC_CONSENSUS),
     ] {
         if fresh(a.stage()) && a.path(&item.dir).is_file() {
             maps.push((name.to_string(), a.path(&item.dir)));
@@ -136,13 +140,67 @@ pub(super) fn item_part(
         };
         sink.panorama(&pano, &rows)?;
     }
-    Ok(Some(ItemPart { masks: records.len() as u64, verified, rows, pixels, confusion }))
+    Ok(Some(ItemPart {
+        masks: records.len() as u64,
+        verified,
+        rows,
+        pixels,
+        confusion,
+        consensus: decisions,
+    }))
+}
+
+/// The masks of a fresh `consensus` per mask id, and its decisions counted (with the shared
+/// verdicts it applied); nothing where it is not fresh or absent.
+type Cells = (BTreeMap<u32, ConsensusCell>, BTreeMap<String, u64>);
+
+fn consensus_cells(item: &ItemStates, vocab: &Vocabulary) -> Result<Cells, AuditError> {
+    use crate::stages::consensus::{CONSENSUS, SharedOutcome};
+    if item.state_of(StageId::Consensus).is_some() || !CONSENSUS.path(&item.dir).is_file() {
+        return Ok(Default::default());
+    }
+    let file = CONSENSUS.read(item)?;
+    let name = |id: Option<u32>| id.map(|c| vocab.name(c as usize).to_string());
+    let name_of = |v: &serde_json::Value| v.as_str().unwrap_or_default().to_string();
+    let mut cells = BTreeMap::new();
+    let mut counts: BTreeMap<String, u64> = BTreeMap::new();
+    for m in file.masks {
+        let mut votes: Vec<(String, u64)> =
+            m.votes.iter().map(|(c, n)| (vocab.name(*c as usize).to_string(), *n)).collect();
+        votes.sort_by(|a, b| b.1.cmp(&a.1).then_with(|| a.0.cmp(&b.0)));
+        let decision = serde_json::to_value(m.decision).map(|v| name_of(&v)).unwrap_or_default();
+        *counts.entry(decision.clone()).or_default() += 1;
+        let cell = ConsensusCell {
+            decision,
+            after: name(m.after),
+            votes,
+            shared: None,
+            shared_removed: false,
+        };
+        cells.insert(m.mask, cell);
+    }
+    for s in file.shared {
+        let outcome = serde_json::to_value(s.outcome).map(|v| name_of(&v)).unwrap_or_default();
+        let said = format!("{outcome}: the verdict of {} mask {}", s.from_image, s.from_mask);
+        *counts.entry("shared verdicts applied".into()).or_default() += 1;
+        let cell = cells.entry(s.mask).or_insert_with(|| ConsensusCell {
+            decision: "undecided".into(),
+            after: name(s.label),
+            votes: Vec::new(),
+            shared: None,
+            shared_removed: false,
+        });
+        cell.shared = Some(said);
+        cell.shared_removed = s.outcome == SharedOutcome::Removed;
+    }
+    Ok((cells, counts))
 }
 
 /// Where one item's masks are listed from: its name, its masks' fingerprint, its ground
 /// truth (when given and found) and whether the panorama page draws outlines.
 struct MaskCtx<'a> {
     key: &'a str,
+    cells: &'a BTreeMap<u32, ConsensusCell>,
     masks_fp: &'a str,
     gt: Option<&'a Gt>,
     gt_map: Option<&'a Vec<u8>>,
@@ -164,13 +222,19 @@ fn mask_rows(
     for (k, info) in matches.masks.iter().enumerate() {
         let Some(bits) = masks.get(k) else { continue };
         let v = verdicts.get(&info.mask);
-        let verdict = v.map(|v| v.verdict).map(|x| {
-            serde_json::to_value(x)
-                .ok()
-                .and_then(|s| s.as_str().map(str::to_string))
-                .unwrap_or_default()
-        });
-        let removed = v.is_some_and(|v| v.removed);
+        let cell = at.cells.get(&info.mask);
+        // A mask that took another view's verdict (`share_across_views`) is listed with it.
+        let shared = cell.filter(|c| c.shared.is_some());
+        let verdict = v
+            .map(|v| v.verdict)
+            .map(|x| {
+                serde_json::to_value(x)
+                    .ok()
+                    .and_then(|s| s.as_str().map(str::to_string))
+                    .unwrap_or_default()
+            })
+            .or_else(|| shared.map(|_| "shared".to_string()));
+        let removed = v.is_some_and(|v| v.removed) || shared.is_some_and(|c| c.shared_removed);
         let list = match (&info.label, verdict.as_deref()) {
             (None, _) => List::Unlabelled,
             (Some(_), Some("unparsed" | "failed")) => List::Problems,
@@ -217,6 +281,7 @@ fn mask_rows(
             second: info.second.as_ref().map(|s| (s.class.clone(), s.iou)),
             gt: gt_class.zip(at.gt).map(|(c, g)| g.space.classes[c].clone()),
             verifier_wrong,
+            consensus: cell.cloned(),
             list,
             crop: format!("assets/crops/{}-{}.jpg", slug(at.key), info.mask),
         });

@@ -170,7 +170,7 @@ fn pct(a: u64, b: u64) -> String {
 pub fn index(c: &Ctx<'_>, r: &Report) -> String {
     let mut s = head(c, "", "curate audit");
     s.push_str("<h1>curate audit</h1>\n<h2>Run summary</h2>\n<table id=\"summary\"><tbody>\n");
-    let rows: [(&str, String); 11] = [
+    let mut rows: Vec<(&str, String)> = vec![
         ("panoramas", r.items.to_string()),
         ("panoramas verified", r.verified_items.to_string()),
         ("not fresh (left out; run `curate run`)", r.not_fresh.to_string()),
@@ -183,6 +183,10 @@ pub fn index(c: &Ctx<'_>, r: &Report) -> String {
         ("failed", r.failed.to_string()),
         ("labels exported from", r.label_source.clone()),
     ];
+    if !r.consensus.is_empty() {
+        let d: Vec<String> = r.consensus.iter().map(|(k, n)| format!("{k} {n}")).collect();
+        rows.push(("consensus decisions (under each verdict in the lists)", d.join(", ")));
+    }
     for (k, v) in rows {
         let _ = writeln!(s, "<tr><th>{}</th><td class=\"num\">{}</td></tr>", escape(k), escape(&v));
     }
@@ -250,6 +254,24 @@ pub fn index(c: &Ctx<'_>, r: &Report) -> String {
     s
 }
 
+/// What consensus did with a mask, under its verdict: the decision, the class after, the top
+/// votes and a shared verdict.
+fn consensus_note(c: &crate::audit::collect::ConsensusCell) -> String {
+    let after = c.after.as_deref().map_or("unlabelled".to_string(), escape);
+    let votes: Vec<String> =
+        c.votes.iter().take(3).map(|(k, n)| format!("{} {n}", escape(k))).collect();
+    let mut note =
+        format!("<br><small class=\"consensus\">consensus: {} → {after}", escape(&c.decision));
+    if !votes.is_empty() {
+        let _ = write!(note, " · votes: {}", votes.join(", "));
+    }
+    if let Some(sh) = &c.shared {
+        let _ = write!(note, " · {}", escape(sh));
+    }
+    note.push_str("</small>");
+    note
+}
+
 /// One row of a mask table; `up` leads from the page to the report folder.
 fn mask_row(s: &mut String, m: &MaskRow, up: &str) {
     let label = m.label.as_deref().unwrap_or("");
@@ -281,8 +303,9 @@ fn mask_row(s: &mut String, m: &MaskRow, up: &str) {
     );
     let _ = write!(
         s,
-        "<td class=\"verdict-{v}\">{v}{}</td>",
+        "<td class=\"verdict-{v}\">{v}{}{}</td>",
         if m.removed { " (removed)" } else { "" },
+        m.consensus.as_ref().map_or(String::new(), consensus_note),
         v = escape(verdict)
     );
     let mut reply = m.reply.clone();

@@ -16,6 +16,7 @@ pub use self::records::{
     CONSENSUS, ConsensusFile, ConsensusRecord, INSTANCES_CONSENSUS, MaskConsensus, NeighbourInfo,
     RECORD, SEMANTIC_CONSENSUS,
 };
+pub use self::shared::SharedOutcome;
 pub use self::votes::{Decision, Tally, Thresholds, decide};
 use super::matching::{INSTANCES_MATCHED, SEMANTIC_MATCHED};
 use super::sam3::{MASKS, decode_masks};
@@ -306,8 +307,7 @@ impl ConsensusStage {
             }
             after[k] = label;
             if decision != Decision::Undecided {
-                let entry =
-                    MaskConsensus { mask: mid, before: before[k], after: label, decision, tally };
+                let entry = MaskConsensus::new(mid, (before[k], label), decision, tally);
                 decided.push(entry);
             }
         }

@@ -1,6 +1,8 @@
 //! What `consensus` writes: the consensus label and instance maps, `consensus.json` (the other
 //! panoramas used, each mask's votes and decision) and its record in `stage.json`.
 
+use std::collections::BTreeMap;
+
 use serde::{Deserialize, Serialize};
 
 use super::shared::{SharedEntry, SharedOutcome};
@@ -122,7 +124,53 @@ pub struct MaskConsensus {
     pub after: Option<u32>,
     /// What was decided.
     pub decision: Decision,
-    /// Its votes.
-    #[serde(flatten)]
-    pub tally: Tally,
+    /// Its votes: the fields of [`Tally`], written inline (not `serde(flatten)`, with which
+    /// the maps' integer keys would not read back).
+    pub sampled: u64,
+    /// See [`Tally::seen`].
+    pub seen: u64,
+    /// See [`Tally::votes`].
+    pub votes: BTreeMap<u32, u64>,
+    /// See [`Tally::by_view`].
+    pub by_view: BTreeMap<u32, BTreeMap<u32, u64>>,
+}
+
+impl MaskConsensus {
+    /// One mask's entry from its decision and votes.
+    pub(super) fn new(
+        mask: u32,
+        (before, after): (Option<u32>, Option<u32>),
+        decision: Decision,
+        tally: Tally,
+    ) -> Self {
+        let Tally { sampled, seen, votes, by_view } = tally;
+        Self { mask, before, after, decision, sampled, seen, votes, by_view }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn consensus_json_reads_back_as_written() {
+        let mut tally = Tally::default();
+        tally.add_pixel([(0, 3), (1, 3), (1, 255)].into_iter());
+        tally.add_pixel([(1, 7)].into_iter());
+        let file = ConsensusFile {
+            passed_unchanged: None,
+            neighbours: vec![NeighbourInfo {
+                image: "1".into(),
+                used: true,
+                skipped: None,
+                overlap: Some(0.5),
+            }],
+            shared: Vec::new(),
+            masks: vec![MaskConsensus::new(4, (Some(3), Some(3)), Decision::Confirmed, tally)],
+        };
+        let text = serde_json::to_string_pretty(&file).unwrap();
+        assert!(text.contains("\"by_view\""), "the votes are inline: {text}");
+        let back: ConsensusFile = serde_json::from_str(&text).unwrap();
+        assert_eq!(back, file);
+    }
 }
