@@ -193,11 +193,12 @@ fn read_ply(path: &Path) -> Vec<([f32; 3], u8, u16)> {
     let n: usize =
         header.lines().find_map(|l| l.strip_prefix("element vertex ")).unwrap().parse().unwrap();
     let body = &bytes[end..];
-    assert_eq!(body.len(), n * 20, "20 bytes a point");
-    body.chunks_exact(20)
+    assert_eq!(body.len(), n * 24, "24 bytes a point");
+    body.chunks_exact(24)
         .map(|c| {
             let f = |i: usize| f32::from_le_bytes(c[i..i + 4].try_into().unwrap());
-            ([f(0), f(4), f(8)], c[15], u16::from_le_bytes([c[18], c[19]]))
+            let view = i32::from_le_bytes(c[20..24].try_into().unwrap());
+            ([f(0), f(4), f(8)], c[15], u16::try_from(view).unwrap())
         })
         .collect()
 }

@@ -118,16 +118,17 @@ pub fn downsample(points: Vec<Point>, voxel_m: f64) -> Vec<Point> {
         .collect()
 }
 
-/// The bytes of a binary little-endian PLY of `points`.
+/// The bytes of a binary little-endian PLY of `points`: 24 bytes a point. The mask and the
+/// view are 32-bit `int`s: Open3D's reader (0.20) skips `ushort` properties.
 pub fn ply_bytes(points: &[Point]) -> Vec<u8> {
     let header = format!(
         "ply\nformat binary_little_endian 1.0\ncomment curate scene consensus\nelement vertex {}\n\
          property float x\nproperty float y\nproperty float z\nproperty uchar red\n\
          property uchar green\nproperty uchar blue\nproperty uchar class\n\
-         property ushort instance\nproperty ushort view\nend_header\n",
+         property int instance\nproperty int view\nend_header\n",
         points.len()
     );
-    let mut out = Vec::with_capacity(header.len() + points.len() * 20);
+    let mut out = Vec::with_capacity(header.len() + points.len() * 24);
     out.extend_from_slice(header.as_bytes());
     for p in points {
         for v in p.xyz {
@@ -135,16 +136,20 @@ pub fn ply_bytes(points: &[Point]) -> Vec<u8> {
         }
         out.extend_from_slice(&p.rgb);
         out.push(p.class);
-        out.extend_from_slice(&p.instance.to_le_bytes());
-        out.extend_from_slice(&p.view.to_le_bytes());
+        out.extend_from_slice(&i32::from(p.instance).to_le_bytes());
+        out.extend_from_slice(&i32::from(p.view).to_le_bytes());
     }
     out
 }
 
+/// The PLY layout written (2: `int` instance and view; 1 had `ushort`, which Open3D skips).
+const PLY_FORMAT: u32 = 2;
+
 /// What a scene's cloud is made from: its panoramas' consensus fingerprints (image-folder
-/// order), the voxel and the map width.
+/// order), the voxel, the map width and the PLY layout (a cloud of an earlier layout is
+/// written again).
 pub fn scene_stamp(fingerprints: &[&String], voxel_m: f64, width: u32) -> String {
-    crate::store::hash_canonical(&(fingerprints, voxel_m, width)).unwrap_or_default()
+    crate::store::hash_canonical(&(fingerprints, voxel_m, width, PLY_FORMAT)).unwrap_or_default()
 }
 
 /// A scene's `points.ply`, where its `points.json` says it was made from `stamp`.
@@ -215,13 +220,14 @@ mod tests {
     }
 
     #[test]
-    fn the_ply_header_names_every_property_and_the_body_is_20_bytes_a_point() {
+    fn the_ply_header_names_every_property_and_the_body_is_24_bytes_a_point() {
         let b = ply_bytes(&[p(1.0, 2, 3)]);
         let text = String::from_utf8_lossy(&b);
         let end = text.find("end_header\n").unwrap() + "end_header\n".len();
         assert!(text.starts_with("ply\nformat binary_little_endian 1.0\n"));
         assert!(text[..end].contains("element vertex 1\n"));
-        assert_eq!(b.len() - end, 20);
+        assert_eq!(b.len() - end, 24);
+        assert!(text[..end].contains("property int instance\nproperty int view\n"));
         assert_eq!(&b[end..end + 4], &1.0f32.to_le_bytes());
     }
 }
