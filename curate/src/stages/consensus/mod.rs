@@ -280,11 +280,7 @@ impl ConsensusStage {
                 before[id as usize - 1] = Some(sem[i] as u32);
             }
         }
-        let curated: std::collections::BTreeSet<u32> =
-            crate::overrides::ItemOverrides::read(&item.dir)
-                .map_err(|e| StageError::item_from("reading the item's overrides", e))?
-                .map(|ov| ov.masks.keys().copied().collect())
-                .unwrap_or_default();
+        let curated = curated_masks(&item.dir)?;
         let areas: Vec<u64> = masks.iter().map(BitMask::area).collect();
         let mut after = before.clone();
         let mut decided = Vec::new();
@@ -313,6 +309,14 @@ impl ConsensusStage {
         }
         Ok(Decided { masks, after, entries: decided })
     }
+}
+
+/// The masks of a panorama a curator decided (`curate review`): consensus leaves them alone.
+fn curated_masks(dir: &std::path::Path) -> Result<std::collections::BTreeSet<u32>, StageError> {
+    Ok(crate::overrides::ItemOverrides::read(dir)
+        .map_err(|e| StageError::item_from("reading the item's overrides", e))?
+        .map(|ov| ov.masks.keys().copied().collect())
+        .unwrap_or_default())
 }
 
 /// Gives the pixels no mask labels the class every other panorama that sees them labelled

@@ -96,11 +96,7 @@ pub(super) fn apply(
             masks.len()
         )));
     }
-    let curated: std::collections::BTreeSet<u32> =
-        crate::overrides::ItemOverrides::read(view.item_dir())
-            .map_err(|e| StageError::item_from("reading the item's overrides", e))?
-            .map(|ov| ov.masks.keys().copied().collect())
-            .unwrap_or_default();
+    let curated = super::curated_masks(view.item_dir())?;
     let mut entries = Vec::with_capacity(shared.len());
     for m in &shared {
         let k = records.iter().position(|r| r.id == m.mask);
